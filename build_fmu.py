@@ -8,9 +8,9 @@
 For each FMU this
 
 1. stages the resources: the slave script, ``fmi_support.py``, a clean copy of the
-   ``aerodamage`` package (plate only: sources and data files, no caches), the presets
-   ``models/*.toml`` as ``resources/presets/``, and ``resources/requirements.txt`` (numpy,
-   scipy) for ``pythonfmu deploy``;
+   ``aerodamage`` package from ``src/`` (plate only: sources and data files, no caches), its
+   presets ``src/aerodamage/case/presets/*.toml`` also as ``resources/presets/``, and
+   ``resources/requirements.txt`` (numpy, scipy) for ``pythonfmu deploy``;
 2. runs pythonfmu's builder with ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``;
 3. rewrites the archive reproducibly: the GUID is derived from a SHA-256 hash of the
    content (every file, and modelDescription.xml with the GUID left out), the XML is
@@ -43,6 +43,8 @@ from xml.etree import ElementTree as ET
 
 ROOT = Path(__file__).resolve().parent
 SRC = ROOT / "fmu_src"
+LIB = ROOT / "src" / "aerodamage"
+PRESETS = LIB / "case" / "presets"
 MODELS = ROOT / "models"
 FMUS = ("DamagedCompositePlate", "AerodamageGustGenerator")
 #: which staged resources each FMU needs besides its script and fmi_support.py
@@ -78,7 +80,7 @@ def stage(name: str, src: Path, presets: Path, stage_dir: Path) -> list[Path]:
     files.append(req)
     if NEEDS_PHYSICS[name]:
         pkg = stage_dir / "aerodamage"
-        _copy_package(src / "aerodamage", pkg)
+        _copy_package(LIB, pkg)
         files.append(pkg)
         preset_dir = stage_dir / "presets"
         preset_dir.mkdir()
@@ -132,7 +134,7 @@ def _write_zip(dest: Path, entries: dict[str, bytes]) -> None:
     os.replace(tmp, dest)
 
 
-def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = MODELS) -> Path:
+def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS) -> Path:
     """Build ``out_dir/<name>.fmu`` from ``src/<name>.py``; return its path."""
     from pythonfmu import FmuBuilder
 
@@ -279,9 +281,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=MODELS, help="output folder (models/)")
     parser.add_argument("--src", type=Path, default=SRC,
-                        help="folder with the slave scripts, fmi_support.py and aerodamage/")
-    parser.add_argument("--presets", type=Path, default=MODELS,
-                        help="folder whose *.toml presets are bundled (models/)")
+                        help="folder with the slave scripts and fmi_support.py")
+    parser.add_argument("--presets", type=Path, default=PRESETS,
+                        help="folder of the *.toml presets to bundle "
+                             "(src/aerodamage/case/presets/)")
     parser.add_argument("--only", choices=FMUS, action="append",
                         help="build only this FMU (repeatable)")
     parser.add_argument("--no-fmutool", action="store_true",

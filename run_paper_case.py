@@ -34,8 +34,8 @@ OUTPUTS = ["tip_displacement", "midpoint_stress", "xi_max", "xi_mean", "lambda_b
 
 def q_of_lambda(lam: float) -> float:
     """q∞ [Pa] of λ̄ for the preset (Eq. 5 with D_R = E2 h³, a = chord, M = 3)."""
-    from aerodamage.aero import dynamic_pressure
-    from aerodamage.case import load_case
+    from aerodamage.case.loader import load_case
+    from aerodamage.kernels.aero import dynamic_pressure
 
     case = load_case("paper-cantilever")
     d_r = case.material.E2 * case.layup.thickness**3

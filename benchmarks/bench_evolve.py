@@ -30,10 +30,11 @@ from typing import Any
 
 from benchlib import report_peak_rss, result
 
+from aerodamage.analysis.evolution import evolve
+
 # importing aerodamage first sets single-threaded BLAS (see aerodamage/__init__.py)
-from aerodamage.case import load_case
-from aerodamage.evolution import evolve
-from aerodamage.reduced import build_plant
+from aerodamage.case.loader import load_case
+from aerodamage.model.plant import build_plant
 
 CASE = "paper-cantilever"
 TARGET_S = 60.0

@@ -24,9 +24,14 @@ from dataclasses import replace
 
 from benchlib import fit_power, report_peak_rss, result
 
-from aerodamage import flutter
-from aerodamage.case import load_case
-from aerodamage.model import build_model, damping_per_lambda, flutter_summary, reduced_system
+from aerodamage.case.loader import load_case
+from aerodamage.kernels import flutter
+from aerodamage.model.assembly import (
+    build_model,
+    damping_per_lambda,
+    flutter_summary,
+    reduced_system,
+)
 
 
 def best_of(fn, n: int = 7) -> float:
@@ -57,7 +62,7 @@ def main() -> None:
     cli = []
     for _ in range(3):
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "aerodamage.cli", "flutter", "paper-cantilever",
+        subprocess.run([sys.executable, "-m", "aerodamage", "flutter", "paper-cantilever",
                         "--json"], check=True, capture_output=True)
         cli.append(time.perf_counter() - t0 - t_py)
     print(f"CLI `aerodamage flutter paper-cantilever --json` less interpreter start: "

@@ -2,10 +2,10 @@
 
 Run:  .venv/bin/python benchmarks/bench_sweep.py        (prints a markdown table, ~2.5 min)
 
-What it measures: ``aerodamage.sweep.run_sweep`` of one modest sweep of ``paper-cantilever``
-with the library backend -- lambda_bar 19.8..20.3 (4 values) x 4 material samples (E2 and
-k scattered, cv 5 % and 20 %, seed 0) = 16 points, each ``flutter_summary`` + cycle-jump
-``evolve`` up to 1e5 cycles; the CLI equivalent is
+What it measures: ``aerodamage.frontends.sweep.run_sweep`` of one modest sweep of
+``paper-cantilever`` with the library backend -- lambda_bar 19.8..20.3 (4 values) x 4
+material samples (E2 and k scattered, cv 5 % and 20 %, seed 0) = 16 points, each
+``flutter_summary`` + cycle-jump ``evolve`` up to 1e5 cycles; the CLI equivalent is
 
     aerodamage sweep paper-cantilever --lambda 19.8:20.3:4 --samples 4 \\
         --scatter E2=5%,k=20% --max-cycles 1e5 --workers N --out FILE.csv
@@ -14,7 +14,7 @@ in three configurations, each run twice (every run into a fresh CSV in a tempora
 folder; the faster run is reported, the machine may be shared):
 
 1. serially in this process (``n_workers=0``, no Dask), after one warm-up point;
-2. on a warm ``aerodamage.sweep.local_cluster(1)`` (1 worker process, 1 thread), passed to
+2. on a warm ``aerodamage.frontends.sweep.local_cluster(1)`` (1 worker process, 1 thread), passed to
    ``run_sweep`` as ``client=``; warm = every worker has run one warm-up point (imports,
    first solves) through ``Client.run`` before the clock starts. The cluster (started once
    for both runs) reports its start-up time separately;
@@ -44,8 +44,8 @@ from typing import Any
 
 from benchlib import report_peak_rss, result
 
-from aerodamage import sweep
-from aerodamage.case import load_case
+from aerodamage.case.loader import load_case
+from aerodamage.frontends import sweep
 
 CASE = "paper-cantilever"
 LAMBDAS = [19.8 + 0.5 * i / 3 for i in range(4)]  # 19.8:20.3:4 (numpy only after aerodamage)

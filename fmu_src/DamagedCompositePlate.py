@@ -1,6 +1,6 @@
 """FMI 2.0 co-simulation slave: a composite plate in supersonic flow with damage growth.
 
-A thin adapter over :class:`aerodamage.evolution.Simulator` (Strganac & Kim: Kirchhoff
+A thin adapter over :class:`aerodamage.analysis.evolution.Simulator` (Strganac & Kim: Kirchhoff
 laminated plate, piston-theory aerodynamics, ply-level matrix-cracking damage, flutter
 boundary re-evaluated as the damage grows).
 
@@ -14,7 +14,7 @@ lambda_bar, lambda_fl, q_flutter, flutter_margin, cycles, failed (see the declar
 Parameters: every setting of the analysis case, named as in the TOML case file
 (``geometry.chord``, ``layup.angles_deg`` = "0/90/90/0", ``material.E2``, ``edges.y0``,
 ``aero.mach``, ``mesh.nx``, ``damage.rate``, ``gust.amplitude``, ...; the schema is
-``aerodamage.case``) and the simulator settings ``time_scale``,
+``aerodamage.case.loader``) and the simulator settings ``time_scale``,
 ``flutter_update_interval`` and ``max_substep``. The case's ``[gust]`` (the paper's
 G_A = 0.004 sin(120 t) as a downwash angle by default) is a built-in harmonic forcing added
 to the gust inputs; set ``gust.amplitude = 0`` when a gust generator drives the inputs.
@@ -37,10 +37,10 @@ from typing import Any
 
 from pythonfmu import DefaultExperiment
 
-from aerodamage.aero import dynamic_pressure
-from aerodamage.case import DEFAULT_DAMAGE, case_from_dict
-from aerodamage.evolution import Simulator, SimulatorSettings, gust_pressure_per_unit
-from aerodamage.materials import get_material
+from aerodamage.analysis.evolution import Simulator, SimulatorSettings, gust_pressure_per_unit
+from aerodamage.case.loader import DEFAULT_DAMAGE, case_from_dict
+from aerodamage.kernels.aero import dynamic_pressure
+from aerodamage.kernels.materials import get_material
 from fmi_support import GuardedSlave as Fmi2Slave
 from fmi_support import InputError, ParameterError
 
@@ -367,8 +367,8 @@ class DamagedCompositePlate(Fmi2Slave):
         """Pressure [Pa] of the case's built-in gust at time ``t`` for the current q.
 
         ``gust.amplitude sin(gust.omega t)`` is a downwash angle w_g/U (pressure
-        (2q/beta)(M^2-2)/(M^2-1) per unit, ``aerodamage.evolution.gust_pressure_per_unit``)
-        or a pressure in Pa, as in ``aerodamage.evolution.evolve``.
+        (2q/beta)(M^2-2)/(M^2-1) per unit, ``aerodamage.analysis.evolution.gust_pressure_per_unit``)
+        or a pressure in Pa, as in ``aerodamage.analysis.evolution.evolve``.
         """
         v = self.values
         amp = v["gust.amplitude"]

@@ -1,4 +1,4 @@
-"""Tests of aerodamage.aero: piston theory (Eq. 2) and nondimensional groups (Eqs. 4-6).
+"""Tests of aerodamage.kernels.aero: piston theory (Eq. 2) and nondimensional groups (Eqs. 4-6).
 
 Reference values are closed forms of the definitions in the paper (Strganac & Kim), evaluated
 by hand in the tests, not the module's own output.
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from aerodamage import aero
+from aerodamage.kernels import aero
 
 # an illustrative plate and flow (SI): AS4/3502-like laminate, 0.3 m chord, Mach 3 at altitude
 A = 0.3  # chord [m]

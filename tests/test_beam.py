@@ -1,4 +1,4 @@
-"""Tests of the Hermite beam elements of the 2-D panel model (aerodamage.beam).
+"""Tests of the Hermite beam elements of the 2-D panel model (aerodamage.kernels.beam).
 
 Closed forms (Euler-Bernoulli beam, e.g. Blevins, "Formulas for Natural Frequency and Mode
 Shape", 1979, Table 8-1; Meirovitch, "Elements of Vibration Analysis"): omega = (beta_n L)^2
@@ -22,7 +22,7 @@ import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
-from aerodamage import beam
+from aerodamage.kernels import beam
 
 rng = np.random.default_rng(2024)
 SS = {"x0": "simply_supported", "x1": "simply_supported"}

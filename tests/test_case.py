@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from aerodamage.case import CaseError, case_from_dict, load_case, preset_names
+from aerodamage.case.loader import CaseError, case_from_dict, load_case, preset_names
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
+MODELS = (Path(__file__).resolve().parent.parent / "src" / "aerodamage" / "case"
+          / "presets")
 
 
 def _preset_dict(name: str = "paper-cantilever") -> dict:

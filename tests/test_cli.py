@@ -10,11 +10,12 @@ from pathlib import Path
 import pytest
 
 PSI = 6894.757293168361
-MODELS = Path(__file__).resolve().parent.parent / "models"
+MODELS = (Path(__file__).resolve().parent.parent / "src" / "aerodamage" / "case"
+          / "presets")
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "aerodamage.cli", *args],
+    return subprocess.run([sys.executable, "-m", "aerodamage.frontends.cli", *args],
                           capture_output=True, text=True, timeout=120)
 
 

@@ -1,4 +1,4 @@
-"""Tests of aerodamage.damage: growth law, exact saturating update, rainflow counting
+"""Tests of aerodamage.kernels.damage: growth law, exact saturating update, rainflow counting
 (ASTM E1049-85), cycle-jump control. Checked against closed forms and published examples."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from aerodamage.damage import (
+from aerodamage.kernels.damage import (
     DEFAULT_N,
     DEFAULT_REFERENCE_RATE,
     DEFAULT_REFERENCE_STRESS,
@@ -26,7 +26,7 @@ from aerodamage.damage import (
     rainflow_damage_sum,
     rate,
 )
-from aerodamage.materials import AS4_3502, xi_limit
+from aerodamage.kernels.materials import AS4_3502, xi_limit
 
 # ASTM E1049-85, Fig. 6 / X1 rainflow example history and its cycle table
 # (range: cycles), half cycles counted 0.5.

@@ -1,4 +1,4 @@
-"""Tests of the exact modal time integration (aerodamage.dynamics), against closed forms.
+"""Tests of the exact modal time integration (aerodamage.kernels.dynamics), against closed forms.
 
 Closed forms used (standard linear-vibration results, e.g. Meirovitch, "Fundamentals of
 Vibrations", 2001, Ch. 2-3; Thomson & Dahleh, "Theory of Vibration with Applications"):
@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 from scipy.special import wofz
 
-from aerodamage import dynamics as dyn
+from aerodamage.kernels import dynamics as dyn
 
 # ----------------------------------------------------------------------------------------------
 # helpers

@@ -13,10 +13,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from aerodamage import dynamics, evolution, flutter
-from aerodamage.case import load_case
-from aerodamage.model import build_model, modes, reduced_system, structural_stiffness
-from aerodamage.reduced import (
+from aerodamage.analysis import evolution
+from aerodamage.case.loader import load_case
+from aerodamage.kernels import dynamics, flutter
+from aerodamage.model.assembly import build_model, modes, reduced_system, structural_stiffness
+from aerodamage.model.plant import (
     build_plant,
     reduced_stiffness,
     stress_operators,

@@ -1,4 +1,4 @@
-"""Tests of aerodamage.flutter against closed forms and published panel-flutter values.
+"""Tests of aerodamage.kernels.flutter against closed forms and published panel-flutter values.
 
 Test systems are exact-mode Galerkin models of the 2-D simply supported panel (beam-plate) on
 x ∈ [0, 1] with D̄ = 1 and unit mass per length, in the nondimensional form of Eq. 7:
@@ -26,8 +26,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.optimize import brentq
 
-from aerodamage import aero
-from aerodamage import flutter as fl
+from aerodamage.kernels import aero
+from aerodamage.kernels import flutter as fl
 
 PI4 = math.pi**4
 LAM_CR_PUBLISHED = 343.36  # 2-D simply supported panel, converged (Dowell 1975)

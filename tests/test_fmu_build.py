@@ -89,7 +89,7 @@ def test_plate_bundles_resources(plate_fmu: Path) -> None:
         req = z.read("resources/requirements.txt").decode()
     assert "resources/fmi_support.py" in names
     assert "resources/aerodamage/__init__.py" in names
-    assert "resources/aerodamage/evolution.py" in names
+    assert "resources/aerodamage/analysis/evolution.py" in names
     assert "resources/presets/paper-cantilever.toml" in names
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
     assert "numpy" in req and "scipy" in req

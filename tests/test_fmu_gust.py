@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from aerodamage.case.loader import preset_path
+
 ROOT = Path(__file__).resolve().parent.parent
 #: a small, quick version of the paper's cantilever, without the built-in paper gust
 SMALL_PLATE = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
@@ -150,8 +152,8 @@ def test_bad_gust_parameter(gust_fmu: Path, fmu_instance: Any) -> None:
 def test_gust_generator_drives_the_plate(gust_fmu: Path, plate_fmu: Path,
                                          fmu_instance: Any) -> None:
     """A step-by-step master couples gust -> plate; the plate sees exactly the gusts."""
-    from aerodamage.case import case_from_dict
-    from aerodamage.evolution import Simulator, SimulatorSettings
+    from aerodamage.analysis.evolution import Simulator, SimulatorSettings
+    from aerodamage.case.loader import case_from_dict
 
     g = fmu_instance(gust_fmu, "gust")
     p = fmu_instance(plate_fmu, "plate")
@@ -169,7 +171,7 @@ def test_gust_generator_drives_the_plate(gust_fmu: Path, plate_fmu: Path,
     assert np.ptp([w for w, _ in gusts]) > 0 and np.ptp(outs) > 0
     import tomllib
 
-    data = tomllib.loads((ROOT / "models" / "paper-cantilever.toml").read_text())
+    data = tomllib.loads(preset_path("paper-cantilever").read_text())
     data["mesh"] = {"nx": 4, "ny": 4, "n_modes": 8, "n_modes_dynamics": 8}
     sim = Simulator(case_from_dict(data), SimulatorSettings(time_scale=1.0,
                                                             flutter_update_interval=0.02))

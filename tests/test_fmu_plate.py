@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from aerodamage.case.loader import preset_path
+
 ROOT = Path(__file__).resolve().parent.parent
 #: a small, quick version of the paper's cantilever, without the built-in paper gust
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
@@ -23,10 +25,10 @@ OUTPUTS = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi
 
 def direct_simulator(**overrides: Any) -> Any:
     """The physics package's Simulator for the FMU's start values plus SMALL."""
-    from aerodamage.case import case_from_dict
-    from aerodamage.evolution import Simulator, SimulatorSettings
+    from aerodamage.analysis.evolution import Simulator, SimulatorSettings
+    from aerodamage.case.loader import case_from_dict
 
-    data = tomllib.loads((ROOT / "models" / "paper-cantilever.toml").read_text())
+    data = tomllib.loads(preset_path("paper-cantilever").read_text())
     data["mesh"] = {"nx": SMALL["mesh.nx"], "ny": SMALL["mesh.ny"],
                     "n_modes": SMALL["mesh.n_modes"],
                     "n_modes_dynamics": SMALL["mesh.n_modes_dynamics"]}
@@ -274,7 +276,7 @@ def test_percent_in_a_string_parameter_does_not_crash_the_host(plate_fmu: Path,
 def test_built_in_gust_is_the_papers_forcing(plate_fmu: Path, fmu_instance: Any) -> None:
     """The case's gust (default 0.004 at 120 rad/s, a downwash angle) = the gust pressure
     (2q/beta)(M^2-2)/(M^2-1) G_A(t) sampled at mid-step, as computed by the physics."""
-    from aerodamage.evolution import gust_pressure_per_unit
+    from aerodamage.analysis.evolution import gust_pressure_per_unit
 
     inst = fmu_instance(plate_fmu)
     params = {k: v for k, v in SMALL.items() if k != "gust.amplitude"}
@@ -322,8 +324,8 @@ def test_initial_uniform_damage_moves_the_flutter_boundary(plate_fmu: Path) -> N
     boundary, as in Table 2's uniform column."""
     from fmpy import simulate_fmu
 
-    from aerodamage.case import load_case
-    from aerodamage.model import build_model, flutter_summary
+    from aerodamage.case.loader import load_case
+    from aerodamage.model.assembly import build_model, flutter_summary
 
     res = simulate_fmu(str(plate_fmu), stop_time=0.004, output_interval=0.002,
                        start_values={"damage.xi_uniform": 0.167, "gust.amplitude": 0.0},

@@ -1,4 +1,4 @@
-"""Tests of aerodamage.laminate against closed-form classical laminate theory results."""
+"""Tests of aerodamage.kernels.laminate against closed-form classical laminate theory results."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from aerodamage.laminate import (
+from aerodamage.kernels.laminate import (
     Layup,
     abd,
     ply_stresses,
@@ -15,7 +15,7 @@ from aerodamage.laminate import (
     qbar,
     reduced_bending_stiffness,
 )
-from aerodamage.materials import AS4_3502, isotropic
+from aerodamage.kernels.materials import AS4_3502, isotropic
 
 IN = 0.0254
 T_PLY = 0.00544 * IN  # paper's ply thickness [m]

@@ -1,4 +1,4 @@
-"""Tests of aerodamage.materials against the paper's Table 1 and exact unit conversions."""
+"""Tests of aerodamage.kernels.materials against the paper's Table 1 and exact unit conversions."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from aerodamage.materials import (
+from aerodamage.kernels.materials import (
     AS4_3502,
     MATERIALS,
     PSI,

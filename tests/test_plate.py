@@ -1,4 +1,4 @@
-"""Tests of the Bogner-Fox-Schmit Kirchhoff plate element (aerodamage.plate).
+"""Tests of the Bogner-Fox-Schmit Kirchhoff plate element (aerodamage.kernels.plate).
 
 References for the closed forms and published values used here:
 
@@ -28,7 +28,7 @@ import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 from numpy.polynomial import polynomial as npoly
 
-from aerodamage import plate
+from aerodamage.kernels import plate
 
 NU = 0.3
 ALL_SS = dict.fromkeys(plate.PLATE_EDGES, "simply_supported")

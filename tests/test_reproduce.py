@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from aerodamage.reproduce import write_all
+from aerodamage.frontends.reproduce import write_all
 
 
 @pytest.fixture(scope="module")

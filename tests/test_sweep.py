@@ -1,4 +1,4 @@
-"""Dask-distributed parameter sweeps (``aerodamage.sweep``, ``aerodamage sweep``).
+"""Dask-distributed parameter sweeps (``aerodamage.frontends.sweep``, ``aerodamage sweep``).
 
 On a coarse version of the paper's cantilever (6x7 elements, 12/8 modes) at operating points
 near λ̄_FL, where the plate fails within a few hundred to a few thousand cycles: the rows of a
@@ -22,11 +22,13 @@ from typing import Any
 
 import pytest
 
+from aerodamage.case.loader import preset_path
+
 pytest.importorskip("distributed")
 
-from aerodamage import sweep  # noqa: E402
-from aerodamage.case import load_case  # noqa: E402
-from aerodamage.cli import main  # noqa: E402
+from aerodamage.case.loader import load_case  # noqa: E402
+from aerodamage.frontends import sweep  # noqa: E402
+from aerodamage.frontends.cli import main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PHYSICS = [n for n in sweep.COLUMN_NAMES if n not in sweep.RUN_COLUMNS]
@@ -54,7 +56,7 @@ def deadline() -> Any:
 
 @pytest.fixture(scope="module")
 def case_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    text = (ROOT / "models" / "paper-cantilever.toml").read_text(encoding="utf-8")
+    text = preset_path("paper-cantilever").read_text(encoding="utf-8")
     text = re.sub(r"\[mesh\][\s\S]*", "[mesh]\nnx = 6\nny = 7\nn_modes = 12\n"
                   "n_modes_dynamics = 8\n", text)
     text = text.replace('name = "paper-cantilever"', 'name = "coarse-cantilever"')
@@ -146,7 +148,7 @@ def test_unphysical_sample_gives_an_error_row(case: Any) -> None:
 
 
 def test_import_stays_light() -> None:
-    code = ("import sys, aerodamage.sweep, aerodamage.cli; "
+    code = ("import sys, aerodamage.frontends.sweep, aerodamage.frontends.cli; "
             "print(sorted(m for m in ('dask', 'distributed', 'fmpy', 'pyarrow', 'matplotlib') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -21,9 +21,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from aerodamage import flutter
-from aerodamage.case import load_case
-from aerodamage.model import build_model, flutter_summary, modes, reduced_system
+from aerodamage.case.loader import load_case
+from aerodamage.kernels import flutter
+from aerodamage.model.assembly import build_model, flutter_summary, modes, reduced_system
 
 
 def _lambda_plate(case_name: str, **edges: str) -> float:
@@ -63,7 +63,7 @@ def test_modal_truncation_converges_to_full_order() -> None:
     case = load_case("square-ssss")
     case = replace(case, mesh=replace(case.mesh, nx=8, ny=8))
     model = build_model(case)
-    from aerodamage.model import structural_stiffness
+    from aerodamage.model.assembly import structural_stiffness
 
     full = flutter.critical_lambda(flutter.full_system(structural_stiffness(model),
                                                        model.KA.toarray(), model.M.toarray()))

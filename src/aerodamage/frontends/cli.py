@@ -15,8 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .case import CaseError, load_case, preset_names
-from .materials import MATERIALS, damaged_properties, get_material, xi_limit
+from ..case.loader import CaseError, load_case, preset_names
+from ..kernels.materials import MATERIALS, damaged_properties, get_material, xi_limit
 
 PSI = 6894.757293168361
 
@@ -48,7 +48,7 @@ def cmd_lamina(args: argparse.Namespace) -> int:
 
 
 def cmd_flutter(args: argparse.Namespace) -> int:
-    from .model import build_model, flutter_summary
+    from ..model.assembly import build_model, flutter_summary
 
     case = load_case(args.case)
     if args.xi_uniform is not None:
@@ -100,8 +100,8 @@ class _Progress:
 
 
 def cmd_evolve(args: argparse.Namespace) -> int:
-    from .evolution import evolve
-    from .reduced import build_plant
+    from ..analysis.evolution import evolve
+    from ..model.plant import build_plant
 
     case = load_case(args.case)
     if args.max_cycles is not None and not (args.max_cycles >= 1):

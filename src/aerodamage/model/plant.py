@@ -29,10 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import beam, flutter, plate
-from .case import Case
-from .laminate import ply_stresses, stress_transform
-from .model import (
+from ..case.loader import Case
+from ..kernels import beam, flutter, plate
+from ..kernels.laminate import ply_stresses, stress_transform
+from .assembly import (
     Model,
     bending_stiffness,
     build_model,

@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .case import Case, load_case
-from .evolution import EvolutionResult, current_plant, evolve, periodic_response
-from .model import FlutterSummary, build_model, flutter_summary
-from .reduced import Plant, build_plant
+from ..analysis.evolution import EvolutionResult, current_plant, evolve, periodic_response
+from ..case.loader import Case, load_case
+from ..model.assembly import FlutterSummary, build_model, flutter_summary
+from ..model.plant import Plant, build_plant
 
 FloatArray = NDArray[np.float64]
 

@@ -44,13 +44,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from . import aero, damage, dynamics, flutter
-from .case import Case
-from .damage import DamageLaw
-from .gust import Gust
-from .materials import xi_limit
-from .model import damage_field
-from .reduced import (
+from ..case.loader import Case
+from ..kernels import aero, damage, dynamics, flutter
+from ..kernels.damage import DamageLaw
+from ..kernels.gust import Gust
+from ..kernels.materials import xi_limit
+from ..model.assembly import damage_field
+from ..model.plant import (
     Plant,
     StressOperators,
     build_plant,

@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from .case import Case
+from ..case.loader import Case
 
 #: quantities that can be scattered (``--scatter NAME=CV``), in the order of their draws
 SCATTER_KEYS: tuple[str, ...] = ("E1", "E2", "G12", "nu12", "rho", "k")
@@ -79,9 +79,8 @@ SCATTER_KEYS: tuple[str, ...] = ("E1", "E2", "G12", "nu12", "rho", "k")
 BACKENDS: tuple[str, ...] = ("python", "fmu")
 #: default cycle limit of the evolution of each point
 DEFAULT_MAX_CYCLES = 1e7
-#: the FMU built by build_fmu.py in the repository
-DEFAULT_FMU = Path(__file__).resolve().parent.parent.parent / "models" / \
-    "DamagedCompositePlate.fmu"
+#: the FMU that build_fmu.py writes, relative to the working directory (the repository root)
+DEFAULT_FMU = Path("models") / "DamagedCompositePlate.fmu"
 #: environment of the LocalCluster's workers: one BLAS thread each (the matrices are small)
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -355,9 +354,9 @@ def run_point(point: SweepPoint) -> dict[str, Any]:
 
 
 def _python_results(point: SweepPoint) -> dict[str, Any]:
-    from .evolution import evolve
-    from .model import build_model, flutter_summary
-    from .reduced import build_plant
+    from ..analysis.evolution import evolve
+    from ..model.assembly import build_model, flutter_summary
+    from ..model.plant import build_plant
 
     case = point.point_case()
     ratio = point.d_r_ratio()
@@ -500,7 +499,7 @@ def _fmu_results(point: SweepPoint) -> dict[str, Any]:
         fmi2CallbackLoggerTYPE,
     )
 
-    from .aero import dynamic_pressure
+    from ..kernels.aero import dynamic_pressure
 
     opts = point.fmu
     if opts is None:

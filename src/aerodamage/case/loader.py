@@ -8,9 +8,10 @@ names the key (``section.key``) and what is allowed; the CLI prints it on one li
 
 Units are SI throughout: lengths in m, moduli in Pa, density in kg/m^3, angles in degrees.
 
-Presets live in ``models/<name>.toml`` beside the package (repository layout) or in a
-directory given by the environment variable ``AERODAMAGE_PRESETS``; the FMU passes its
-resources directory explicitly.
+Presets are package data, ``aerodamage/case/presets/<name>.toml`` (found with
+:mod:`importlib.resources`, so they work from a wheel as from the source tree); directories
+listed in the environment variable ``AERODAMAGE_PRESETS`` are searched first. The FMU passes
+its resources directory explicitly.
 """
 
 from __future__ import annotations
@@ -20,13 +21,14 @@ import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .damage import DamageLaw, check_saturation
-from .gust import Gust
-from .laminate import Layup
-from .materials import MATERIALS, Lamina, get_material, isotropic, xi_limit
+from ..kernels.damage import DamageLaw, check_saturation
+from ..kernels.gust import Gust
+from ..kernels.laminate import Layup
+from ..kernels.materials import MATERIALS, Lamina, get_material, isotropic, xi_limit
 
 EDGE_TYPES = ("clamped", "simply_supported", "free")
 MODEL_TYPES = ("plate", "panel2d")
@@ -378,8 +380,7 @@ def preset_dirs() -> list[Path]:
     env = os.environ.get("AERODAMAGE_PRESETS")
     if env:
         dirs.extend(Path(p) for p in env.split(os.pathsep) if p)
-    dirs.append(Path(__file__).resolve().parent.parent.parent / "models")
-    dirs.append(Path(__file__).resolve().parent / "presets")
+    dirs.append(Path(str(resources.files("aerodamage.case") / "presets")))
     return dirs
 
 
@@ -390,6 +391,16 @@ def preset_names() -> list[str]:
         if d.is_dir():
             names.update(p.stem for p in d.glob("*.toml"))
     return sorted(names)
+
+
+def preset_path(name: str) -> Path:
+    """The TOML file of preset ``name`` (the first match on :func:`preset_dirs`)."""
+    for d in preset_dirs():
+        candidate = d / f"{name}.toml"
+        if candidate.is_file():
+            return candidate
+    raise CaseError(f"case: {name!r} is not a preset; presets: "
+                    f"{', '.join(preset_names()) or '(none found)'}")
 
 
 def load_case(spec: str | os.PathLike[str], *, search: Sequence[Path] | None = None) -> Case:

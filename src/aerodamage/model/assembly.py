@@ -29,10 +29,10 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from . import aero, beam, flutter, plate
-from .case import Case
-from .laminate import abd, reduced_bending_stiffness
-from .materials import xi_limit
+from ..case.loader import Case
+from ..kernels import aero, beam, flutter, plate
+from ..kernels.laminate import abd, reduced_bending_stiffness
+from ..kernels.materials import xi_limit
 
 FloatArray = NDArray[np.float64]
 
