@@ -25,6 +25,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from ..kernels import aero
 from ..kernels.damage import DamageLaw, check_saturation
 from ..kernels.gust import Gust
 from ..kernels.laminate import Layup
@@ -99,6 +100,40 @@ class Case:
     damage_law: DamageLaw = field(default_factory=lambda: DamageLaw.from_rate(1e-5, 20e6))
     gust: Gust = field(default_factory=Gust)
     source: str = field(default="", compare=False)
+
+    # ------------------------------------------------------------ derived quantities
+    # The nondimensional groups of Eqs. 4-6, written once. Units: SI.
+    @property
+    def reference_stiffness(self) -> float:
+        """D_R = E2 h³ [N m] (Eq. 4): the *undamaged* transverse modulus E2 of the lamina and
+        the laminate thickness h; held fixed as the damage grows."""
+        return float(self.material.E2 * self.layup.thickness**3)
+
+    @property
+    def mass_per_area(self) -> float:
+        """ρ h [kg/m²] of the laminate."""
+        return float(self.material.rho * self.layup.thickness)
+
+    @property
+    def omega0(self) -> float:
+        """ω0 = sqrt(D_R / (ρ h a⁴)) [rad/s] (Eq. 4), the reference frequency."""
+        return float(math.sqrt(self.reference_stiffness
+                               / (self.mass_per_area * self.geometry.chord**4)))
+
+    @property
+    def beta(self) -> float:
+        """β = sqrt(M² - 1) (Eq. 5)."""
+        return math.sqrt(self.aero.mach**2 - 1.0)
+
+    def lambda_of_q(self, q: float) -> float:
+        """λ̄ = 2 q a³ / (β D_R) (Eq. 5) of a dynamic pressure ``q`` [Pa]."""
+        return float(aero.lambda_bar(q, self.aero.mach, self.geometry.chord,
+                                     self.reference_stiffness))
+
+    def q_of_lambda(self, lam: float) -> float:
+        """The dynamic pressure q [Pa] of λ̄ = ``lam`` (Eq. 5 solved for q)."""
+        return float(aero.dynamic_pressure(lam, self.aero.mach, self.geometry.chord,
+                                           self.reference_stiffness))
 
     @property
     def edge_map(self) -> dict[str, str]:

@@ -81,12 +81,6 @@ class Model:
 
 def build_model(case: Case) -> Model:
     """Assemble the damage-independent matrices of ``case`` (mesh, K̄_A, M̄, free dofs)."""
-    lam = case.material
-    h = case.layup.thickness
-    a = case.geometry.chord
-    d_r = lam.E2 * h**3
-    rho_h = lam.rho * h
-    omega0 = float(np.sqrt(d_r / (rho_h * a**4)))
     if case.geometry.model == "plate":
         mesh = plate.rectangular_mesh(1.0, case.geometry.aspect, case.mesh.nx, case.mesh.ny)
         free = plate.free_dofs(mesh, case.edge_map)
@@ -99,7 +93,8 @@ def build_model(case: Case) -> Model:
         m = beam.mass(mesh, 1.0)
     return Model(case=case, mesh=mesh, free=free,
                  KA=plate.reduce_matrix(ka, free), M=plate.reduce_matrix(m, free),
-                 D_R=float(d_r), rho_h=float(rho_h), omega0=omega0)
+                 D_R=case.reference_stiffness, rho_h=case.mass_per_area,
+                 omega0=case.omega0)
 
 
 def damage_field(model: Model, xi: ArrayLike | None = None) -> FloatArray:
