@@ -165,9 +165,9 @@ def test_free_dofs_and_validation():
     np.testing.assert_array_equal(beam.free_dofs(mesh, SS), [1, 2, 3, 4, 5, 7])
     np.testing.assert_array_equal(beam.free_dofs(mesh, CF), [2, 3, 4, 5, 6, 7])
     np.testing.assert_array_equal(beam.free_dofs(mesh, {"x1": "free"}), np.arange(8))
-    with pytest.raises(ValueError, match=r"'y0'.*'x0'.*'x1'"):
+    with pytest.raises(ValueError, match=r"^ends: keys among 'x0', 'x1', got 'y0'$"):
         beam.free_dofs(mesh, {"y0": "clamped"})
-    with pytest.raises(ValueError, match=r"'hinged'.*'x1'.*'clamped'"):
+    with pytest.raises(ValueError, match=r"^ends\.x1: one of 'clamped'.*, got 'hinged'$"):
         beam.free_dofs(mesh, {"x1": "hinged"})
     u = rng.normal(size=6)
     full = beam.expand_vector(mesh, beam.free_dofs(mesh, SS), u)

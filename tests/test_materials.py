@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels.materials import (
     AS4_3502,
     MATERIALS,
@@ -140,13 +141,13 @@ def test_xi_limit_stiffness_bound() -> None:
 
 @pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf, 0.8, 1.5])
 def test_damaged_properties_rejects_bad_xi(bad: float) -> None:
-    with pytest.raises(ValueError, match=r"xi = ") as err:
+    with pytest.raises(InvalidValueError, match=r"^xi: ") as err:
         damaged_properties(AS4_3502, bad)
-    assert "xi_limit" in str(err.value) or "finite xi >= 0" in str(err.value)
+    assert "xi_limit" in str(err.value)
 
 
 def test_damaged_properties_rejects_bad_entry_in_array() -> None:
-    with pytest.raises(ValueError, match=r"xi = 0\.9 .*\[0, 0\.78"):
+    with pytest.raises(ValueError, match=r"^xi: .*\[0, 0\.78.*, got 0\.9$"):
         damaged_properties(AS4_3502, np.array([0.1, 0.9, 0.2]))
 
 
@@ -166,12 +167,12 @@ def test_damaged_properties_rejects_bad_entry_in_array() -> None:
 def test_lamina_validation(kwargs: dict, field: str) -> None:
     base = dict(name="x", E1=140e9, E2=10e9, nu12=0.3, G12=5e9, rho=1600.0)
     base.update(kwargs)
-    with pytest.raises(ValueError, match=rf"^{field} = .* out of range"):
+    with pytest.raises(InvalidValueError, match=rf"^{field}: .*, got "):
         Lamina(**base)
 
 
 def test_lamina_nu12_message_names_range() -> None:
-    with pytest.raises(ValueError, match=r"nu12 = 0\.9 .*sqrt\(E1/E2\) = 0\.5"):
+    with pytest.raises(ValueError, match=r"^nu12: .*sqrt\(E1/E2\)\) = \[0, 0\.5\), got 0\.9$"):
         Lamina("x", E1=1.0, E2=4.0, nu12=0.9, G12=1.0, rho=1.0)
 
 
@@ -185,5 +186,5 @@ def test_isotropic_constructor() -> None:
 def test_registry() -> None:
     assert get_material("AS4/3502") is AS4_3502
     assert MATERIALS["AS4/3502"] is AS4_3502
-    with pytest.raises(ValueError, match="AS4/3502"):
+    with pytest.raises(InvalidValueError, match=r"^material: .*'AS4/3502'.*, got 'unobtainium'"):
         get_material("unobtainium")

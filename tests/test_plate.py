@@ -340,9 +340,10 @@ def test_free_dofs_constraints():
 
 def test_free_dofs_validation():
     mesh = plate.rectangular_mesh(1.0, 1.0, 2, 2)
-    with pytest.raises(ValueError, match=r"'x2'.*'x0'.*'y1'"):
+    with pytest.raises(ValueError, match=r"^edges: keys among 'x0'.*'y1', got 'x2'$"):
         plate.free_dofs(mesh, {"x2": "clamped"})
-    with pytest.raises(ValueError, match=r"'pinned'.*'y0'.*'clamped'.*'simply_supported'"):
+    with pytest.raises(ValueError,
+                       match=r"^edges\.y0: one of 'clamped', 'simply_supported'.*, got 'pinned'$"):
         plate.free_dofs(mesh, {"y0": "pinned"})
     with pytest.raises(ValueError):
         plate.free_dofs(mesh, ["y0"])  # type: ignore[arg-type]

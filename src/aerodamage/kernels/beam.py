@@ -21,8 +21,9 @@ or nondimensional (length 1, D11/D_R, m = 1), in which case the matrices are the
 K̄_S, M̄ and K̄_A of Eq. 3 and Eq. 7 for the 2-D panel. Hermite cubic elements reproduce the
 exact nodal static deflections of an Euler-Bernoulli beam under uniform load.
 
-The API mirrors :mod:`aerodamage.plate`; :func:`curvatures` returns plate-compatible
-(n_elem, n_pts, 3) arrays with kappa_y = kappa_xy = 0.
+The API mirrors :mod:`aerodamage.kernels.plate` (whose assembly and checks it reuses);
+:func:`curvatures` returns plate-compatible (n_elem, n_pts, 3) arrays with
+kappa_y = kappa_xy = 0.
 """
 
 from __future__ import annotations
@@ -35,19 +36,19 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_array, check_number, fail
 from .plate import (
     BC_TYPES,
-    _assemble,
-    _check_bc,
-    _check_count,
-    _check_length,
-    _check_W,
-    _per_element,
-    _symmetrize,
+    assemble,
+    check_boundary_condition,
+    check_count,
+    check_dof_block,
     expand_vector,
     gauss_legendre,
     hermite_cubics,
+    per_element,
     reduce_matrix,
+    symmetrize,
 )
 
 __all__ = [
@@ -98,8 +99,8 @@ class BeamMesh:
     dof_map: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        length = _check_length("length", self.length)
-        n_elem = _check_count("n_elem", self.n_elem)
+        length = check_number("length", self.length, 0.0, lo_open=True)
+        n_elem = check_count("n_elem", self.n_elem)
         object.__setattr__(self, "length", length)
         object.__setattr__(self, "n_elem", n_elem)
         nodes = np.linspace(0.0, length, n_elem + 1)
@@ -125,8 +126,8 @@ class BeamMesh:
 
 
 def beam_mesh(length: float, n_elem: int) -> BeamMesh:
-    """Build a :class:`BeamMesh`; ValueError (naming the parameter) unless length is positive
-    finite and n_elem an integer >= 1."""
+    """Build a :class:`BeamMesh`; InvalidValueError (a ValueError naming the parameter) unless
+    length is positive finite and n_elem an integer >= 1."""
     return BeamMesh(length, n_elem)
 
 
@@ -170,15 +171,13 @@ def local_points(points: str | int | ArrayLike = "gauss") -> FloatArray:
             return np.zeros(1)
         if points == "nodes":
             return np.array([-1.0, 1.0])
-        raise ValueError(
-            f"unknown points {points!r}; allowed: 'gauss', 'centroid', 'nodes', an int or an "
-            "array of local xi values"
-        )
+        fail("points", "'gauss', 'centroid', 'nodes', an int or an array of local xi values",
+             points)
     if isinstance(points, int | np.integer) and not isinstance(points, bool):
         return gauss_legendre(int(points))[0]
-    arr = np.atleast_1d(np.asarray(points, dtype=float))
-    if arr.ndim != 1 or not np.all(np.isfinite(arr)):
-        raise ValueError("points must be a finite 1-D array of local xi values")
+    arr = np.atleast_1d(check_array("points", points))
+    if arr.ndim != 1:
+        fail("points", "a 1-D array of local xi values", arr)
     return arr
 
 
@@ -195,21 +194,21 @@ def stiffness(mesh: BeamMesh, D11: ArrayLike) -> sp.csr_matrix:
     D11 : bending stiffness per unit width (N*m, or D/D_R), scalar or (n_elem,).
     Returns a symmetric csr_matrix (n_dof, n_dof) (two rigid modes when unconstrained).
     """
-    d = _per_element("D11", D11, mesh.n_elem, nonnegative=True)
+    d = per_element("D11", D11, mesh.n_elem, nonnegative=True)
     shp, wj = _quadrature(mesh)
     k0 = np.einsum("g,ga,gb->ab", wj, shp.Nxx, shp.Nxx)
     k0 = 0.5 * (k0 + k0.T)
-    return _symmetrize(_assemble(mesh.dof_map, d[:, None, None] * k0, mesh.n_dof))
+    return symmetrize(assemble(mesh.dof_map, d[:, None, None] * k0, mesh.n_dof))
 
 
 def mass(mesh: BeamMesh, m: ArrayLike = 1.0) -> sp.csr_matrix:
     """Consistent mass M = sum_e m_e int N^T N dx; m mass per unit length (per unit width of
     the panel: kg/m^2, or 1 nondimensionally), scalar or (n_elem,)."""
-    me = _per_element("m", m, mesh.n_elem, nonnegative=True)
+    me = per_element("m", m, mesh.n_elem, nonnegative=True)
     shp, wj = _quadrature(mesh)
     m0 = np.einsum("g,ga,gb->ab", wj, shp.N, shp.N)
     m0 = 0.5 * (m0 + m0.T)
-    return _symmetrize(_assemble(mesh.dof_map, me[:, None, None] * m0, mesh.n_dof))
+    return symmetrize(assemble(mesh.dof_map, me[:, None, None] * m0, mesh.n_dof))
 
 
 def advection(mesh: BeamMesh) -> sp.csr_matrix:
@@ -218,13 +217,13 @@ def advection(mesh: BeamMesh) -> sp.csr_matrix:
     end w dofs. For flow along -x use -K_A."""
     shp, wj = _quadrature(mesh)
     a0 = np.einsum("g,ga,gb->ab", wj, shp.N, shp.Nx)
-    return _assemble(mesh.dof_map, np.broadcast_to(a0, (mesh.n_elem, 4, 4)), mesh.n_dof)
+    return assemble(mesh.dof_map, np.broadcast_to(a0, (mesh.n_elem, 4, 4)), mesh.n_dof)
 
 
 def load(mesh: BeamMesh, p: ArrayLike) -> FloatArray:
     """Consistent load vector f = sum_e p_e int N^T dx, shape (n_dof,); p uniform load per
     element (per unit length), scalar or (n_elem,). The w entries sum to int p dx."""
-    pe = _per_element("p", p, mesh.n_elem, nonnegative=False)
+    pe = per_element("p", p, mesh.n_elem, nonnegative=False)
     shp, wj = _quadrature(mesh)
     f0 = wj @ shp.N
     f = np.zeros(mesh.n_dof)
@@ -240,10 +239,10 @@ def free_dofs(mesh: BeamMesh, ends: Mapping[str, str]) -> IntArray:
     mean "free".
     """
     if not isinstance(ends, Mapping):
-        raise ValueError("ends must be a mapping such as {'x0': 'clamped'}")
+        fail("ends", "a mapping such as {'x0': 'clamped'}", ends)
     fixed = np.zeros((mesh.n_node, DOFS_PER_NODE), dtype=bool)
     for key, value in ends.items():
-        bc = _check_bc("end", key, value, BEAM_ENDS)
+        bc = check_boundary_condition("ends", key, value, BEAM_ENDS)
         node = 0 if key == "x0" else mesh.n_node - 1
         if bc == "clamped":
             fixed[node, :] = True
@@ -261,7 +260,7 @@ def curvatures(
     (n_elem, n_pts, 3, k) for a block W (n_dof, k). Default: 2 Gauss points per element
     (coordinates from :func:`point_coordinates`).
     """
-    w = _check_W(mesh, W)
+    w = check_dof_block(mesh, W)
     loc = local_points(points)
     nxx = shape_functions(mesh, loc).Nxx  # (p, 4)
     we = w[mesh.dof_map]
@@ -274,15 +273,12 @@ def curvatures(
 def deflection_at(mesh: BeamMesh, W: ArrayLike, x: ArrayLike) -> NDArray[Any]:
     """Interpolate w at physical points x (array inside [0, length]); returns x's shape, with
     a trailing axis k for a block W (n_dof, k)."""
-    w = _check_W(mesh, W)
+    w = check_dof_block(mesh, W)
     xa = np.asarray(x, dtype=float)
     xf = xa.ravel()
-    if (
-        not np.all(np.isfinite(xf))
-        or np.any(xf < -1e-9 * mesh.length)
-        or np.any(xf > mesh.length * (1 + 1e-9))
-    ):
-        raise ValueError("points must lie inside [0, length]")
+    inside = (xf >= -1e-9 * mesh.length) & (xf <= mesh.length * (1 + 1e-9))  # False for NaN
+    if not np.all(inside):
+        fail("x", f"points inside [0, {mesh.length:g}]", float(xf[~inside][0]))
     e = np.clip(np.floor(xf / mesh.h).astype(np.intp), 0, mesh.n_elem - 1)
     xi = 2.0 * (xf - e * mesh.h) / mesh.h - 1.0
     n = hermite_cubics(xi, mesh.h)[0]
@@ -292,4 +288,4 @@ def deflection_at(mesh: BeamMesh, W: ArrayLike, x: ArrayLike) -> NDArray[Any]:
 
 def nodal_deflection(mesh: BeamMesh, W: ArrayLike) -> NDArray[Any]:
     """Nodal w values, shape (n_node,) (or (n_node, k) for a block)."""
-    return _check_W(mesh, W)[0::DOFS_PER_NODE]
+    return check_dof_block(mesh, W)[0::DOFS_PER_NODE]

@@ -77,24 +77,23 @@ Numerical caveats:
   unit-norm eigenvectors of A look ill-conditioned (cond ~ ω_max/ω_min) and its Schur form is
   strongly non-normal.  A is therefore first balanced by an exact power-of-two diagonal
   similarity ``S⁻¹ A S`` (:func:`scipy.linalg.matrix_balance`, no rounding), and
-  ``V = S Ṽ``; ``cond_V`` is the condition number of the unit-column Ṽ (typically 2-20 for
-  plate modes with a 1:400 frequency spread, where the unbalanced value would be ~1e3-1e4).
+  ``V = S Ṽ``; ``cond_V`` is the condition number of the unit-column Ṽ (for well separated
+  plate modes far smaller than that of the unbalanced eigenvectors).
 * Round-off of the modal transformation grows with ``cond(Ṽ)``:
   ``|x - x_exact| ≲ cond(Ṽ) · ε · max|x|``.  Near a coalescence of eigenvalues (at the
   flutter / divergence boundary, critical damping, rigid-body modes) A is (nearly) defective
-  and cond(Ṽ) blows up (measured: error ≈ cond(Ṽ) · 1e-15 of max|x|).  When
+  and cond(Ṽ) blows up.  When
   ``cond(Ṽ) > cond_max`` (default 1e4, i.e. a round-off of at most ~1e-11) :func:`simulate`
   falls back automatically to a complex *Schur* form of the balanced ``S⁻¹ Ad S = Q T Qᴴ``
   (Q unitary, T upper triangular): the triangular recursion is solved row by row from the
   last, each row again being one ``lfilter`` call whose input contains the already computed
   later rows.  This handles defective A (no eigenvector basis) but costs O(n² n_t) instead of
-  O(n n_t) work (≈ 2-3x slower at n = 20); its accuracy degrades only if the balanced T is
+  O(n n_t) work; its accuracy degrades only if the balanced T is
   itself strongly non-normal.  ``method="loop"`` gives the plain step-by-step reference.
 * The multipliers are ``d = e^{s dt}`` from the eigenvalues of A, not the eigenvalues of the
   computed Ad, so the diagonal recursion and the plain loop differ by round-off that grows
-  linearly with the number of steps.  Measured for n = 20 plate-like modes (frequencies
-  3.5-1400, strong skew coupling, dt = 1e-3, 20 000 steps) against an extended-precision
-  loop: max error 1e-11 of max|x| (plain float64 loop: 2e-12).
+  linearly with the number of steps (``tests/test_dynamics.py`` compares every path with
+  the plain loop).
 * Unstable systems: the recursion is exact and grows as ``e^{growth_rate · t̄}``; it overflows
   to inf only after ``t̄ ≈ 700 / growth_rate``.
 """
@@ -105,11 +104,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike, NDArray
+
+from ..checks import check_array, check_choice, check_number, fail
 
 __all__ = [
     "Discretisation",
@@ -135,6 +136,10 @@ Method = Literal["auto", "diag", "schur", "loop"]
 COND_MAX_DEFAULT = 1.0e4
 
 
+_HOLDS = ("zoh", "foh")
+_METHODS = ("auto", "diag", "schur", "loop")
+
+
 class UnstableSystemError(ValueError):
     """The system has no decaying transient (max Re eig(A) ≥ 0), so no harmonic steady state."""
 
@@ -145,26 +150,11 @@ class UnstableSystemError(ValueError):
 
 
 def _real_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """A finite real array (a new float64 copy), else InvalidValueError naming ``name``."""
     arr = np.asarray(value)
     if np.iscomplexobj(arr):
-        raise ValueError(f"{name} must be real, got a complex array")
-    try:
-        arr = np.array(arr, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array: {exc}") from exc
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (contains NaN or inf)")
-    return arr
-
-
-def _positive_scalar(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a real scalar, got {value!r}") from exc
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return v
+        fail(name, "an array of real (not complex) numbers", arr)
+    return np.array(check_array(name, arr), dtype=float)
 
 
 def _check_shape(name: str, arr: np.ndarray, shape: tuple[int | None, ...]) -> None:
@@ -173,7 +163,7 @@ def _check_shape(name: str, arr: np.ndarray, shape: tuple[int | None, ...]) -> N
     )
     if not ok:
         want = "(" + ", ".join("n_t+1" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+        fail(name, f"an array of shape {want}", arr)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -202,9 +192,9 @@ class ModalSystem:
         K = _real_array("K", self.K)
         C = _real_array("C", self.C)
         if K.ndim != 2 or K.shape[0] != K.shape[1] or K.shape[0] == 0:
-            raise ValueError(f"K must be a non-empty square 2-D array, got shape {K.shape}")
+            fail("K", "a non-empty square 2-D array", K)
         if C.shape != K.shape:
-            raise ValueError(f"C must have the same shape as K {K.shape}, got {C.shape}")
+            fail("C", f"an array of the shape of K {K.shape}", C)
         K.setflags(write=False)
         C.setflags(write=False)
         object.__setattr__(self, "K", K)
@@ -234,8 +224,11 @@ class ModalSystem:
         return B
 
 
-def eigenvalues(system: ModalSystem) -> NDArray[np.complex128]:
-    """Eigenvalues ``s = Ω/ω0`` of A (shape (2n,), units 1/t̄), sorted by decreasing real part."""
+def eigenvalues(system: ModalSystem) -> NDArray[np.inexact[Any]]:
+    """Eigenvalues ``s = Ω/ω0`` of A (shape (2n,), units 1/t̄), sorted by decreasing real part.
+
+    Complex; float64 when every eigenvalue is real (as :func:`numpy.linalg.eigvals` returns).
+    """
     s = np.linalg.eigvals(system.A)
     return s[np.argsort(-s.real, kind="stable")]
 
@@ -286,17 +279,16 @@ def harmonic_steady_state(
     η̂ : (n,) complex for scalar ``omega``, (m, n) for an array of frequencies.
     """
     n = system.n
-    fh = np.asarray(f_hat)
     try:
-        fh = np.array(fh, dtype=complex)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"f_hat must be a numeric array: {exc}") from exc
+        fh = np.array(f_hat, dtype=complex)
+    except (TypeError, ValueError):
+        fail("f_hat", "an array of numbers", f_hat)
     if not np.all(np.isfinite(fh)):
-        raise ValueError("f_hat must be finite (contains NaN or inf)")
+        fail("f_hat", "an array of finite numbers", fh)
     _check_shape("f_hat", fh, (n,))
     om = _real_array("omega", omega)
     if om.ndim > 1:
-        raise ValueError(f"omega must be a scalar or a 1-D array, got shape {om.shape}")
+        fail("omega", "a scalar or a 1-D array", om)
     if check_stability and not is_stable(system):
         raise UnstableSystemError(
             "harmonic_steady_state: the system is not asymptotically stable "
@@ -326,7 +318,7 @@ def modal_energy(system: ModalSystem, x: ArrayLike) -> NDArray[np.float64]:
     n = system.n
     xa = _real_array("x", x)
     if xa.ndim < 1 or xa.shape[-1] != 2 * n:
-        raise ValueError(f"x must have shape (..., {2 * n}), got {xa.shape}")
+        fail("x", f"an array of shape (..., {2 * n})", xa)
     eta, deta = xa[..., :n], xa[..., n:]
     Ks = 0.5 * (system.K + system.K.T)
     return 0.5 * np.einsum("...i,...i->...", deta, deta) + 0.5 * np.einsum(
@@ -343,14 +335,13 @@ def hold_gain(omega: float | ArrayLike, dt: float, hold: Hold = "foh") -> NDArra
     harmonic is ``hold_gain · η̂`` (plus aliased components, negligible for a well-resolved
     input).  Useful to separate the hold error from everything else in tests.
     """
-    dtv = _positive_scalar("dt", dt)
+    dtv = check_number("dt", dt, 0.0, lo_open=True)
+    check_choice("hold", hold, _HOLDS)
     x = 0.5 * np.asarray(omega, dtype=float) * dtv
     sinc = np.sinc(x / np.pi)
     if hold == "foh":
         return (sinc**2).astype(complex)
-    if hold == "zoh":
-        return sinc * np.exp(-1j * x)
-    raise ValueError(f"hold must be 'zoh' or 'foh', got {hold!r}")
+    return sinc * np.exp(-1j * x)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -365,9 +356,9 @@ def tau_from_tbar(
 
     ``omega0`` [rad/s] (Eq. 4), ``a`` chord [m], ``U`` free-stream speed [m/s].
     """
-    w0 = _positive_scalar("omega0", omega0)
-    av = _positive_scalar("a", a)
-    Uv = _positive_scalar("U", U)
+    w0 = check_number("omega0", omega0, 0.0, lo_open=True, unit="rad/s")
+    av = check_number("a", a, 0.0, lo_open=True, unit="m")
+    Uv = check_number("U", U, 0.0, lo_open=True, unit="m/s")
     return _scale_time("tbar", tbar, Uv / (w0 * av))
 
 
@@ -375,16 +366,16 @@ def tbar_from_tau(
     tau: float | ArrayLike, omega0: float, a: float, U: float
 ) -> float | NDArray[np.float64]:
     """Inverse of :func:`tau_from_tbar`: ``t̄ = τ ω0 a / U∞``."""
-    w0 = _positive_scalar("omega0", omega0)
-    av = _positive_scalar("a", a)
-    Uv = _positive_scalar("U", U)
+    w0 = check_number("omega0", omega0, 0.0, lo_open=True, unit="rad/s")
+    av = check_number("a", a, 0.0, lo_open=True, unit="m")
+    Uv = check_number("U", U, 0.0, lo_open=True, unit="m/s")
     return _scale_time("tau", tau, w0 * av / Uv)
 
 
 def _scale_time(name: str, t: float | ArrayLike, factor: float) -> float | NDArray[np.float64]:
     arr = np.asarray(t)
     if np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number):
-        raise ValueError(f"{name} must be a real number or array, got {t!r}")
+        fail(name, "a real number or array", t)
     out = arr.astype(float) * factor
     return float(out) if out.ndim == 0 else out
 
@@ -494,11 +485,10 @@ def discretise(
     for the diagonal fast path of :func:`simulate`.  Re-discretise whenever K or C changes.
     """
     if not isinstance(system, ModalSystem):
-        raise ValueError(f"system must be a ModalSystem, got {type(system).__name__}")
-    dtv = _positive_scalar("dt", dt)
-    if hold not in ("zoh", "foh"):
-        raise ValueError(f"hold must be 'zoh' or 'foh', got {hold!r}")
-    cmax = _positive_scalar("cond_max", cond_max)
+        fail("system", "a ModalSystem", type(system).__name__)
+    dtv = check_number("dt", dt, 0.0, lo_open=True)
+    check_choice("hold", hold, _HOLDS)
+    cmax = check_number("cond_max", cond_max, 0.0, lo_open=True)
     n = system.n
     m = 2 * n
     A = system.A
@@ -524,10 +514,8 @@ def discretise(
         Bd0 = G1 - G2
         Bd1 = G2
     if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd0)) and np.all(np.isfinite(Bd1))):
-        raise ValueError(
-            f"dt = {dtv!r} is too large for this system: e^(A dt) overflows "
-            f"(growth rate {growth_rate(system):.3g})"
-        )
+        fail("dt", "a step small enough for e^(A dt) not to overflow (growth rate "
+             f"{growth_rate(system):.3g})", dtv)
     Ad = np.ascontiguousarray(Ad)
     Bd0 = np.ascontiguousarray(Bd0)
     Bd1 = np.ascontiguousarray(Bd1)
@@ -542,7 +530,7 @@ def discretise(
         V = np.zeros((m, 0), dtype=complex)
         for arr in (Ad, Bd0, Bd1, s, V, scale):
             arr.setflags(write=False)
-        return Discretisation(system=system, dt=dtv, hold=hold,  # type: ignore[arg-type]
+        return Discretisation(system=system, dt=dtv, hold=hold,
                               Ad=Ad, Bd0=Bd0, Bd1=Bd1, s=s, V=V, Vinv=None, scale=scale,
                               cond_V=math.inf, cond_max=cmax)
     s, Vt = np.linalg.eig((A * scale[None, :]) / scale[:, None])
@@ -560,7 +548,7 @@ def discretise(
     return Discretisation(
         system=system,
         dt=dtv,
-        hold=hold,  # type: ignore[arg-type]
+        hold=hold,
         Ad=Ad,
         Bd0=Bd0,
         Bd1=Bd1,
@@ -623,20 +611,20 @@ def simulate(
     remaining input samples (starting with the sample at the switching time).
     """
     if not isinstance(disc, Discretisation):
-        raise ValueError(f"disc must be a Discretisation, got {type(disc).__name__}")
+        fail("disc", "a Discretisation", type(disc).__name__)
     n = disc.n
     x0a = _real_array("x0", x0)
     _check_shape("x0", x0a, (2 * n,))
     ua = _real_array("u", u)
     _check_shape("u", ua, (None, n))
     if ua.shape[0] < 1:
-        raise ValueError("u must contain at least one sample (shape (n_t+1, n) with n_t >= 0)")
-    if method not in ("auto", "diag", "schur", "loop"):
-        raise ValueError(f"method must be 'auto', 'diag', 'schur' or 'loop', got {method!r}")
+        fail("u", f"at least one sample (an array of shape (n_t+1, {n}), n_t >= 0)", ua)
+    check_choice("method", method, _METHODS)
     if method == "auto":
         method = "diag" if disc.diagonalisable else "schur"
     if method == "diag" and disc.Vinv is None:
-        raise ValueError("method='diag' is impossible: A is numerically defective (use 'schur')")
+        fail("method", "'auto', 'schur' or 'loop' (A is numerically defective: no diagonal "
+             "form)", method)
     nt = ua.shape[0] - 1
     if nt == 0:
         return x0a[None, :].copy()
@@ -671,8 +659,8 @@ def _simulate_loop(disc: Discretisation, x0: np.ndarray, u: np.ndarray) -> np.nd
 
 
 def _lfilter() -> Callable[..., np.ndarray]:
-    """``scipy.signal.lfilter``, imported on first use (scipy.signal takes ~0.6 s to import,
-    and the FMU's stepping never needs it)."""
+    """``scipy.signal.lfilter``, imported on first use (importing scipy.signal is slow, and
+    the FMU's stepping never needs it)."""
     from scipy.signal import lfilter
 
     return lfilter

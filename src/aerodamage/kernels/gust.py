@@ -12,6 +12,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from ..checks import check_array, check_choice, check_integer, check_number, fail
+
 FloatArray = NDArray[np.float64]
 
 
@@ -26,6 +28,9 @@ class Gust:
         samples for a linearly interpolated input; stresses are counted at the samples).
     history : optional one period of a sampled gust, values at equally spaced times
         t_k = k T / len(history), k = 0 .. len-1 (periodic extension).
+
+    Raises InvalidValueError (a ValueError) naming the field as in the case file
+    (``gust.omega: a number > 0 rad/s, got 0``).
     """
 
     kind: Literal["downwash", "pressure"] = "downwash"
@@ -35,22 +40,19 @@ class Gust:
     history: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in ("downwash", "pressure"):
-            raise ValueError(f"gust.kind = {self.kind!r}: must be 'downwash' or 'pressure'")
-        if not (math.isfinite(self.amplitude) and self.amplitude >= 0):
-            raise ValueError(f"gust.amplitude = {self.amplitude!r}: must be finite and >= 0")
-        if not (math.isfinite(self.omega) and self.omega > 0):
-            raise ValueError(f"gust.omega = {self.omega!r}: must be a frequency > 0 rad/s")
-        if self.history is None and not 8 <= self.samples_per_period <= 100_000:
-            raise ValueError(f"gust.samples_per_period = {self.samples_per_period}: must be "
-                             "in [8, 100000]")
-        if self.history is not None:
-            h = np.asarray(self.history, dtype=float)
-            if h.ndim != 1 or h.size < 8 or not np.all(np.isfinite(h)):
-                raise ValueError("gust.history: need >= 8 finite samples of one period")
+        check_choice("gust.kind", self.kind, ("downwash", "pressure"))
+        check_number("gust.amplitude", self.amplitude, 0.0)
+        check_number("gust.omega", self.omega, 0.0, lo_open=True, unit="rad/s")
+        if self.history is None:
+            check_integer("gust.samples_per_period", self.samples_per_period, 8, 100_000)
+        else:
+            h = check_array("gust.history", self.history, ndim=1)
+            if h.size < 8:
+                fail("gust.history", ">= 8 samples of one period", h)
 
     @property
     def period(self) -> float:
+        """Gust period 2π/omega [s]."""
         return 2.0 * math.pi / self.omega
 
     def samples(self) -> FloatArray:

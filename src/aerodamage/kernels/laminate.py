@@ -14,13 +14,13 @@ constants of ``materials.damaged_properties``). A [N/m], B [N], D [N m].
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_array, check_choice, fail
 from .materials import Lamina, damaged_properties
 
 __all__ = [
@@ -44,6 +44,10 @@ class Layup:
         angles_deg: ply angles [deg], tuple of n_ply finite floats.
         ply_thickness: ply thicknesses [m], tuple of n_ply positive finite floats; a single
             number (or a 1-tuple) is broadcast to all plies.
+
+    Raises InvalidValueError (a ValueError) naming the field (``angles_deg``,
+    ``ply_thickness``) for values that are not numbers, non-finite angles, thicknesses
+    <= 0 or a thickness count that does not match the ply count.
     """
 
     angles_deg: tuple[float, ...]
@@ -52,31 +56,21 @@ class Layup:
     def __post_init__(self) -> None:
         try:
             angles = tuple(float(a) for a in np.atleast_1d(np.asarray(self.angles_deg)))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"angles_deg = {self.angles_deg!r}: need a sequence of numbers"
-            ) from exc
+        except (TypeError, ValueError):
+            fail("angles_deg", "a sequence of ply angles in degrees", self.angles_deg)
         if len(angles) == 0:
-            raise ValueError("angles_deg = (): need at least one ply")
-        if not all(math.isfinite(a) for a in angles):
-            raise ValueError(f"angles_deg = {angles!r} is out of range: need finite angles")
+            fail("angles_deg", "at least one ply angle", self.angles_deg)
+        check_array("angles_deg", angles)
         try:
             t = tuple(float(v) for v in np.atleast_1d(np.asarray(self.ply_thickness)))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"ply_thickness = {self.ply_thickness!r}: need a number or a sequence of numbers"
-            ) from exc
+        except (TypeError, ValueError):
+            fail("ply_thickness", "a number or a sequence of numbers [m]", self.ply_thickness)
         if len(t) == 1 and len(angles) > 1:
             t = t * len(angles)
         if len(t) != len(angles):
-            raise ValueError(
-                f"ply_thickness has {len(t)} entries but angles_deg has {len(angles)}: "
-                "need one thickness per ply (or a single value)"
-            )
-        if not all(math.isfinite(v) and v > 0.0 for v in t):
-            raise ValueError(
-                f"ply_thickness = {t!r} is out of range: need finite thicknesses > 0 m"
-            )
+            fail("ply_thickness", f"one thickness per ply ({len(angles)} plies) or a single "
+                 "value", t)
+        check_array("ply_thickness", t, lo=0.0, lo_open=True)
         object.__setattr__(self, "angles_deg", angles)
         object.__setattr__(self, "ply_thickness", t)
 
@@ -187,10 +181,8 @@ def _xi_plies(layup: Layup, xi: ArrayLike) -> NDArray[np.float64]:
     if arr.ndim == 0:
         arr = np.broadcast_to(arr, (layup.n_ply,))
     if arr.shape[-1] != layup.n_ply:
-        raise ValueError(
-            f"xi has shape {arr.shape}: need a scalar or shape (..., n_ply) with "
-            f"n_ply = {layup.n_ply}"
-        )
+        fail("xi", f"a scalar or an array of shape (..., {layup.n_ply}) (one value per ply)",
+             arr)
     return arr
 
 
@@ -256,11 +248,10 @@ def ply_stresses(
             eps0 = -A^-1 B kappa (zero for symmetric laminates).
         where: "top", "mid", "bottom" or "max".
     """
-    if where not in ("top", "mid", "bottom", "max"):
-        raise ValueError(f"where = {where!r}: need one of 'top', 'mid', 'bottom', 'max'")
+    check_choice("where", where, ("top", "mid", "bottom", "max"))
     kappa = np.asarray(kappa, dtype=float)
     if kappa.shape[-1:] != (3,):
-        raise ValueError(f"kappa has shape {kappa.shape}: need (..., 3)")
+        fail("kappa", "an array of shape (..., 3)", kappa)
     Q, Qb = _ply_q(lamina, layup, xi)
     if eps0 is None:
         z = layup.z
@@ -272,7 +263,7 @@ def ply_stresses(
     else:
         eps0 = np.asarray(eps0, dtype=float)
         if eps0.shape[-1:] != (3,):
-            raise ValueError(f"eps0 has shape {eps0.shape}: need (..., 3)")
+            fail("eps0", "an array of shape (..., 3)", eps0)
     z = layup.z
     zb, zt = z[:-1], z[1:]
     zs = {

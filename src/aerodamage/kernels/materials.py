@@ -108,6 +108,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_number, fail
+
 __all__ = [
     "PSI",
     "SLUG_PER_IN4",
@@ -127,11 +129,6 @@ __all__ = [
 PSI: float = 4.4482216152605 / 0.0254**2  # = 6894.757293168361
 #: 1 lb s^2 / in^4 (lbf s^2 in^-4, the paper's density unit) in kg/m^3 (exact).
 SLUG_PER_IN4: float = 4.4482216152605 / 0.0254**4
-
-
-def _check_finite(name: str, value: float) -> None:
-    if not math.isfinite(value):
-        raise ValueError(f"{name} = {value!r} is out of range: need a finite value")
 
 
 @dataclass(frozen=True)
@@ -162,22 +159,18 @@ class Lamina:
     C16: float = 0.0
 
     def __post_init__(self) -> None:
-        for field in ("E1", "E2", "nu12", "G12", "rho", "C3", "C8", "C13", "C16"):
-            value = float(getattr(self, field))
-            _check_finite(field, value)
-            object.__setattr__(self, field, value)
         for field in ("E1", "E2", "G12"):
-            value = getattr(self, field)
-            if not value > 0.0:
-                raise ValueError(f"{field} = {value!r} is out of range: need {field} > 0 Pa")
-        if not self.rho > 0.0:
-            raise ValueError(f"rho = {self.rho!r} is out of range: need rho > 0 kg/m^3")
+            value = check_number(field, getattr(self, field), 0.0, lo_open=True, unit="Pa")
+            object.__setattr__(self, field, value)
+        object.__setattr__(self, "rho", check_number("rho", self.rho, 0.0, lo_open=True,
+                                                     unit="kg/m^3"))
+        for field in ("C3", "C8", "C13", "C16"):
+            object.__setattr__(self, field, check_number(field, getattr(self, field), unit="Pa"))
+        nu12 = check_number("nu12", self.nu12)
         nu_max = math.sqrt(self.E1 / self.E2)
-        if not 0.0 <= self.nu12 < nu_max:
-            raise ValueError(
-                f"nu12 = {self.nu12!r} is out of range: "
-                f"need 0 <= nu12 < sqrt(E1/E2) = {nu_max:.4g}"
-            )
+        if not 0.0 <= nu12 < nu_max:
+            fail("nu12", f"a number in [0, sqrt(E1/E2)) = [0, {nu_max:.6g})", nu12)
+        object.__setattr__(self, "nu12", nu12)
 
     @property
     def nu21(self) -> float:
@@ -230,13 +223,18 @@ MATERIALS: dict[str, Lamina] = {AS4_3502.name: AS4_3502}
 
 
 def get_material(name: str) -> Lamina:
-    """Preset lamina by name (exact, else case-insensitive); ValueError listing known names."""
+    """Preset lamina by name (exact, else case-insensitive).
+
+    Raises:
+        InvalidValueError (a ValueError) ``material: one of <known names>, got <name>``.
+    """
     if name in MATERIALS:
         return MATERIALS[name]
     for key, value in MATERIALS.items():
         if key.lower() == str(name).lower():
             return value
-    raise ValueError(f"unknown material {name!r}; known materials: {sorted(MATERIALS)}")
+    fail("material", "one of " + ", ".join(repr(k) for k in sorted(MATERIALS))
+         + " (case-insensitive)", name)
 
 
 @dataclass(frozen=True)
@@ -326,12 +324,22 @@ def xi_limit(lamina: Lamina) -> float:
     return math.inf
 
 
-def _as_xi(xi: ArrayLike) -> NDArray[np.float64]:
-    arr = np.asarray(xi, dtype=float)
+def _as_xi(xi: ArrayLike, lamina: Lamina, limit: float) -> NDArray[np.float64]:
+    """``xi`` as a float array with every entry in [0, limit), else InvalidValueError."""
+    try:
+        arr = np.asarray(xi, dtype=float)
+    except (TypeError, ValueError):
+        fail("xi", "an array of real numbers", xi)
     bad = ~np.isfinite(arr) | (arr < 0.0)
+    if limit != math.inf:
+        bad |= arr >= limit
     if np.any(bad):
-        value = float(arr[bad].flat[0])
-        raise ValueError(f"xi = {value!r} is out of range: need a finite xi >= 0")
+        if limit == math.inf:
+            allowed = "a finite number >= 0"
+        else:
+            allowed = (f"a number in [0, xi_limit) = [0, {limit:.6g}) for {lamina.name} "
+                       "(its damaged properties are unphysical beyond xi_limit)")
+        fail("xi", allowed, float(arr[bad].flat[0]))
     return arr
 
 
@@ -347,17 +355,10 @@ def damaged_properties(lamina: Lamina, xi: ArrayLike) -> DamagedProperties:
         Reproduces Table 1 of the paper for AS4/3502 to its printed rounding.
 
     Raises:
-        ValueError: if any xi is negative, non-finite or >= xi_limit(lamina).
+        InvalidValueError (a ValueError): if any xi is negative, non-finite or
+        >= xi_limit(lamina), ``xi: a number in [0, xi_limit) = [0, 0.783193) ..., got 0.9``.
     """
-    arr = _as_xi(xi)
-    lim = xi_limit(lamina)
-    if np.any(arr >= lim):
-        value = float(arr[arr >= lim].flat[0])
-        raise ValueError(
-            f"xi = {value!r} is out of range: need xi in [0, xi_limit) = [0, {lim:.6g}) "
-            f"for {lamina.name} (damaged properties unphysical beyond xi_limit)"
-        )
-    return _evaluate(lamina, arr)
+    return _evaluate(lamina, _as_xi(xi, lamina, xi_limit(lamina)))
 
 
 def damaged_properties_as_printed(lamina: Lamina, xi: ArrayLike) -> DamagedProperties:
@@ -368,7 +369,7 @@ def damaged_properties_as_printed(lamina: Lamina, xi: ArrayLike) -> DamagedPrope
     Does NOT reproduce Table 1 with the printed constants (module docstring). No physical
     range check besides xi finite and >= 0.
     """
-    arr = _as_xi(xi)
+    arr = _as_xi(xi, lamina, math.inf)
     nu12, nu21 = lamina.nu12, lamina.nu21
     c3, c8, c13, c16 = lamina.C3, lamina.C8, lamina.C13, lamina.C16
     E1d = lamina.E1 + 2.0 * arr * (c3 + c8 * nu12**2 - c16 * nu12)

@@ -45,6 +45,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_array, check_integer, check_number, fail
+
 __all__ = [
     "BC_TYPES",
     "DOFS_PER_NODE",
@@ -52,6 +54,10 @@ __all__ = [
     "PlateMesh",
     "PlateShape",
     "advection",
+    "assemble",
+    "check_boundary_condition",
+    "check_count",
+    "check_dof_block",
     "curvatures",
     "deflection_at",
     "element_centroids",
@@ -64,11 +70,13 @@ __all__ = [
     "local_points",
     "mass",
     "nodal_deflection",
+    "per_element",
     "point_coordinates",
     "rectangular_mesh",
     "reduce_matrix",
     "shape_functions",
     "stiffness",
+    "symmetrize",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -94,59 +102,58 @@ _HY_INDEX = (2 * _CORNERS[:, 1, None] + _KY[None, :]).ravel()
 
 
 # --------------------------------------------------------------------------------------
-# validation helpers
+# validation shared with the beam elements (aerodamage.checks message style)
 # --------------------------------------------------------------------------------------
-def _check_length(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if isinstance(value, bool) or not np.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
-def _check_count(name: str, value: Any) -> int:
+def check_count(name: str, value: Any) -> int:
+    """A count of elements or quadrature points: an int (not a float, not a bool) >= 1."""
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if int(value) < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
+        fail(name, "an integer >= 1", value)
+    return check_integer(name, value, 1)
 
 
-def _per_element(name: str, value: ArrayLike, n_elem: int, *, nonnegative: bool) -> FloatArray:
-    """Scalar or (n_elem,) -> (n_elem,) float array, validated."""
-    arr = np.asarray(value, dtype=float)
+def per_element(name: str, value: ArrayLike, n_elem: int, *, nonnegative: bool) -> FloatArray:
+    """A scalar or an (n_elem,) array of finite values -> (n_elem,) float array.
+
+    ``nonnegative`` also requires every entry >= 0. InvalidValueError naming ``name``.
+    """
+    arr = check_array(name, value, lo=0.0 if nonnegative else None)
     if arr.ndim == 0:
         arr = np.full(n_elem, float(arr))
     elif arr.shape != (n_elem,):
-        raise ValueError(f"{name} must be a scalar or have shape ({n_elem},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite")
-    if nonnegative and np.any(arr < 0.0):
-        raise ValueError(f"{name} must be non-negative")
+        fail(name, f"a scalar or an array of shape ({n_elem},)", arr)
     return arr
 
 
-def _check_bc(kind: str, key: str, value: Any, allowed_keys: tuple[str, ...]) -> str:
+def check_boundary_condition(name: str, key: Any, value: Any,
+                             allowed_keys: tuple[str, ...]) -> str:
+    """Check one entry ``key: value`` of a boundary-condition mapping called ``name``.
+
+    ``key`` must be one of ``allowed_keys`` and ``value`` one of :data:`BC_TYPES`;
+    InvalidValueError ``edges: keys among 'x0', ..., got 'x2'`` or
+    ``edges.y0: one of 'clamped', ..., got 'pinned'``. Returns the value.
+    """
     if key not in allowed_keys:
-        raise ValueError(
-            f"unknown {kind} key {key!r}; allowed keys are {', '.join(map(repr, allowed_keys))}"
-        )
+        fail(name, f"keys among {', '.join(map(repr, allowed_keys))}", key)
     if value not in BC_TYPES:
-        raise ValueError(
-            f"unknown boundary condition {value!r} for {kind} {key!r}; "
-            f"allowed values are {', '.join(map(repr, BC_TYPES))}"
-        )
+        fail(f"{name}.{key}", f"one of {', '.join(map(repr, BC_TYPES))}", value)
     return str(value)
+
+
+def check_dof_block(mesh: Any, W: ArrayLike) -> NDArray[Any]:
+    """``W`` as an array of shape (n_dof,) or (n_dof, k) for ``mesh`` (any mesh with an
+    ``n_dof``), else InvalidValueError naming ``W``. Real or complex; not copied."""
+    w = np.asarray(W)
+    if w.ndim not in (1, 2) or w.shape[0] != mesh.n_dof:
+        fail("W", f"an array of shape ({mesh.n_dof},) or ({mesh.n_dof}, k)", w)
+    return w
 
 
 # --------------------------------------------------------------------------------------
 # quadrature and shape functions
 # --------------------------------------------------------------------------------------
 def gauss_legendre(n: int) -> tuple[FloatArray, FloatArray]:
-    """Gauss-Legendre points and weights on [-1, 1], each of shape (n,)."""
-    n = _check_count("n", n)
+    """Gauss-Legendre points and weights on [-1, 1], each of shape (n,); n an integer >= 1."""
+    n = check_count("n", n)
     x, w = np.polynomial.legendre.leggauss(n)
     return x.astype(float), w.astype(float)
 
@@ -269,10 +276,10 @@ class PlateMesh:
     dof_map: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        lx = _check_length("lx", self.lx)
-        ly = _check_length("ly", self.ly)
-        nx = _check_count("nx", self.nx)
-        ny = _check_count("ny", self.ny)
+        lx = check_number("lx", self.lx, 0.0, lo_open=True)
+        ly = check_number("ly", self.ly, 0.0, lo_open=True)
+        nx = check_count("nx", self.nx)
+        ny = check_count("ny", self.ny)
         for name, value in (("lx", lx), ("ly", ly), ("nx", nx), ("ny", ny)):
             object.__setattr__(self, name, value)
         xs = np.linspace(0.0, lx, nx + 1)
@@ -318,8 +325,8 @@ class PlateMesh:
 def rectangular_mesh(lx: float, ly: float, nx: int, ny: int) -> PlateMesh:
     """Build a :class:`PlateMesh` of nx x ny elements on [0, lx] x [0, ly].
 
-    Raises ValueError (naming the parameter) unless lx, ly are positive finite numbers and
-    nx, ny are integers >= 1.
+    Raises InvalidValueError (a ValueError naming the parameter) unless lx, ly are positive
+    finite numbers and nx, ny are integers >= 1.
     """
     return PlateMesh(lx, ly, nx, ny)
 
@@ -343,19 +350,15 @@ def local_points(points: str | int | ArrayLike = "gauss") -> FloatArray:
             return np.zeros((1, 2))
         if points == "nodes":
             return 2.0 * _CORNERS.astype(float) - 1.0
-        raise ValueError(
-            f"unknown points {points!r}; allowed: 'gauss', 'centroid', 'nodes', an int or an "
-            "array of local (xi, eta) points"
-        )
+        fail("points", "'gauss', 'centroid', 'nodes', an int or an array of local (xi, eta) "
+             "points", points)
     if isinstance(points, int | np.integer) and not isinstance(points, bool):
         return gauss_points_2d(int(points))[0]
-    arr = np.asarray(points, dtype=float)
+    arr = check_array("points", points)
     if arr.ndim == 1 and arr.shape == (2,):
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"points must have shape (n_pts, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("points must be finite")
+        fail("points", "an array of shape (n_pts, 2)", arr)
     return arr
 
 
@@ -369,8 +372,9 @@ def point_coordinates(mesh: PlateMesh, points: str | int | ArrayLike = "gauss") 
 # --------------------------------------------------------------------------------------
 # assembly
 # --------------------------------------------------------------------------------------
-def _assemble(dof_map: IntArray, ke: FloatArray, n_dof: int) -> sp.csr_matrix:
-    """COO assembly (duplicates summed) of element matrices ke (n_elem, nd, nd)."""
+def assemble(dof_map: IntArray, ke: FloatArray, n_dof: int) -> sp.csr_matrix:
+    """COO assembly (duplicates summed) of element matrices ke (n_elem, nd, nd) into an
+    (n_dof, n_dof) csr_matrix; ``dof_map`` (n_elem, nd) maps element to global dofs."""
     nd = dof_map.shape[1]
     rows = np.broadcast_to(dof_map[:, :, None], (dof_map.shape[0], nd, nd)).ravel()
     cols = np.broadcast_to(dof_map[:, None, :], (dof_map.shape[0], nd, nd)).ravel()
@@ -379,7 +383,8 @@ def _assemble(dof_map: IntArray, ke: FloatArray, n_dof: int) -> sp.csr_matrix:
     return mat
 
 
-def _symmetrize(mat: sp.csr_matrix) -> sp.csr_matrix:
+def symmetrize(mat: sp.csr_matrix) -> sp.csr_matrix:
+    """(mat + mat^T) / 2 as a csr_matrix (removes round-off asymmetry of an assembly)."""
     return ((mat + mat.T) * 0.5).tocsr()
 
 
@@ -390,16 +395,15 @@ def _quadrature(mesh: PlateMesh, n: int = 4) -> tuple[PlateShape, FloatArray]:
 
 
 def _check_D(mesh: PlateMesh, D: ArrayLike) -> FloatArray:
-    arr = np.asarray(D, dtype=float)
+    arr = check_array("D", D)
     if arr.shape == (3, 3):
         arr = np.broadcast_to(arr, (mesh.n_elem, 3, 3))
     elif arr.shape != (mesh.n_elem, 3, 3):
-        raise ValueError(f"D must have shape (3, 3) or ({mesh.n_elem}, 3, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("D must be finite")
+        fail("D", f"an array of shape (3, 3) or ({mesh.n_elem}, 3, 3)", arr)
     asym = np.abs(arr - arr.transpose(0, 2, 1)).max()
-    if asym > 1e-8 * max(np.abs(arr).max(), np.finfo(float).tiny):
-        raise ValueError(f"D must be symmetric (max |D - D^T| = {asym:.3g})")
+    tol = 1e-8 * max(np.abs(arr).max(), np.finfo(float).tiny)
+    if asym > tol:
+        fail("D", f"symmetric matrices (max |D - D^T| <= {tol:.3g})", float(asym))
     return 0.5 * (arr + arr.transpose(0, 2, 1))
 
 
@@ -426,7 +430,7 @@ def stiffness(mesh: PlateMesh, D: ArrayLike) -> sp.csr_matrix:
     g = np.einsum("g,gia,gjb->ijab", wj, b, b).reshape(9, 256)
     ke = (d.reshape(-1, 9) @ g).reshape(-1, 16, 16)
     ke = 0.5 * (ke + ke.transpose(0, 2, 1))
-    return _symmetrize(_assemble(mesh.dof_map, ke, mesh.n_dof))
+    return symmetrize(assemble(mesh.dof_map, ke, mesh.n_dof))
 
 
 def mass(mesh: PlateMesh, m: ArrayLike = 1.0) -> sp.csr_matrix:
@@ -435,12 +439,12 @@ def mass(mesh: PlateMesh, m: ArrayLike = 1.0) -> sp.csr_matrix:
     m : mass per unit area (kg/m^2, or 1 in the nondimensional form), scalar or (n_elem,).
     Returns a symmetric positive definite csr_matrix (n_dof, n_dof).
     """
-    me = _per_element("m", m, mesh.n_elem, nonnegative=True)
+    me = per_element("m", m, mesh.n_elem, nonnegative=True)
     shp, wj = _quadrature(mesh)
     m0 = np.einsum("g,ga,gb->ab", wj, shp.N, shp.N)
     m0 = 0.5 * (m0 + m0.T)
     ke = me[:, None, None] * m0[None, :, :]
-    return _symmetrize(_assemble(mesh.dof_map, ke, mesh.n_dof))
+    return symmetrize(assemble(mesh.dof_map, ke, mesh.n_dof))
 
 
 def advection(mesh: PlateMesh, flow_angle_rad: float = 0.0) -> sp.csr_matrix:
@@ -452,14 +456,12 @@ def advection(mesh: PlateMesh, flow_angle_rad: float = 0.0) -> sp.csr_matrix:
     int_{outflow} N^T N n.u ds - int_{inflow} ..., by integration by parts. Units of length
     (the area integral of a gradient); with the nondimensional planform it is K̄_A.
     """
-    phi = float(flow_angle_rad)
-    if not np.isfinite(phi):
-        raise ValueError("flow_angle_rad must be finite")
+    phi = check_number("flow_angle_rad", flow_angle_rad)
     shp, wj = _quadrature(mesh)
     grad = np.cos(phi) * shp.Nx + np.sin(phi) * shp.Ny
     a0 = np.einsum("g,ga,gb->ab", wj, shp.N, grad)
     ke = np.broadcast_to(a0, (mesh.n_elem, 16, 16))
-    return _assemble(mesh.dof_map, ke, mesh.n_dof)
+    return assemble(mesh.dof_map, ke, mesh.n_dof)
 
 
 def load(mesh: PlateMesh, p: ArrayLike) -> FloatArray:
@@ -468,7 +470,7 @@ def load(mesh: PlateMesh, p: ArrayLike) -> FloatArray:
     p : uniform pressure per element (Pa, or nondimensional), positive along +z; scalar or
     (n_elem,). The entries on the w dofs sum to int p dA.
     """
-    pe = _per_element("p", p, mesh.n_elem, nonnegative=False)
+    pe = per_element("p", p, mesh.n_elem, nonnegative=False)
     shp, wj = _quadrature(mesh)
     f0 = wj @ shp.N  # (16,)
     f = np.zeros(mesh.n_dof)
@@ -492,12 +494,12 @@ def free_dofs(mesh: PlateMesh, edges: Mapping[str, str]) -> IntArray:
     Corner nodes receive the union of the constraints of both edges.
     """
     if not isinstance(edges, Mapping):
-        raise ValueError("edges must be a mapping such as {'y0': 'clamped'}")
+        fail("edges", "a mapping such as {'y0': 'clamped'}", edges)
     fixed = np.zeros((mesh.n_node, DOFS_PER_NODE), dtype=bool)
     x, y = mesh.nodes[:, 0], mesh.nodes[:, 1]
     tol_x, tol_y = 1e-9 * mesh.hx, 1e-9 * mesh.hy
     for key, value in edges.items():
-        bc = _check_bc("edge", key, value, PLATE_EDGES)
+        bc = check_boundary_condition("edges", key, value, PLATE_EDGES)
         if bc == "free":
             continue
         if key[0] == "x":
@@ -506,7 +508,8 @@ def free_dofs(mesh: PlateMesh, edges: Mapping[str, str]) -> IntArray:
         else:
             on_edge = np.abs(y - (0.0 if key == "y0" else mesh.ly)) < tol_y
             tangential = 1  # w,x
-        dofs = [0, tangential] if bc == "simply_supported" else [0, 1, 2, 3]
+        dofs = np.array([0, tangential] if bc == "simply_supported" else [0, 1, 2, 3],
+                        dtype=np.intp)
         fixed[np.ix_(on_edge, dofs)] = True
     return np.flatnonzero(~fixed.ravel()).astype(np.intp)
 
@@ -533,8 +536,8 @@ def expand_vector(mesh: Any, free: ArrayLike, u_free: ArrayLike) -> FloatArray:
     """
     idx = np.asarray(free, dtype=np.intp)
     u = np.asarray(u_free)
-    if u.shape[0] != idx.size:
-        raise ValueError(f"u_free has {u.shape[0]} rows but there are {idx.size} free dofs")
+    if u.ndim == 0 or u.shape[0] != idx.size:
+        fail("u_free", f"an array with {idx.size} rows (one per free dof)", u)
     dtype = np.result_type(u.dtype, np.float64)
     full = np.zeros((mesh.n_dof,) + u.shape[1:], dtype=dtype)
     full[idx] = u
@@ -544,13 +547,6 @@ def expand_vector(mesh: Any, free: ArrayLike, u_free: ArrayLike) -> FloatArray:
 # --------------------------------------------------------------------------------------
 # recovery
 # --------------------------------------------------------------------------------------
-def _check_W(mesh: Any, W: ArrayLike) -> NDArray[Any]:
-    w = np.asarray(W)
-    if w.ndim not in (1, 2) or w.shape[0] != mesh.n_dof:
-        raise ValueError(f"W must have shape ({mesh.n_dof},) or ({mesh.n_dof}, k), got {w.shape}")
-    return w
-
-
 def curvatures(
     mesh: PlateMesh, W: ArrayLike, points: str | int | ArrayLike = "gauss"
 ) -> NDArray[Any]:
@@ -563,7 +559,7 @@ def curvatures(
     Returns (n_elem, n_pts, 3), or (n_elem, n_pts, 3, k) for a block. Units 1/length.
     Mid-plane strains of a symmetric laminate at height z are z * kappa.
     """
-    w = _check_W(mesh, W)
+    w = check_dof_block(mesh, W)
     loc = local_points(points)
     shp = shape_functions(mesh, loc[:, 0], loc[:, 1])
     b = shp.curvature_matrix()  # (p, 3, 16)
@@ -580,19 +576,17 @@ def deflection_at(mesh: PlateMesh, W: ArrayLike, x: ArrayLike, y: ArrayLike) -> 
     block (n_dof, k). Points on element boundaries use the element to the lower left
     (the field is C1, so the choice does not matter).
     """
-    w = _check_W(mesh, W)
+    w = check_dof_block(mesh, W)
     xb, yb = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
     shape = xb.shape
     xf, yf = xb.ravel(), yb.ravel()
     tol = 1e-9
-    if (
-        not (np.all(np.isfinite(xf)) and np.all(np.isfinite(yf)))
-        or np.any(xf < -tol * mesh.lx)
-        or np.any(xf > mesh.lx * (1 + tol))
-        or np.any(yf < -tol * mesh.ly)
-        or np.any(yf > mesh.ly * (1 + tol))
-    ):
-        raise ValueError("points must lie inside the plate [0, lx] x [0, ly]")
+    inside = ((xf >= -tol * mesh.lx) & (xf <= mesh.lx * (1 + tol))
+              & (yf >= -tol * mesh.ly) & (yf <= mesh.ly * (1 + tol)))  # False for NaN
+    if not np.all(inside):
+        k = int(np.flatnonzero(~inside)[0])
+        fail("(x, y)", f"points inside the plate [0, {mesh.lx:g}] x [0, {mesh.ly:g}]",
+             (float(xf[k]), float(yf[k])))
     i = np.clip(np.floor(xf / mesh.hx).astype(np.intp), 0, mesh.nx - 1)
     j = np.clip(np.floor(yf / mesh.hy).astype(np.intp), 0, mesh.ny - 1)
     xi = 2.0 * (xf - i * mesh.hx) / mesh.hx - 1.0
@@ -611,5 +605,5 @@ def nodal_deflection(mesh: PlateMesh, W: ArrayLike) -> NDArray[Any]:
 
     For a block (n_dof, k) the result is (ny + 1, nx + 1, k).
     """
-    w = _check_W(mesh, W)
+    w = check_dof_block(mesh, W)
     return w[0::DOFS_PER_NODE].reshape((mesh.ny + 1, mesh.nx + 1) + w.shape[1:])
