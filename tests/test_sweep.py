@@ -26,9 +26,9 @@ from aerodamage.case.loader import preset_path
 
 pytest.importorskip("distributed")
 
-from aerodamage.case.loader import load_case  # noqa: E402
-from aerodamage.frontends import sweep  # noqa: E402
-from aerodamage.frontends.cli import main  # noqa: E402
+from aerodamage.case.loader import load_case
+from aerodamage.frontends import sweep
+from aerodamage.frontends.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 PHYSICS = [n for n in sweep.COLUMN_NAMES if n not in sweep.RUN_COLUMNS]

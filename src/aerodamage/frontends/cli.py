@@ -1,24 +1,51 @@
 """Command-line interface: ``aerodamage lamina | flutter | evolve | reproduce | sweep``.
 
-Stable, scripted against by later tools and users; documented in the README. Bad input (a
-case-file error, a value out of range) prints one line ``aerodamage: error: ...`` naming the
-key and what is allowed, and exits with status 2, without a traceback.
+Stable, scripted against by later tools and users; documented in the README. Bad input -- a
+command line argparse rejects, a case-file error, an option value out of range -- prints one
+line ``aerodamage: error: <key>: <what is allowed>, got <value>`` and exits with status 2,
+without a traceback. The options are checked here (``aerodamage.checks``) before the library
+is called; :func:`main` catches only :class:`~aerodamage.checks.InvalidValueError` (and
+``CaseError``) and usage errors, so any other exception is a bug and shows its traceback.
+
+Also here: the parsing of the sweep's value lists (:func:`parse_values`,
+:func:`parse_scatter`) and the progress bar of ``evolve`` and ``sweep``
+(:class:`ProgressBar`).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
-from ..case.loader import CaseError, load_case, preset_names
-from ..kernels.materials import MATERIALS, damaged_properties, get_material, xi_limit
+import numpy as np
+
+from ..case.loader import Case, CaseError, load_case, preset_names
+from ..checks import InvalidValueError, allowed_range, check_integer, check_number, fail
+from ..kernels.materials import MATERIALS, Lamina, damaged_properties, xi_limit
+
+if TYPE_CHECKING:
+    from .sweep import FmuOptions, SweepPoint, SweepSummary
 
 PSI = 6894.757293168361
+
+
+class UsageError(Exception):
+    """A command line that argparse rejects (unknown option, missing argument, ...)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are raised (:class:`UsageError`) for :func:`main` to
+    report in the CLI's one-line style, instead of printing the usage and exiting."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see {self.prog} --help)")
 
 
 def _fail(msg: str) -> int:
@@ -32,8 +59,158 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+# ------------------------------------------------------------------------- progress bar
+def _count(x: float) -> str:
+    return f"{int(x)}" if float(x).is_integer() and abs(x) < 1e6 else f"{x:.4g}"
+
+
+class ProgressBar:
+    """A progress bar on stderr, called as ``bar(done, total)``.
+
+    On a terminal it is redrawn in place; elsewhere (a pipe, a log file) it writes a line at
+    each tenth of the way when ``lines`` is set, else nothing. ``log_scale`` measures the way
+    on a log scale (a cycle count that spans decades); ``unit`` names what is counted. With a
+    linear scale the rate and the time left are shown.
+    """
+
+    def __init__(self, label: str, unit: str, *, log_scale: bool = False,
+                 lines: bool = True, stream: TextIO | None = None) -> None:
+        self.label = label
+        self.unit = unit
+        self.log_scale = log_scale
+        self.lines = lines
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+        self._last_tenth = -1
+        self._start: float | None = None
+        self._closed = False
+
+    def _fraction(self, done: float, total: float) -> float:
+        if total <= 0:
+            return 1.0
+        if self.log_scale:
+            return math.log1p(done) / math.log1p(total)
+        return done / total
+
+    def _rate(self, done: float, total: float) -> str:
+        if self.log_scale or self._start is None or done >= total:
+            return ""
+        el = time.perf_counter() - self.t0
+        rate = (done - self._start) / el if el > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else math.nan
+        return f", {rate:.3g}/s, ~{eta:.0f} s left" if math.isfinite(eta) else ""
+
+    def __call__(self, done: float, total: float) -> None:
+        if self._start is None:
+            self._start = done
+        frac = self._fraction(done, total)
+        tail = f"{_count(done)}/{_count(total)} {self.unit}{self._rate(done, total)}"
+        if self.tty:
+            bar = "#" * int(30 * frac)
+            self.stream.write(f"\r{self.label} [{bar:<30s}] {tail}  ")
+            self.stream.flush()
+        elif self.lines and int(10 * frac) > self._last_tenth:
+            self._last_tenth = int(10 * frac)
+            self.stream.write(f"{self.label}: {tail}\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line (on a terminal); closing again does nothing."""
+        if self.tty and not self._closed:
+            self.stream.write("\n")
+            self.stream.flush()
+        self._closed = True
+
+
+# ------------------------------------------------------------------ option values
+def parse_values(text: str, option: str) -> list[float]:
+    """Numbers from ``START:STOP:N`` (N evenly spaced values, both ends included), a comma
+    list ``a,b,c`` or one number; InvalidValueError naming ``option``."""
+    allowed = "START:STOP:N (N >= 1) or a comma-separated list of finite numbers"
+    parts = str(text).strip().split(":")
+    try:
+        if len(parts) == 3:
+            n = int(parts[2])
+            if n < 1:
+                fail(option, allowed, text)
+            vals = [float(v) for v in np.linspace(float(parts[0]), float(parts[1]), n)]
+        elif len(parts) == 1:
+            vals = [float(v) for v in parts[0].split(",") if v.strip()]
+        else:
+            fail(option, allowed, text)
+    except InvalidValueError:
+        raise
+    except ValueError:
+        fail(option, allowed, text)
+    if not vals or not all(math.isfinite(v) for v in vals):
+        fail(option, allowed, text)
+    return vals
+
+
+def parse_scatter(text: str, option: str = "--scatter") -> dict[str, float]:
+    """``E2=5%,k=20%`` (or fractions, ``E2=0.05``) -> {"E2": 0.05, "k": 0.2}; names from
+    ``sweep.SCATTER_KEYS``, each once, CVs in [0, 100 %]; InvalidValueError naming
+    ``option``."""
+    from .sweep import SCATTER_KEYS
+
+    allowed = (f"NAME=CV[,NAME=CV...], each NAME once, one of {', '.join(SCATTER_KEYS)}, "
+               "and CV in [0, 100%] like 5% or 0.05")
+    out: dict[str, float] = {}
+    for item in str(text).split(","):
+        item = item.strip()
+        if not item:
+            continue
+        name, sep, val = (s.strip() for s in item.partition("="))
+        if not sep or name not in SCATTER_KEYS or name in out:
+            fail(option, allowed, item)
+        try:
+            cv = float(val[:-1]) / 100.0 if val.endswith("%") else float(val)
+        except ValueError:
+            fail(option, allowed, item)
+        if not (math.isfinite(cv) and 0.0 <= cv <= 1.0):
+            fail(option, allowed, item)
+        out[name] = cv
+    if not out:
+        fail(option, allowed, text)
+    return out
+
+
+def _integer(text: str, option: str, lo: int) -> int:
+    """An integer option given as text (>= ``lo``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        fail(option, allowed_range(lo, what="an integer"), text)
+    return check_integer(option, value, lo)
+
+
+def _number(text: str, option: str, lo: float, *, lo_open: bool = False) -> float:
+    """A finite number option given as text (> or >= ``lo``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        fail(option, allowed_range(lo, lo_open=lo_open), text)
+    return check_number(option, value, lo, lo_open=lo_open)
+
+
+def _material(name: str) -> Lamina:
+    """The lamina preset ``name`` (exact, else case-insensitive)."""
+    for key, lam in MATERIALS.items():
+        if name == key or name.lower() == key.lower():
+            return lam
+    fail("--material", f"one of {', '.join(sorted(MATERIALS))}", name)
+
+
+def _damage(option: str, xi: float, lam: Lamina) -> float:
+    """A damage value ξ in the physical range [0, xi_limit) of ``lam``."""
+    return check_number(option, xi, 0.0, xi_limit(lam), hi_open=True)
+
+
+# ---------------------------------------------------------------------------- commands
 def cmd_lamina(args: argparse.Namespace) -> int:
-    lam = get_material(args.material)
+    lam = _material(args.material)
+    _damage("--xi", args.xi, lam)
     p = damaged_properties(lam, args.xi)
     out = {"material": lam.name, "xi": args.xi, "xi_limit": xi_limit(lam),
            "E1": float(p.E1), "E2": float(p.E2), "nu12": float(p.nu12), "G12": float(p.G12)}
@@ -47,12 +224,21 @@ def cmd_lamina(args: argparse.Namespace) -> int:
     return 0
 
 
+def _save(fig: Any, path_text: str) -> Path:
+    """Write a figure to ``path_text`` (its folder created) at 130 dpi."""
+    path = Path(path_text)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    return path
+
+
 def cmd_flutter(args: argparse.Namespace) -> int:
     from ..model.assembly import build_model, flutter_summary
 
     case = load_case(args.case)
     if args.xi_uniform is not None:
-        case = case.with_uniform_damage(args.xi_uniform)
+        case = case.with_uniform_damage(_damage("--xi-uniform", args.xi_uniform,
+                                                case.material))
     model = build_model(case)
     res = flutter_summary(model, with_locus=args.plot is not None)
     out = {key: _jsonable(val) for key, val in res.as_dict().items()}
@@ -70,33 +256,11 @@ def cmd_flutter(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from .plots import root_locus_figure
 
-        path = Path(args.plot)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        root_locus_figure(res, title=f"{case.name}, xi = {case.xi_uniform:g}").savefig(
-            path, dpi=130)
+        path = _save(root_locus_figure(res, title=f"{case.name}, xi = {case.xi_uniform:g}"),
+                     args.plot)
         if not args.json:
             print(f"  root locus written to {path}")
     return 0
-
-
-class _Progress:
-    """A one-line progress bar on stderr, shown only on a terminal."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.on = sys.stderr.isatty()
-
-    def __call__(self, n: float, total: float) -> None:
-        if not self.on:
-            return
-        frac = 0.0 if total <= 0 else math.log1p(n) / math.log1p(total)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30s}] N = {n:.4g}")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.on:
-            sys.stderr.write("\n")
 
 
 def cmd_evolve(args: argparse.Namespace) -> int:
@@ -104,13 +268,14 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     from ..model.plant import build_plant
 
     case = load_case(args.case)
-    if args.max_cycles is not None and not (args.max_cycles >= 1):
-        raise ValueError(f"--max-cycles = {args.max_cycles:g}: must be >= 1")
+    check_number("--lambda", args.lam, 0.0)
+    max_cycles = 1e8 if args.max_cycles is None else check_number("--max-cycles",
+                                                                  args.max_cycles, 1.0)
     plant = build_plant(case, case.mesh.n_modes_dynamics)
-    bar = _Progress(f"evolve {case.name} at lambda = {args.lam:g}")
+    bar = ProgressBar(f"evolve {case.name} at lambda = {args.lam:g}", "cycles",
+                      log_scale=True, lines=False)
     try:
-        res = evolve(plant, args.lam, method=args.method, progress=bar,
-                     max_cycles=args.max_cycles if args.max_cycles is not None else 1e8)
+        res = evolve(plant, args.lam, method=args.method, progress=bar, max_cycles=max_cycles)
     finally:
         bar.close()
     out = res.as_dict()
@@ -128,9 +293,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from .plots import evolution_figure
 
-        path = Path(args.plot)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        evolution_figure(res, title=f"{case.name}, lambda = {args.lam:g}").savefig(path, dpi=130)
+        path = _save(evolution_figure(res, title=f"{case.name}, lambda = {args.lam:g}"),
+                     args.plot)
         if not args.json:
             print(f"  plot written to {path}")
     return 0
@@ -151,78 +315,104 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ sweep
+def _needs(module: str, option: str, value: Any, why: str) -> None:
+    """Fail naming ``option`` if the optional dependency ``module`` is not installed."""
+    if importlib.util.find_spec(module) is None:
+        fail(option, f"{why} (pip install 'aerodamage[sweep]')", value)
+
+
+def _sweep_fmu(args: argparse.Namespace) -> FmuOptions | None:
+    """The FMU settings of ``--backend fmu`` (None for the python backend)."""
+    from . import sweep
+
+    if args.backend != "fmu":
+        if args.fmu is not None:
+            fail("--fmu", "only used with --backend fmu", args.fmu)
+        return None
+    path = Path(args.fmu or sweep.DEFAULT_FMU)
+    if not path.is_file():
+        fail("--fmu", "an existing FMU file (build it with build_fmu.py)", str(path))
+    stop_time = _number(args.fmu_stop_time, "--fmu-stop-time", 0.0, lo_open=True)
+    step = _number(args.fmu_step, "--fmu-step", 0.0, lo_open=True)
+    if step > stop_time:
+        fail("--fmu-step", f"a number <= --fmu-stop-time = {stop_time:g}", step)
+    return sweep.fmu_options(path, stop_time=stop_time, step_size=step,
+                             time_scale=_number(args.fmu_time_scale, "--fmu-time-scale", 0.0,
+                                                lo_open=True))
+
+
+def _sweep_points(args: argparse.Namespace, case: Case) -> list[SweepPoint]:
+    """The points of ``aerodamage sweep``, every option checked."""
+    from . import sweep
+
+    lambdas = parse_values(args.lam, "--lambda")
+    if min(lambdas) < 0:
+        fail("--lambda", "values >= 0", min(lambdas))
+    angles = None
+    if args.layup_angles is not None:
+        angles = parse_values(args.layup_angles, "--layup-angles")
+        if max(abs(a) for a in angles) > 360:
+            fail("--layup-angles", "ply angles in [-360, 360] degrees",
+                 max(angles, key=abs))
+    scatter = parse_scatter(args.scatter) if args.scatter is not None else None
+    samples = _integer(args.samples, "--samples", 1)
+    if samples > 1 and scatter is None:
+        fail("--samples", "1 without --scatter (the samples would be identical)", samples)
+    seed = _integer(args.seed, "--seed", 0)
+    max_cycles = _number(args.max_cycles, "--max-cycles", 1.0)
+    return sweep.points(case, lambdas, angles, samples, scatter, seed, max_cycles=max_cycles,
+                        evolve=not args.flutter_only, backend=args.backend,
+                        fmu=_sweep_fmu(args))
+
+
+def _sweep_output(args: argparse.Namespace) -> int:
+    """Check ``--out`` and the options of where the sweep runs; the number of workers."""
+    from . import sweep
+
+    suffix = Path(args.out).suffix.lower()
+    if suffix not in sweep.SUFFIXES:
+        fail("--out", f"a file name ending in {' or '.join(sweep.SUFFIXES)}", args.out)
+    if suffix == ".parquet":
+        _needs("pyarrow", "--out", args.out, "a .csv file when pyarrow is not installed")
+    workers = _integer(args.workers, "--workers", 0)
+    if args.scheduler is not None:
+        _needs("distributed", "--scheduler", args.scheduler, "dask.distributed installed")
+    elif workers > 0:
+        _needs("distributed", "--workers", workers, "0 (serial) without dask.distributed")
+    return workers
+
+
+def _run_sweep(args: argparse.Namespace, pts: list[SweepPoint], workers: int,
+               label: str) -> SweepSummary:
+    """Run the sweep with a progress bar; on an interrupt, say how to resume."""
+    from . import sweep
+
+    bar = ProgressBar(label, "points")
+    try:
+        return sweep.run_sweep(pts, args.out, scheduler=args.scheduler, n_workers=workers,
+                               progress=bar)
+    except KeyboardInterrupt:
+        bar.close()  # before the message, which would otherwise land on the bar's line
+        print(f"sweep interrupted: the rows written so far are in {args.out}; run the same "
+              "command again to resume", file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from . import sweep
 
     case = load_case(args.case)
-    lambdas = sweep.parse_values(args.lam, "--lambda")
-    if any(v < 0 for v in lambdas):
-        raise ValueError(f"--lambda: lambda_bar must be >= 0, got {min(lambdas):g}")
-    angles = (sweep.parse_values(args.layup_angles, "--layup-angles")
-              if args.layup_angles is not None else None)
-    if angles is not None and any(abs(a) > 360 for a in angles):
-        raise ValueError("--layup-angles: ply angles must be in [-360, 360] degrees")
-    scatter = sweep.parse_scatter(args.scatter) if args.scatter is not None else None
-
-    def integer(text: str, option: str, lo: int) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise ValueError(f"{option}: expected an integer >= {lo}, got {text!r}") from None
-        if value < lo:
-            raise ValueError(f"{option}: expected an integer >= {lo}, got {value}")
-        return value
-
-    def positive(text: str, option: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{option}: expected a number > 0, got {text!r}")
-        return value
-
-    samples = integer(args.samples, "--samples", 1)
-    if samples > 1 and scatter is None:
-        raise ValueError("--samples: more than one sample needs --scatter")
-    seed = integer(args.seed, "--seed", 0)
-    workers = integer(args.workers, "--workers", 0)
-    try:
-        max_cycles = float(args.max_cycles)
-    except ValueError:
-        max_cycles = math.nan
-    if not (math.isfinite(max_cycles) and max_cycles >= 1):
-        raise ValueError(f"--max-cycles: expected a number >= 1, got {args.max_cycles!r}")
-    fmu = None
-    if args.backend == "fmu":
-        fmu = sweep.fmu_options(args.fmu or sweep.DEFAULT_FMU,
-                                stop_time=positive(args.fmu_stop_time, "--fmu-stop-time"),
-                                step_size=positive(args.fmu_step, "--fmu-step"),
-                                time_scale=positive(args.fmu_time_scale, "--fmu-time-scale"))
-    elif args.fmu is not None:
-        raise ValueError("--fmu: only used with --backend fmu")
-    if Path(args.out).suffix.lower() not in (".csv", ".parquet"):
-        raise ValueError(f"--out: {args.out!r} must end in .csv or .parquet")
-    pts = sweep.points(case, lambdas, angles, samples, scatter, seed, max_cycles=max_cycles,
-                       evolve=not args.flutter_only, backend=args.backend, fmu=fmu)
+    pts = _sweep_points(args, case)
+    workers = _sweep_output(args)
     where = (args.scheduler if args.scheduler is not None else
              "this process" if workers == 0 else f"a local cluster of {workers} workers")
-    bar = sweep.TextProgress(f"sweep {case.name}")
     if not args.json:
         print(f"sweep {case.name}: {len(pts)} point{'s' if len(pts) != 1 else ''} "
               f"({args.backend}) on {where} -> {args.out}", file=sys.stderr)
-    try:
-        res = sweep.run_sweep(pts, args.out, scheduler=args.scheduler, n_workers=workers,
-                              progress=bar)
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"sweep interrupted: the rows written so far are in {args.out}; run the same "
-              "command again to resume", file=sys.stderr)
-        raise
-    except BaseException:
-        bar.close()
-        raise
-    bar.close()
+    res = _run_sweep(args, pts, workers, f"sweep {case.name}")
     figures: list[str] = []
     if not args.no_plots:
         rows = sweep.read_results(args.out)
@@ -240,7 +430,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="aerodamage",
         description="Aeroelastic flutter of damaged composite plates (Strganac & Kim).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -320,13 +510,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line ``argv`` (default: ``sys.argv[1:]``); returns the exit status.
+
+    0: done; 1: a sweep lost points; 2: a usage error, an invalid case or option value
+    (one line on stderr); 130: interrupted. Any other exception propagates: it is a bug.
+    """
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args))
-    except CaseError as exc:
-        return _fail(str(exc))
-    except ValueError as exc:
+    except (UsageError, InvalidValueError, CaseError) as exc:
         return _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     except KeyboardInterrupt:
         return 130

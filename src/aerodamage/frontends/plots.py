@@ -6,10 +6,15 @@ Only the CLI and the reproduction scripts import this module; the physics never 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ..analysis.evolution import EvolutionResult
+    from ..model.assembly import FlutterSummary
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` with the non-interactive Agg backend selected."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,7 +23,7 @@ def _pyplot() -> Any:
     return plt
 
 
-def root_locus_figure(results: Any | Sequence[Any], *, title: str = "",
+def root_locus_figure(results: FlutterSummary | Sequence[FlutterSummary], *, title: str = "",
                       labels: Sequence[str] | None = None, n_branches: int = 4) -> Any:
     """Fig. 3-style root locus: κ_R (top) and κ_I (bottom) of the lowest branches vs λ̄.
 
@@ -26,15 +31,14 @@ def root_locus_figure(results: Any | Sequence[Any], *, title: str = "",
     (e.g. undamaged / uniform / stress-distributed damage), drawn in different colours;
     λ_CR (coalescence) is marked with a dot, λ_FL with a dashed vertical line.
     """
-    plt = _pyplot()
-    many = isinstance(results, Sequence)
-    seq = list(results) if many else [results]
+    plt = pyplot()
+    seq = list(results) if isinstance(results, Sequence) else [results]
     labels = list(labels) if labels is not None else [""] * len(seq)
     fig, (ax_r, ax_i) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (res, lab) in enumerate(zip(seq, labels, strict=True)):
         c = colours[k % len(colours)]
-        if res.locus_lambda is None:
+        if res.locus_lambda is None or res.locus_kappa is None:
             raise ValueError("results: root locus not computed (use with_locus=True)")
         lam = res.locus_lambda
         kap = res.locus_kappa[:, :n_branches]
@@ -59,19 +63,19 @@ def root_locus_figure(results: Any | Sequence[Any], *, title: str = "",
     return fig
 
 
-def evolution_figure(result: Any, *, title: str = "") -> Any:
+def evolution_figure(result: EvolutionResult, *, title: str = "") -> Any:
     """λ̄_FL (top) and ξ max / mean (bottom) against cycles for an ``EvolutionResult``
     (Fig. 9 style), with the operating λ̄ dashed and the failure point marked."""
     import numpy as np
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6.4, 6.0), sharex=True)
     h = np.asarray(result.lambda_fl_history, dtype=float)
     x = np.asarray(result.xi_history, dtype=float)
     n1 = np.maximum(h[:, 0], 1.0)
     ax1.semilogx(n1, h[:, 1], "-", lw=1.6, label=r"$\bar\lambda_{FL}$")
     ax1.axhline(result.lam, color="k", ls="--", lw=0.9, label=r"operating $\bar\lambda$")
-    if result.failed:
+    if result.failed and result.cycles_to_failure is not None:
         ax1.plot([max(result.cycles_to_failure, 1.0)], [result.lam], "rx", ms=9,
                  label="failure")
     ax1.set_ylabel(r"$\bar\lambda_{FL}$")

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from ..analysis.evolution import EvolutionResult, current_plant, evolve, periodic_response
 from ..case.loader import Case, load_case
+from ..kernels.plate import PlateMesh
 from ..model.assembly import FlutterSummary, build_model, flutter_summary
 from ..model.plant import Plant, build_plant
 
@@ -107,9 +108,9 @@ def write_table2(rep: Reproduction, out: Path) -> None:
 
 
 def _plt() -> Any:
-    from .plots import _pyplot
+    from .plots import pyplot
 
-    return _pyplot()
+    return pyplot()
 
 
 def fig3(rep: Reproduction, out: Path) -> None:
@@ -165,8 +166,8 @@ def fig5(rep: Reproduction, out: Path) -> None:
 def fig6(rep: Reproduction, out: Path) -> dict[str, Any]:
     plt = _plt()
     lams = sorted(rep.evolutions)
-    fail = [(lam, rep.evolutions[lam].cycles_to_failure) for lam in lams
-            if rep.evolutions[lam].failed]
+    fail = [(lam, ev.cycles_to_failure) for lam, ev in sorted(rep.evolutions.items())
+            if ev.failed and ev.cycles_to_failure is not None]
     safe = [lam for lam in lams if not rep.evolutions[lam].failed]
     lfl0 = rep.summaries["undamaged"].lambda_fl
     lower = max(safe) if safe else None
@@ -195,14 +196,22 @@ def fig6(rep: Reproduction, out: Path) -> dict[str, Any]:
             "lower_bound_lambda_fl_min": min(mins) if mins else None}
 
 
+def _plate_mesh(plant: Plant) -> PlateMesh:
+    """The plate mesh of the plant (the figures of the paper are of a plate)."""
+    m = plant.model.mesh
+    if not isinstance(m, PlateMesh):
+        raise TypeError(f"reproduce: the figures need a plate model, got {type(m).__name__}")
+    return m
+
+
 def _field(plant: Plant, values: FloatArray) -> FloatArray:
     """(n_elem,) element values -> (ny, nx) array for contour plots."""
-    m = plant.model.mesh
+    m = _plate_mesh(plant)
     return np.asarray(values).reshape(m.ny, m.nx)
 
 
 def _contour(ax: Any, plant: Plant, values: FloatArray, title: str, levels: Any = 12) -> Any:
-    m = plant.model.mesh
+    m = _plate_mesh(plant)
     x = (np.arange(m.nx) + 0.5) * m.hx
     y = (np.arange(m.ny) + 0.5) * m.hy
     cs = ax.contourf(x, y, _field(plant, values), levels=levels, cmap="viridis")

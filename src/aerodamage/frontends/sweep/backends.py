@@ -1,0 +1,316 @@
+"""The two ways of computing one sweep point, each a pure top-level function of a
+:class:`~.points.SweepPoint` returning one row of :data:`~.points.COLUMNS`:
+
+* :func:`run_point` -- the library: ``flutter_summary`` of the undamaged plate, then
+  ``evolve`` with the cycle-jump method up to ``max_cycles``;
+* :func:`run_point_fmu` -- the same point simulated by ``DamagedCompositePlate.fmu`` under
+  FMPy (this module is its co-simulation master: one FMU instance, a constant q∞ and a
+  ``time_scale`` so that a short run stands for a long life).
+
+A point whose case is invalid (e.g. a sample with ν12 >= sqrt(E1/E2)) gives a row with
+``error`` set instead of raising: the sweep goes on and the row counts as done.
+fmpy is imported only when an FMU point runs.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import socket
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ...analysis.evolution import evolve
+from ...case.loader import Case
+from ...model.assembly import build_model, flutter_summary
+from ...model.plant import build_plant
+from .points import FmuOptions, SweepPoint, base_row, file_sha256
+
+
+def error_text(exc: BaseException) -> str:
+    """The first line of an exception's message (its type name when it has none)."""
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _finish_row(row: dict[str, Any], t0: float) -> dict[str, Any]:
+    row["wall_time_s"] = time.perf_counter() - t0
+    row["host"] = socket.gethostname()
+    row["pid"] = os.getpid()
+    return row
+
+
+# ------------------------------------------------------------------------ the library
+def run_point(point: SweepPoint) -> dict[str, Any]:
+    """One point computed by its backend (a row of :data:`~.points.COLUMNS`); for the
+    ``python`` backend, flutter analysis and damage evolution with the library.
+
+    ``flutter_summary`` of the undamaged plate of the point's case (λ̄_CR, λ̄_FL), then
+    ``evolve`` (cycle-jump) at the operating λ̄ of the point's dynamic pressure up to
+    ``max_cycles``. λ̄ values are referred to the nominal case's D_R. A point whose case is
+    invalid gives a row with ``error`` set. Points of the ``fmu`` backend go to
+    :func:`run_point_fmu`.
+    """
+    if point.backend == "fmu":
+        return run_point_fmu(point)
+    t0 = time.perf_counter()
+    row = base_row(point)
+    try:
+        row.update(_python_results(point))
+    except ValueError as exc:  # includes CaseError: an invalid sample or layup
+        row["error"] = error_text(exc)
+    return _finish_row(row, t0)
+
+
+def _python_results(point: SweepPoint) -> dict[str, Any]:
+    case = point.point_case()
+    ratio = point.d_r_ratio()
+    fs = flutter_summary(build_model(case))
+    out: dict[str, Any] = {"lambda_cr": fs.lambda_cr * ratio, "kind_cr": fs.kind_cr,
+                           "lambda_fl": fs.lambda_fl * ratio}
+    if not point.evolve:  # a flutter map: no failure question asked
+        return out
+    plant = build_plant(case, case.mesh.n_modes_dynamics)
+    res = evolve(plant, point.lam / ratio, law=case.damage_law, max_cycles=point.max_cycles)
+    out.update(failed=bool(res.failed), saturated=bool(res.saturated),
+               cycles_to_failure=(None if res.cycles_to_failure is None
+                                  else float(res.cycles_to_failure)),
+               cycles=float(res.cycles), xi_max=float(res.xi.max()),
+               xi_mean=float(res.xi.mean()),
+               lambda_fl_end=float(res.lambda_fl_history[-1][1]) * ratio,
+               n_evaluations=int(res.n_evaluations))
+    return out
+
+
+# ------------------------------------------------------------------------ the FMU file
+_UNPACKED: dict[str, tuple[str, Any]] = {}
+
+
+def shipped_fmu_name(sha256: str) -> str:
+    """File name of the FMU with content hash ``sha256`` in a Dask worker's local
+    directory (where the sweep's worker plugin writes it)."""
+    return f"aerodamage-{sha256[:32]}.fmu"
+
+
+def _local_fmu(opts: FmuOptions) -> Path:
+    """The FMU on this machine: the copy shipped to this Dask worker, else ``opts.path``
+    (checked against ``opts.sha256``)."""
+    try:
+        from distributed import get_worker
+
+        cand = Path(get_worker().local_directory) / shipped_fmu_name(opts.sha256)
+        if cand.is_file():
+            return cand
+    except (ImportError, ValueError):  # no dask, or not inside a worker
+        pass
+    p = Path(opts.path)
+    if not p.is_file():
+        raise ValueError(f"fmu: {opts.path!r} is not readable here and no copy was shipped")
+    if file_sha256(p) != opts.sha256:
+        raise ValueError(f"fmu: {opts.path!r} changed since the sweep was set up")
+    return p
+
+
+def _unpacked(opts: FmuOptions) -> tuple[str, Any]:
+    """(unzip directory, model description) of the FMU, unpacked once per process."""
+    hit = _UNPACKED.get(opts.sha256)
+    if hit is not None and Path(hit[0]).is_dir():
+        return hit
+    from fmpy import extract, read_model_description
+
+    path = _local_fmu(opts)
+    target = tempfile.mkdtemp(prefix="aerodamage-fmu-")
+    atexit.register(shutil.rmtree, target, True)
+    unzip = extract(str(path), target)
+    hit = (unzip, read_model_description(str(path)))
+    _UNPACKED[opts.sha256] = hit
+    return hit
+
+
+def fmu_start_values(case: Case, opts: FmuOptions) -> dict[str, Any]:
+    """Start values of DamagedCompositePlate.fmu that describe ``case`` (its parameters are
+    named as in the TOML case file) and the simulator settings of ``opts``.
+
+    The lamina is passed as ``orthotropic`` (all nine constants), the damage law by its k.
+    ValueError for what the FMU cannot take (per-ply thicknesses, a sampled gust history).
+    """
+    thick = set(case.layup.ply_thickness)
+    if len(thick) != 1:
+        raise ValueError("fmu: the FMU takes one ply thickness for all plies")
+    if case.gust.history is not None:
+        raise ValueError("fmu: the FMU's built-in gust is harmonic (no sampled history)")
+    lam, law, g = case.material, case.damage_law, case.gust
+    values: dict[str, Any] = {
+        "geometry.model": case.geometry.model, "geometry.chord": case.geometry.chord,
+        "geometry.span": case.geometry.span,
+        "layup.angles_deg": "/".join(repr(float(a)) for a in case.layup.angles_deg),
+        "layup.ply_thickness": thick.pop(),
+        "material.type": "orthotropic", "material.name": lam.name,
+        "aero.mach": case.aero.mach, "aero.mu_over_mach": case.aero.mu_over_mach,
+        "aero.flow_angle_deg": case.aero.flow_angle_deg,
+        "aero.damping_form": case.aero.damping_form,
+        "mesh.nx": case.mesh.nx, "mesh.ny": case.mesh.ny, "mesh.n_modes": case.mesh.n_modes,
+        "mesh.n_modes_dynamics": case.mesh.n_modes_dynamics,
+        "damage.xi_uniform": case.xi_uniform, "damage.use_k": True, "damage.k": law.k,
+        "damage.n": law.n, "damage.xi_sat": law.xi_sat, "damage.threshold": law.sigma_ref,
+        "damage.C_m": law.C_m, "damage.V_L": law.V_L, "damage.alpha_ref": law.alpha_ref,
+        "gust.kind": g.kind, "gust.amplitude": g.amplitude, "gust.omega": g.omega,
+        "time_scale": opts.time_scale, "flutter_update_interval": opts.flutter_update_interval,
+        "max_substep": 0.0,
+    }
+    for key in ("E1", "E2", "nu12", "G12", "rho", "C3", "C8", "C13", "C16"):
+        values[f"material.{key}"] = float(getattr(lam, key))
+    for key, kind in case.edges:
+        values[f"edges.{key}"] = kind
+    return values
+
+
+# --------------------------------------------------------------- the co-simulation master
+class _FmuInstance:
+    """One instance of the FMU under FMPy's FMI 2.0 co-simulation API: variables set and
+    read by name, the FMU's log messages kept (``first_error``)."""
+
+    def __init__(self, opts: FmuOptions, instance_name: str) -> None:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        unzip, md = _unpacked(opts)
+        self.variables = {v.name: v for v in md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+
+        def logger(env: Any, name: Any, status: int, category: Any, message: bytes) -> None:
+            self.messages.append((int(status), message.decode("utf-8", "replace")))
+
+        # the callbacks must outlive the instance: kept here
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+
+    def set(self, name: str, value: Any) -> None:
+        """Set the variable ``name`` (Real, Integer, Boolean or String)."""
+        v = self.variables.get(name)
+        if v is None:
+            raise ValueError(f"fmu: the FMU has no variable {name!r}")
+        vr = [v.valueReference]
+        if v.type == "Real":
+            self.fmu.setReal(vr, [float(value)])
+        elif v.type == "Integer":
+            self.fmu.setInteger(vr, [int(value)])
+        elif v.type == "Boolean":
+            self.fmu.setBoolean(vr, [bool(value)])
+        else:
+            self.fmu.setString(vr, [str(value)])
+
+    def get(self, name: str) -> float:
+        """The Real (or Boolean, as 0.0 / 1.0) variable ``name``."""
+        v = self.variables[name]
+        if v.type == "Boolean":
+            return float(bool(self.fmu.getBoolean([v.valueReference])[0]))
+        return float(self.fmu.getReal([v.valueReference])[0])
+
+    def first_error(self) -> str:
+        """The first message the FMU logged with status error or worse ("" if none)."""
+        errs = [m for s, m in self.messages if s >= 3]
+        return errs[0] if errs else ""
+
+    def initialise(self, values: dict[str, Any]) -> None:
+        """Set up the experiment at t = 0 with the start values ``values``; ValueError with
+        the FMU's message if it refuses them."""
+        from fmpy.fmi1 import FMICallException
+
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for name, value in values.items():
+            self.set(name, value)
+        try:
+            self.fmu.exitInitializationMode()
+        except FMICallException:
+            raise ValueError(f"fmu: initialisation failed: {self.first_error()}") from None
+        if self.first_error():
+            raise ValueError(f"fmu: {self.first_error()}")
+
+    def step_to_failure(self, opts: FmuOptions, max_cycles: float) -> tuple[int, bool]:
+        """Step by ``opts.step_size`` until the FMU fails (the step returns fmi2Discard with
+        ``failed`` set), its cycle count reaches ``max_cycles`` or ``opts.stop_time``;
+        returns (steps taken, failed)."""
+        from fmpy.fmi1 import FMICallException
+
+        t, n_steps = 0.0, 0
+        n_total = max(1, round(opts.stop_time / opts.step_size))
+        while n_steps < n_total:
+            try:
+                self.fmu.doStep(t, opts.step_size)
+            except FMICallException:
+                if self.get("failed"):
+                    return n_steps + 1, True
+                raise ValueError(f"fmu: step at t = {t:g} s discarded: "
+                                 f"{self.first_error() or 'no message'}") from None
+            n_steps += 1
+            t = n_steps * opts.step_size
+            if self.get("cycles") >= max_cycles:
+                break
+        return n_steps, False
+
+    def close(self) -> None:
+        """Terminate and free the instance."""
+        try:
+            self.fmu.terminate()
+        except Exception:  # a failed instance may refuse: free it anyway
+            pass
+        self.fmu.freeInstance()
+
+
+def run_point_fmu(point: SweepPoint) -> dict[str, Any]:
+    """One point simulated by DamagedCompositePlate.fmu under FMPy (a row of
+    :data:`~.points.COLUMNS`).
+
+    The FMU gets the point's case as start values, a constant q∞ for the point's λ̄ (nominal
+    D_R) and its built-in gust, and is stepped until it fails (the step returns fmi2Discard
+    with ``failed`` set), the cycle count reaches ``max_cycles`` or ``stop_time``. Reported:
+    ``lambda_fl`` at the start (undamaged) and ``lambda_fl_end``, ``cycles`` and
+    ``cycles_to_failure`` (the FMU's cycle count at failure, resolved to ``time_scale``
+    cycles), ``xi_max``/``xi_mean`` at the end, ``n_evaluations`` = steps taken.
+    """
+    t0 = time.perf_counter()
+    row = base_row(point)
+    try:
+        row.update(_fmu_results(point))
+    except ValueError as exc:
+        row["error"] = error_text(exc)
+    return _finish_row(row, t0)
+
+
+def _fmu_results(point: SweepPoint) -> dict[str, Any]:
+    opts = point.fmu
+    if opts is None:
+        raise ValueError("fmu: the point has no FMU settings")
+    ratio = point.d_r_ratio()
+    values = fmu_start_values(point.point_case(), opts)
+    values["q_inf"] = point.case.q_of_lambda(point.lam)  # the nominal D_R
+    values["gust_velocity"] = values["gust_pressure"] = 0.0
+    inst = _FmuInstance(opts, f"sweep-{point.key}")
+    try:
+        inst.initialise(values)
+        lam_fl0 = inst.get("lambda_fl") * ratio
+        n_steps, failed = inst.step_to_failure(opts, point.max_cycles)
+        cycles = inst.get("cycles")
+        return {"lambda_fl": lam_fl0, "failed": failed, "saturated": False,
+                "cycles_to_failure": cycles if failed else None, "cycles": cycles,
+                "xi_max": inst.get("xi_max"), "xi_mean": inst.get("xi_mean"),
+                "lambda_fl_end": inst.get("lambda_fl") * ratio, "n_evaluations": n_steps}
+    finally:
+        inst.close()
