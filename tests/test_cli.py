@@ -104,3 +104,51 @@ def test_evolve_json_keys_and_failure(tmp_path: Path) -> None:
 def test_evolve_rejects_bad_lambda() -> None:
     out = run("evolve", "paper-cantilever", "--lambda", "-3")
     assert out.returncode == 2 and "lambda" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_python_m_aerodamage_entry_point() -> None:
+    out = subprocess.run([sys.executable, "-m", "aerodamage", "lamina", "--xi", "0", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["xi"] == 0.0
+
+
+@pytest.mark.parametrize("argv", [["lamina"], ["lamina", "--xi", "abc"], ["nonsense"], []])
+def test_usage_error_one_line_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]
+                                     ) -> None:
+    from aerodamage.frontends.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("aerodamage: error: "), err
+
+
+def test_programming_error_is_not_a_usage_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only bad input exits with status 2; a ValueError from a bug propagates (traceback)."""
+    from aerodamage.frontends import cli
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ValueError("a bug, not bad input")
+
+    monkeypatch.setattr(cli, "damaged_properties", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        cli.main(["lamina", "--xi", "0.3"])
+
+
+def test_progress_bar_off_a_terminal_writes_a_line_per_tenth() -> None:
+    import io
+
+    from aerodamage.frontends.cli import ProgressBar
+
+    stream = io.StringIO()
+    bar = ProgressBar("sweep x", "points", stream=stream)
+    for done in range(21):
+        bar(done, 20)
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 11 and lines[0] == "sweep x: 0/20 points"
+    assert lines[-1] == "sweep x: 20/20 points"
+    quiet = io.StringIO()
+    evolve_bar = ProgressBar("evolve", "cycles", log_scale=True, lines=False, stream=quiet)
+    evolve_bar(1e3, 1e8)
+    assert quiet.getvalue() == ""
