@@ -17,14 +17,14 @@ import os
 
 # Before numpy loads: single-threaded OpenBLAS. With OpenBLAS worker threads alive, a host
 # that unloads a pythonfmu FMU (FMPy's simulate_fmu does) can abort at interpreter exit
-# ("corrupted double-linked list"); seen here and in FMI_NOTES for non-Python hosts.
+# ("corrupted double-linked list").
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import math
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent
 FMU = ROOT / "models" / "DamagedCompositePlate.fmu"
@@ -35,11 +35,8 @@ OUTPUTS = ["tip_displacement", "midpoint_stress", "xi_max", "xi_mean", "lambda_b
 def q_of_lambda(lam: float) -> float:
     """q∞ [Pa] of λ̄ for the preset (Eq. 5 with D_R = E2 h³, a = chord, M = 3)."""
     from aerodamage.case.loader import load_case
-    from aerodamage.kernels.aero import dynamic_pressure
 
-    case = load_case("paper-cantilever")
-    d_r = case.material.E2 * case.layup.thickness**3
-    return float(dynamic_pressure(lam, case.aero.mach, case.geometry.chord, d_r))
+    return load_case("paper-cantilever").q_of_lambda(lam)
 
 
 def run(lam: float, stop_time: float, time_scale: float, step: float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Sweep benchmark (issue: "sweep throughput with 1 and 2 workers", "peak memory").
 
-Run:  .venv/bin/python benchmarks/bench_sweep.py        (prints a markdown table, ~2.5 min)
+Run:  .venv/bin/python benchmarks/bench_sweep.py        (prints a markdown table)
 
 What it measures: ``aerodamage.frontends.sweep.run_sweep`` of one modest sweep of
 ``paper-cantilever`` with the library backend -- lambda_bar 19.8..20.3 (4 values) x 4
@@ -82,7 +82,7 @@ def _stat() -> tuple[int, int]:
 
 def _warm_point(case: Any) -> sweep.SweepPoint:
     """A point outside the measured set (nominal material, lambda_bar 20, fails in ~200
-    cycles): imports and first solves, in ~1 s."""
+    cycles): imports and first solves."""
     return sweep.points(case, [20.0], max_cycles=MAX_CYCLES)[0]
 
 
