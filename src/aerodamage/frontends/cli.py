@@ -130,19 +130,16 @@ def parse_values(text: str, option: str) -> list[float]:
     allowed = "START:STOP:N (N >= 1) or a comma-separated list of finite numbers"
     parts = str(text).strip().split(":")
     try:
-        if len(parts) == 3:
-            n = int(parts[2])
-            if n < 1:
-                fail(option, allowed, text)
-            vals = [float(v) for v in np.linspace(float(parts[0]), float(parts[1]), n)]
+        if len(parts) == 3 and int(parts[2]) >= 1:
+            a, b = float(parts[0]), float(parts[1])
+            vals = ([float(v) for v in np.linspace(a, b, int(parts[2]))]
+                    if math.isfinite(a) and math.isfinite(b) else [])
         elif len(parts) == 1:
             vals = [float(v) for v in parts[0].split(",") if v.strip()]
         else:
-            fail(option, allowed, text)
-    except InvalidValueError:
-        raise
+            vals = []
     except ValueError:
-        fail(option, allowed, text)
+        vals = []
     if not vals or not all(math.isfinite(v) for v in vals):
         fail(option, allowed, text)
     return vals
