@@ -1,4 +1,17 @@
-"""Shared pytest fixtures."""
+"""Shared pytest fixtures and the test tiers (markers, see README "Tests").
+
+Tiers (markers registered in pyproject.toml, ``--strict-markers``):
+
+* ``kernel`` -- the fast tier, given here to whole modules (:data:`KERNEL_MODULES`): the
+  kernels, the case files, the checks against published values and the repository rules.
+  Seconds in all; no FMU, no Dask, no subprocess (but ``git ls-files``). ``pytest -m kernel``.
+* ``fmu`` -- given here to ``tests/test_fmu_*.py`` and to every test that uses the
+  ``fmu_dir`` fixture (directly or through ``plate_fmu`` / ``gust_fmu``): builds or runs the
+  FMUs. ``pytest -m fmu``.
+* ``slow`` -- set by the tests themselves (more than about 5 s each). ``pytest -m "not slow"``.
+
+A test marked ``slow`` is never in the ``kernel`` tier.
+"""
 
 from __future__ import annotations
 
@@ -9,18 +22,39 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import pytest
+
+# ================================================================================ test tiers
+#: Test modules of the fast tier (marker ``kernel``). A new module belongs here if it runs in
+#: a few seconds without FMUs, Dask or the command line in a subprocess.
+KERNEL_MODULES = frozenset({
+    "test_aero", "test_beam", "test_case", "test_checks", "test_damage", "test_dynamics",
+    "test_flutter", "test_laminate", "test_materials", "test_modal", "test_plate",
+    "test_rainflow", "test_repository", "test_schema", "test_verification",
+})
+#: Fixtures that build the FMUs; a test using one (even indirectly) is marked ``fmu``.
+FMU_FIXTURES = frozenset({"fmu_dir", "plate_fmu", "gust_fmu"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Apply the ``kernel`` and ``fmu`` markers (module docstring)."""
+    for item in items:
+        module = item.path.stem
+        uses = set(getattr(item, "fixturenames", ()))
+        if module.startswith("test_fmu_") or uses & FMU_FIXTURES:
+            item.add_marker(pytest.mark.fmu)
+        elif module in KERNEL_MODULES and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.kernel)
+
 # ================================================================================ FMU build
 # FMU-building session fixtures (owned by the FMI work: build_fmu.py, tests/test_fmu_*.py).
 # Keep this section self-contained; nothing outside it depends on it.
 import ctypes
-import os
 import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
-import pytest
 
 FMU_ROOT = Path(__file__).resolve().parent.parent
 FMU_NAMES = ("DamagedCompositePlate", "AerodamageGustGenerator")
