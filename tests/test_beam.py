@@ -9,9 +9,9 @@ cos(bL) cosh(bL) = -1). Cantilever under uniform load q: w(x) = q x^2 (6 L^2 - 4
 
 Panel flutter (piston theory, lambda = 2 q a^3 / (beta D), kappa = omega^2 rho h a^4 / D): the
 simply supported 2-D panel coalesces at lambda_cr = 343.36 (Hedgepeth 1957; Dowell,
-"Aeroelasticity of Plates and Shells", 1975: ~343), and a panel clamped on the upstream edge
-and free downstream at 135.34 (converged values in /work/shared/FLUTTER_NOTES.md, computed
-there by independent methods).
+"Aeroelasticity of Plates and Shells", 1975: ~343); a panel clamped upstream and free
+downstream at 135.34 and a clamped-simply supported panel at 479.56 (converged by the project
+with independent methods; provenance and cross-checks in docs/verification.md).
 """
 
 from __future__ import annotations
@@ -152,11 +152,20 @@ def _coalescence_lambda(ends, n_elem: int = 20) -> float:
     return brentq(gap, 1.0, 1000.0, xtol=1e-6)
 
 
-@pytest.mark.parametrize(("ends", "lam_ref"), [(SS, 343.36), ({"x0": "clamped"}, 135.34)])
+@pytest.mark.parametrize(
+    ("ends", "lam_ref"),
+    [
+        (SS, 343.36),
+        ({"x0": "clamped"}, 135.34),
+        ({"x0": "clamped", "x1": "simply_supported"}, 479.56),
+        ({"x0": "simply_supported", "x1": "clamped"}, 479.56),
+    ],
+)
 def test_panel_flutter_coalescence(ends, lam_ref):
     """Coalescence of the two lowest modes of [K + lambda K_A - kappa M] w = 0 (paper Eq. 7).
 
-    The clamped-upstream cantilever depends on the sign of K_A (flow from x = 0 to x = L)."""
+    The clamped-upstream cantilever depends on the sign of K_A (flow from x = 0 to x = L); the
+    clamped-simply supported panel flutters at the same lambda whichever edge faces the flow."""
     assert abs(_coalescence_lambda(ends) / lam_ref - 1) < 5e-4
 
 

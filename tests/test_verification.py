@@ -4,12 +4,15 @@ Conventions of the references: λ = 2 q a³ / (β D) with D = E h³ / (12 (1 - �
 rigidity, a the length along the flow. The project's λ̄ uses D_R = E2 h³ (Eq. 5), so for an
 isotropic plate λ = λ̄ · D_R / D = 12 (1 - ν²) λ̄.
 
-Reference values (converged thin-plate piston-theory flutter):
+Reference values (converged thin-plate piston-theory flutter; provenance, the independent
+computations behind the project-converged values and every tolerance in docs/verification.md):
 * 2-D panel, simply supported: 343.36; clamped–clamped: 636.57 (Dowell, "Aeroelasticity of
-  Plates and Shells", 1975, §3; converged values in shared/FLUTTER_NOTES.md).
-* 2-D panel clamped at the upstream edge, free downstream: 135.34 (FLUTTER_NOTES).
-* Square plate, flow along x, SSSS: 512.65; CCCC: 851.15 (FLUTTER_NOTES; Dowell 1975 quotes
-  ≈ 512 for SSSS, and ≈ 850 is the classical clamped value).
+  Plates and Shells", 1975).
+* 2-D panel clamped at the upstream edge, free downstream: 135.34 (converged by the project:
+  beam FE and the kernel's Hermite beam, tests/test_beam.py and tests/test_flutter.py).
+* Square plate, flow along x, SSSS: 512.65 (converged by the project: exact-mode Galerkin in
+  tests/test_flutter.py; Dowell 1975 quotes ≈ 512); CCCC: 851.15 (converged by the project
+  with the BFS plate; ≈ 850 is the classical clamped value).
 * Paper (Strganac & Kim), Table 2, undamaged cantilever: κ_R = 4.37, λ_CR = 19.80; uniform
   ξ = 0.167: κ_R = 4.14, λ_CR = 21.60.
 """
@@ -54,7 +57,8 @@ def test_published_flutter_values_at_default_mesh(name: str, edges: dict, expect
 
 def test_upstream_free_cantilever_diverges_not_flutters() -> None:
     # Clamped downstream, free upstream edge facing the flow: static divergence comes first
-    # (FLUTTER_NOTES); the search must report divergence, not a coalescence.
+    # (closed form λ_div ≈ 6.33 in tests/test_flutter.py); the search must report divergence,
+    # not a coalescence.
     lam, kind = _lambda_plate("panel2d-cc", x0="free")
     assert kind == "divergence"
 
