@@ -11,9 +11,9 @@ References for the closed forms and published values used here:
   omega_mn^2 rho h = pi^4 [D11 (m/a)^4 + 2 (D12 + 2 D66) (m/a)^2 (n/b)^2 + D22 (n/b)^4].
 * Cantilever square plate, nu = 0.3: omega a^2 sqrt(rho h / D) = 3.492, 8.525, 21.43, 27.33,
   31.11, Barton (1951), J. Appl. Mech. 18, 129-134, as tabulated by Leissa (1969), NASA SP-160,
-  Table 4.46/4.47 (also the Code_Aster SDLS01 benchmark). These are few-term Ritz values;
-  converged thin-plate values are ~0.5 % lower (BFS 24 x 24: 3.4711, 8.5067, 21.285, 27.199,
-  30.956), so the comparison tolerance is 1 %.
+  Table 4.46/4.47 (also the Code_Aster SDLS01 benchmark). These are few-term Ritz values,
+  somewhat above the converged thin-plate values (docs/verification.md), so the comparison
+  tolerance is 1 %.
 * Fully clamped square plate: omega a^2 sqrt(rho h / D) = 35.985 (Leissa 1969, Table 4.23).
 * Uniformly loaded simply supported plate, Navier double series (Timoshenko & Woinowsky-Krieger
   Sec. 30): w = 16 p / (pi^6 D) sum_{m,n odd} sin(m pi x/a) sin(n pi y/b) /
