@@ -83,6 +83,48 @@ def test_plate_model_description(plate_fmu: Path) -> None:
     assert all(v.description for v in md.modelVariables)
 
 
+def _number(text: str | None, fmi_type: str) -> float | int | None:
+    if text is None:
+        return None
+    return int(text) if fmi_type == "Integer" else float(text)
+
+
+def test_plate_parameters_are_the_case_schema(plate_fmu: Path) -> None:
+    """The parameters are the rows of aerodamage.case.schema, in order, each with its FMI
+    type, unit, min, max and description, and the start values of the bundled preset
+    paper-cantilever (the case file's values, parsed independently of the FMU)."""
+    from fmpy import read_model_description
+
+    from aerodamage.case import schema
+    from aerodamage.case.loader import load_case
+
+    md = read_model_description(str(plate_fmu))
+    params = [v for v in md.modelVariables if v.causality == "parameter"]
+    assert [v.name for v in params] == [k.path for k in schema.FMU_PARAMETERS]
+    assert len(params) == 47
+    starts = schema.fmu_parameter_starts(load_case("paper-cantilever"))
+    for v in params:
+        row = schema.key(v.name)
+        assert v.type == row.fmi_type, v.name
+        assert v.unit == row.fmi_unit, v.name
+        assert _number(v.min, v.type) == row.fmi_min, v.name
+        assert _number(v.max, v.type) == row.fmi_max, v.name
+        assert v.description.startswith(row.description), v.name
+        start = starts[v.name]
+        if v.type == "Boolean":
+            assert v.start == ("true" if start else "false"), v.name
+        elif v.type == "String":
+            assert v.start == start, v.name
+        else:
+            assert _number(v.start, v.type) == start, v.name
+    units = {u.name for u in md.unitDefinitions}
+    assert {k.fmi_unit for k in schema.FMU_PARAMETERS} - {None} <= units
+    # independent facts of the paper's case (a preset lamina, the rate calibration)
+    by_name = {v.name: v.start for v in params}
+    assert by_name["material.type"] == "preset" and by_name["damage.use_k"] == "false"
+    assert by_name["mesh.nx"] == "10" and by_name["aero.mach"] == "3.0"
+
+
 def test_plate_bundles_resources(plate_fmu: Path) -> None:
     with zipfile.ZipFile(plate_fmu) as z:
         names = set(z.namelist())

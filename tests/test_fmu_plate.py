@@ -162,6 +162,9 @@ def test_state_get_set_and_serialize_continue_bit_identically(plate_fmu: Path,
     ("damage.rate", -1.0, "damage.rate"),
     ("time_scale", 0.0, "time_scale"),
     ("flutter_update_interval", -1.0, "flutter_update_interval"),
+    ("damage.xi_uniform", 0.9, "damage.xi_uniform"),
+    ("material.E", -1.0, "material.E"),  # checked although the preset lamina does not use it
+    ("mesh.ny", 1, "mesh.ny"),
 ])
 def test_bad_parameter_is_reported_at_initialisation(plate_fmu: Path, fmu_instance: Any,
                                                      name: str, value: Any,
@@ -170,8 +173,9 @@ def test_bad_parameter_is_reported_at_initialisation(plate_fmu: Path, fmu_instan
     inst.initialize(**{**SMALL, name: value})
     errors = inst.errors()
     assert errors, inst.messages
-    assert "fmi2ExitInitializationMode" in errors[0] and expect in errors[0], errors
-    assert any(w in errors[0] for w in ("must", "allowed", "expected", "one of")), errors
+    assert "fmi2ExitInitializationMode" in errors[0], errors
+    # the case file's message: "<name>: <what is allowed>, got <value>"
+    assert f"{expect}: " in errors[0] and ", got " in errors[0], errors
     # pythonfmu 0.7.0 cannot return fmi2Error: the FMU refuses to step instead
     assert inst.step(DT) == 2
     assert expect in inst.errors()[-1]

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "MISSING",
     "InvalidValueError",
     "allowed_range",
     "check_array",
@@ -43,6 +44,18 @@ class InvalidValueError(ValueError):
         self.allowed = allowed
         self.value = value
         super().__init__(f"{key}: {allowed}, got {_show(value)}")
+
+
+class _Missing:
+    """The "value" of a required key that was not given (shown as ``got no value``)."""
+
+    def __repr__(self) -> str:
+        return "no value"
+
+
+#: Pass as the value of :func:`fail` when a required value is missing:
+#: ``aero.mach: a number > 1 (required), got no value``.
+MISSING: Any = _Missing()
 
 
 def _show(value: Any) -> str:
@@ -71,7 +84,8 @@ def allowed_range(lo: float | None = None, hi: float | None = None, *, lo_open: 
     if lo is None and hi is None:
         return "a finite number" if what == "a number" else what
     if hi is None:
-        return f"{what} {'>' if lo_open else '>='} {_g(lo)}"  # type: ignore[arg-type]
+        assert lo is not None
+        return f"{what} {'>' if lo_open else '>='} {_g(lo)}"
     if lo is None:
         return f"{what} {'<' if hi_open else '<='} {_g(hi)}"
     return (f"{what} in {'(' if lo_open else '['}{_g(lo)}, {_g(hi)}"
