@@ -43,6 +43,8 @@ from fmi_support import ParameterError, check_range, split_step
 _HARMONIC_V = ("velocity_amplitude", "velocity_frequency", "velocity_phase")
 _HARMONIC_P = ("pressure_amplitude", "pressure_frequency", "pressure_phase")
 _DRYDEN = ("sigma_w", "L_w", "U", "seed", "sample_time")
+#: parameters that must be > their declared min (0); the others may equal it
+_POSITIVE = ("L_w", "U", "sample_time")
 
 
 def dryden_filter(sigma_w: float, L_w: float, U: float) -> tuple[np.ndarray, np.ndarray,
@@ -133,14 +135,12 @@ class AerodamageGustGenerator(Fmi2Slave):
     def initialize(self) -> None:
         """Check the parameters, seed the generator and draw the initial filter state."""
         v = self.values
-        for name in _HARMONIC_V + _HARMONIC_P:
-            check_range(name, v[name])
-        for name in ("velocity_frequency", "pressure_frequency", "sigma_w"):
-            check_range(name, v[name], 0.0)
-        for name in ("L_w", "U", "sample_time"):
-            check_range(name, v[name], 0.0, lo_open=True)
+        for name in _HARMONIC_V + _HARMONIC_P + ("sigma_w", "L_w", "U", "sample_time"):
+            info = self.var_info[name]
+            check_range(name, v[name], info.min, info.max, lo_open=name in _POSITIVE,
+                        unit=info.unit if info.unit not in (None, "1") else "")
         if not 0 <= v["seed"] <= 2**31 - 1:
-            raise ParameterError(f"seed: must be an integer in [0, 2147483647], got {v['seed']}")
+            raise ParameterError(f"seed: an integer in [0, 2147483647], got {v['seed']}")
         self._filter = dryden_filter(v["sigma_w"], v["L_w"], v["U"])
         self._discrete = {}
         self._rng = np.random.Generator(np.random.PCG64(v["seed"]))

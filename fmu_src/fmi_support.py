@@ -102,32 +102,53 @@ class InputError(ValueError):
     """An input value (NaN, inf, out of range); the message names the input."""
 
 
-def check_finite(name: str, value: float) -> float:
-    """``value`` as a float, or :class:`InputError` naming ``name`` if it is NaN or inf."""
-    v = float(value)
-    if not math.isfinite(v):
-        raise InputError(f"{name}: must be a finite number, got {v!r}")
-    return v
+# The message style of the project's one validation policy, ``aerodamage.checks``:
+# ``<name>: <what is allowed>, got <value>``. The gust generator's FMU bundles no aerodamage
+# package, so this module writes the same messages itself; tests/test_checks.py checks that
+# check_range and aerodamage.checks.check_number give identical messages.
+def _g(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _show(value: float) -> str:
+    return _g(value) if math.isfinite(value) else repr(value)
+
+
+def _allowed(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool,
+             unit: str) -> str:
+    if lo is None and hi is None:
+        text = "a finite number"
+    elif hi is None:
+        assert lo is not None
+        text = f"a number {'>' if lo_open else '>='} {_g(lo)}"
+    elif lo is None:
+        text = f"a number {'<' if hi_open else '<='} {_g(hi)}"
+    else:
+        text = (f"a number in {'(' if lo_open else '['}{_g(lo)}, {_g(hi)}"
+                f"{')' if hi_open else ']'}")
+    return f"{text} {unit}" if unit else text
+
+
+def check_finite(name: str, value: float, *, error: type[ValueError] = InputError) -> float:
+    """``value`` as a float, or ``error`` (default :class:`InputError`) naming ``name`` if it
+    is NaN or inf: ``gust_velocity: a finite number, got nan``."""
+    return check_range(name, value, error=error)
 
 
 def check_range(name: str, value: float, lo: float | None = None, hi: float | None = None,
-                *, lo_open: bool = False, error: type[ValueError] = ParameterError) -> float:
-    """``value`` as a finite float within [lo, hi] (or (lo, hi] with ``lo_open``).
+                *, lo_open: bool = False, hi_open: bool = False, unit: str = "",
+                error: type[ValueError] = ParameterError) -> float:
+    """``value`` as a finite float within [lo, hi] (``*_open``: the end excluded).
 
-    Raises ``error`` (default :class:`ParameterError`) with a message naming the variable and
-    the allowed range.
+    Raises ``error`` (default :class:`ParameterError`) with the message
+    ``<name>: <allowed interval> [unit], got <value>``, e.g. ``L_w: a number > 0 m, got 0``.
     """
     v = float(value)
-    lo_txt = "-inf" if lo is None else f"{lo:g}"
-    hi_txt = "inf" if hi is None else f"{hi:g}"
-    left = "(" if lo_open or lo is None else "["
-    right = ")" if hi is None else "]"
-    allowed = f"{left}{lo_txt}, {hi_txt}{right}"
     bad = (not math.isfinite(v)
            or (lo is not None and (v <= lo if lo_open else v < lo))
-           or (hi is not None and v > hi))
+           or (hi is not None and (v >= hi if hi_open else v > hi)))
     if bad:
-        raise error(f"{name}: must be a finite number in {allowed}, got {v!r}")
+        raise error(f"{name}: {_allowed(lo, hi, lo_open, hi_open, unit)}, got {_show(v)}")
     return v
 
 
@@ -137,10 +158,8 @@ def split_step(dt: float, h: float) -> tuple[int, float]:
     Returns ``(n, dt / n)``. ``round`` (not ``ceil``) keeps a step such as
     0.010000000000000009 with h = 0.01 a single sub-step.
     """
-    if not (dt > 0.0 and math.isfinite(dt)):
-        raise InputError(f"communication step size: must be a finite number > 0, got {dt!r}")
-    if not (h > 0.0 and math.isfinite(h)):
-        raise ParameterError(f"internal step: must be a finite number > 0, got {h!r}")
+    check_range("communication step size", dt, 0.0, lo_open=True, unit="s", error=InputError)
+    check_range("internal step", h, 0.0, lo_open=True, unit="s")
     n = max(1, round(dt / h))
     return n, dt / n
 
@@ -167,6 +186,36 @@ class VariableInfo:
 
 def _fmt_number(value: float | int, type_: str) -> str:
     return str(int(value)) if type_ == "Integer" else repr(float(value))
+
+
+def _kinds(name: str, start: Any, causality: str, type_: str | None,
+           variability: str | None, initial: str | None) -> tuple[str, str, str | None]:
+    """FMI type, variability and initial of a declaration, defaults filled in; ValueError
+    for an illegal combination (FMI 2.0 section 2.2.7)."""
+    if type_ is None:
+        type_ = ("Boolean" if isinstance(start, bool) else "Integer" if isinstance(start, int)
+                 else "String" if isinstance(start, str) else "Real")
+    if type_ not in _TYPES:
+        raise ValueError(f"{name}: unknown type {type_!r}")
+    if causality not in _LEGAL_VARIABILITY:
+        raise ValueError(f"{name}: unknown causality {causality!r}")
+    if variability is None:
+        variability = ("fixed" if causality in ("parameter", "calculatedParameter")
+                       else "continuous" if type_ == "Real" else "discrete")
+    if variability not in _LEGAL_VARIABILITY[causality]:
+        raise ValueError(f"{name}: variability {variability!r} is illegal for causality "
+                         f"{causality!r}; allowed: {_LEGAL_VARIABILITY[causality]}")
+    if type_ != "Real" and variability == "continuous":
+        raise ValueError(f"{name}: a {type_} variable cannot be continuous")
+    if initial is None:
+        initial = ("exact" if causality == "output" and variability == "constant"
+                   else _LEGAL_INITIAL[causality][0])
+    if initial not in _LEGAL_INITIAL[causality]:
+        raise ValueError(f"{name}: initial {initial!r} is illegal for causality "
+                         f"{causality!r}; allowed: {_LEGAL_INITIAL[causality]}")
+    if variability == "constant" and initial != "exact":
+        raise ValueError(f"{name}: a constant needs initial='exact'")
+    return type_, variability, initial
 
 
 class GuardedSlave(Fmi2Slave):
@@ -212,12 +261,12 @@ class GuardedSlave(Fmi2Slave):
         start: Any,
         *,
         causality: str,
-        type: str | None = None,  # noqa: A002 - the FMI attribute name
+        type: str | None = None,  # the FMI attribute name
         variability: str | None = None,
         initial: str | None = None,
         unit: str | None = None,
-        min: float | int | None = None,  # noqa: A002
-        max: float | int | None = None,  # noqa: A002
+        min: float | int | None = None,
+        max: float | int | None = None,
         nominal: float | None = None,
         description: str | None = None,
         init_deps: Iterable[str] | None = None,
@@ -234,30 +283,8 @@ class GuardedSlave(Fmi2Slave):
         description and checked by :meth:`check_choice`). Raises ``ValueError`` for an
         illegal combination (a programming error, caught when the FMU is built).
         """
-        if type is None:
-            type = ("Boolean" if isinstance(start, bool) else "Integer" if isinstance(start, int)
-                    else "String" if isinstance(start, str) else "Real")
-        if type not in _TYPES:
-            raise ValueError(f"{name}: unknown type {type!r}")
-        if causality not in _LEGAL_VARIABILITY:
-            raise ValueError(f"{name}: unknown causality {causality!r}")
-        if variability is None:
-            variability = ("fixed" if causality in ("parameter", "calculatedParameter")
-                           else "continuous" if type == "Real" else "discrete")
-        if variability not in _LEGAL_VARIABILITY[causality]:
-            raise ValueError(f"{name}: variability {variability!r} is illegal for causality "
-                             f"{causality!r}; allowed: {_LEGAL_VARIABILITY[causality]}")
-        if type != "Real" and variability == "continuous":
-            raise ValueError(f"{name}: a {type} variable cannot be continuous")
-        if initial is None:
-            initial = _LEGAL_INITIAL[causality][0]
-            if causality == "output" and variability == "constant":
-                initial = "exact"
-        if initial not in _LEGAL_INITIAL[causality]:
-            raise ValueError(f"{name}: initial {initial!r} is illegal for causality "
-                             f"{causality!r}; allowed: {_LEGAL_INITIAL[causality]}")
-        if variability == "constant" and initial != "exact":
-            raise ValueError(f"{name}: a constant needs initial='exact'")
+        type, variability, initial = _kinds(name, start, causality, type, variability,
+                                            initial)
         if unit is not None and unit not in UNITS:
             raise ValueError(f"{name}: unit {unit!r} is not in fmi_support.UNITS")
         if unit is not None and type != "Real":
@@ -274,31 +301,35 @@ class GuardedSlave(Fmi2Slave):
             description=description,
             init_deps=None if init_deps is None else tuple(init_deps), choices=choices)
         self.values[name] = self._coerce(type, start)
+        self._register(info)
+        return info
+
+    def _register(self, info: VariableInfo) -> None:
+        """Register ``info`` with pythonfmu (getter and setter on ``self.values``)."""
+        name = info.name
 
         def getter(key: str = name) -> Any:
             return self.values[key]
 
-        settable = causality in ("parameter", "input")
-
         def setter(value: Any, key: str = name) -> None:
             self.values[key] = value
 
+        settable = info.causality in ("parameter", "input")
         kwargs: dict[str, Any] = dict(
-            causality=Fmi2Causality[causality],
-            variability=Fmi2Variability[variability],
-            description=description,
+            causality=Fmi2Causality[info.causality],
+            variability=Fmi2Variability[info.variability],
+            description=info.description,
             getter=getter,
             setter=setter if settable else (lambda value: None),
         )
         # pythonfmu writes the initial attribute only when given; leave FMI defaults implicit
-        if initial is not None and initial != _LEGAL_INITIAL[causality][0]:
-            kwargs["initial"] = Fmi2Initial[initial]
-        var = _TYPES[type](name, **kwargs)
+        if info.initial is not None and info.initial != _LEGAL_INITIAL[info.causality][0]:
+            kwargs["initial"] = Fmi2Initial[info.initial]
+        var = _TYPES[info.type](name, **kwargs)
         self.register_variable(var, nested=False)
         info.value_reference = var.value_reference
         self.var_info[name] = info
         self._info_by_vr[var.value_reference] = info
-        return info
 
     def parameter(self, name: str, start: Any, **kwargs: Any) -> VariableInfo:
         """Declare a parameter (variability ``fixed`` unless given)."""
@@ -327,7 +358,8 @@ class GuardedSlave(Fmi2Slave):
         value = self.values[name]
         choices = self.var_info[name].choices
         if choices is not None and value not in choices:
-            raise ParameterError(f"{name}: must be one of {', '.join(choices)}; got {value!r}")
+            raise ParameterError(f"{name}: one of {', '.join(repr(c) for c in choices)}, "
+                                 f"got {value!r}")
         return value
 
     # ------------------------------------------------------------------ logging
@@ -340,7 +372,7 @@ class GuardedSlave(Fmi2Slave):
         """
         try:
             super().log(str(msg).replace("%", "%%"), status, category)
-        except BaseException:  # noqa: BLE001 - logging must never raise
+        except BaseException:  # logging must never raise
             pass
 
     def log_error(self, message: str) -> None:
@@ -384,7 +416,7 @@ class GuardedSlave(Fmi2Slave):
         try:
             self.start_time = float(start_time)
             self.current_time = self.start_time
-        except BaseException as exc:  # noqa: BLE001 - the guard must catch everything
+        except BaseException as exc:  # the guard must catch everything
             self._log_exception("fmi2SetupExperiment", exc)
 
     def enter_initialization_mode(self) -> None:
@@ -403,7 +435,7 @@ class GuardedSlave(Fmi2Slave):
             self.initialized = True
             self._init_values = {k: v for k, v in self.values.items()
                                  if self.var_info[k].causality == "parameter"}
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             self.initialized = False
             self.init_error = f"{exc}"
             self._log_exception("fmi2ExitInitializationMode: invalid parameter", exc)
@@ -438,7 +470,7 @@ class GuardedSlave(Fmi2Slave):
         except InputError as exc:
             self.log_error(f"fmi2DoStep at t={current_time:g}: invalid input: {exc}")
             return False
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             self._log_exception(f"fmi2DoStep at t={current_time:g}", exc)
             return False
 
@@ -458,7 +490,7 @@ class GuardedSlave(Fmi2Slave):
                     out.append(default)
                 else:
                     out.append(self._coerce(type_, self.values[info.name]))
-            except BaseException as exc:  # noqa: BLE001
+            except BaseException as exc:
                 self._log_exception(f"fmi2Get{type_}", exc)
                 out.append(default)
         return out
@@ -466,7 +498,7 @@ class GuardedSlave(Fmi2Slave):
     def _set(self, vrs: Sequence[int], values: Sequence[Any], type_: str) -> None:
         try:
             pairs = list(zip(vrs, values, strict=False))
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             self._log_exception(f"fmi2Set{type_}", exc)
             return
         for vr, value in pairs:
@@ -487,7 +519,7 @@ class GuardedSlave(Fmi2Slave):
                                    f"FMU to change it)")
                     continue
                 self.values[info.name] = self._coerce(type_, value)
-            except BaseException as exc:  # noqa: BLE001
+            except BaseException as exc:
                 self._log_exception(f"fmi2Set{type_}", exc)
 
     def get_real(self, vrs: list[int]) -> list[float]:
@@ -536,7 +568,7 @@ class GuardedSlave(Fmi2Slave):
                 "current_time": self.current_time,
                 "model": self.get_model_state(),
             })
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             self._log_exception("fmi2GetFMUstate", exc)
             return {"invalid": True}
 
@@ -555,7 +587,7 @@ class GuardedSlave(Fmi2Slave):
             self.current_time = st["current_time"]
             self.initialized = st["initialized"]
             self.set_model_state(st["model"])
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             self.initialized = False
             self.init_error = f"fmi2SetFMUstate failed: {exc}"
             self._log_exception("fmi2SetFMUstate", exc)
@@ -565,15 +597,15 @@ class GuardedSlave(Fmi2Slave):
         """fmi2SerializeFMUstate: pickle (never raises; an unpicklable state gives b'')."""
         try:
             return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
-        except BaseException:  # noqa: BLE001
+        except BaseException:
             return b""
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes) -> Any:
         """fmi2DeSerializeFMUstate: unpickle (a broken byte string gives an invalid state)."""
         try:
-            return pickle.loads(state)  # noqa: S301 - states come from this FMU's own pickle
-        except BaseException:  # noqa: BLE001
+            return pickle.loads(state)  # states come from this FMU's own pickle
+        except BaseException:
             return {"invalid": True}
 
     # ------------------------------------------------------------------ model description
