@@ -50,6 +50,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 # FMU-building session fixtures (owned by the FMI work: build_fmu.py, tests/test_fmu_*.py).
 # Keep this section self-contained; nothing outside it depends on it.
 import ctypes
+import resource
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -58,6 +59,12 @@ from typing import Any
 
 FMU_ROOT = Path(__file__).resolve().parent.parent
 FMU_NAMES = ("DamagedCompositePlate", "AerodamageGustGenerator")
+#: address-space cap of build_fmu.py and the validators it runs [bytes]
+FMU_BUILD_MEMORY = 3 * 1024**3
+
+
+def _cap_build_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (FMU_BUILD_MEMORY, FMU_BUILD_MEMORY))
 
 
 @pytest.fixture(scope="session")
@@ -76,7 +83,8 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         out = tmp_path_factory.mktemp("fmus")
         res = subprocess.run(
             [sys.executable, str(FMU_ROOT / "build_fmu.py"), "--out", str(out)],
-            capture_output=True, text=True, timeout=600, check=False)
+            capture_output=True, text=True, timeout=600, preexec_fn=_cap_build_memory,
+            check=False)
         if res.returncode != 0:
             pytest.fail(f"build_fmu.py failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
     for name in FMU_NAMES:

@@ -4,6 +4,7 @@ with the machine's C compiler runs the plate FMU and agrees with FMPy bit for bi
 from __future__ import annotations
 
 import os
+import resource
 import shutil
 import site
 import subprocess
@@ -21,6 +22,16 @@ HOST_C = Path(__file__).resolve().parent / "c_host" / "host.c"
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
          "flutter_update_interval": 0.02, "gust.amplitude": 0.0}
 DT, N = 0.005, 12
+#: address-space caps of the child processes [bytes]: the compiler, and the host (which
+#: embeds Python with numpy and scipy through the FMU)
+CC_MEMORY, HOST_MEMORY = 1024**3, 3 * 1024**3
+
+
+def _cap(limit: int) -> Any:
+    """A ``preexec_fn`` that caps the child's address space at ``limit`` bytes."""
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    return cap
 
 
 def libpython() -> Path | None:
@@ -56,7 +67,8 @@ def host_exe(tmp_path_factory: pytest.TempPathFactory) -> Path:
         pytest.skip("this Python has no shared libpython to preload")
     exe = tmp_path_factory.mktemp("c_host") / "host"
     res = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
-                          str(HOST_C), "-ldl"], capture_output=True, text=True, check=False)
+                          str(HOST_C), "-ldl"], capture_output=True, text=True, timeout=120,
+                         preexec_fn=_cap(CC_MEMORY), check=False)
     assert res.returncode == 0, res.stderr
     return exe
 
@@ -80,7 +92,7 @@ def test_c_host_runs_the_plate_like_fmpy(host_exe: Path, plate_fmu: Path, tmp_pa
         args += ["-o", str(vr[name])]
     args += ["-b", str(vr["failed"])]
     res = subprocess.run(args, capture_output=True, text=True, env=host_environment(),
-                         timeout=300, check=False)
+                         timeout=300, preexec_fn=_cap(HOST_MEMORY), check=False)
     assert res.returncode == 0, f"exit {res.returncode}\n{res.stdout}\n{res.stderr}"
     lines = res.stdout.strip().splitlines()
     assert len(lines) == N + 1
@@ -109,6 +121,6 @@ def test_c_host_reports_a_bad_parameter(host_exe: Path, plate_fmu: Path,
     args = [str(host_exe), str(unzip), md.coSimulation.modelIdentifier, md.guid, "0.01", "3",
             "-r", f"{vr['geometry.chord']}=-2.0", "-o", str(vr["tip_displacement"])]
     res = subprocess.run(args, capture_output=True, text=True, env=host_environment(),
-                         timeout=300, check=False)
+                         timeout=300, preexec_fn=_cap(HOST_MEMORY), check=False)
     assert res.returncode == 4, res.stderr  # the first step is discarded
     assert "[ERROR]" in res.stderr and "geometry.chord" in res.stderr

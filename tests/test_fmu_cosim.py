@@ -4,6 +4,7 @@ SSP archive written by build_fmu.py) run under libcosim and under fmpy.ssp."""
 
 from __future__ import annotations
 
+import math
 import shutil
 import zipfile
 from pathlib import Path
@@ -185,8 +186,6 @@ def test_ssp_is_valid_and_matches_the_osp_file(fmu_dir: Path) -> None:
 
 def test_system_gust_reproduces_the_paper_forcing(plate_fmu: Path, fmu_instance: Any) -> None:
     """velocity_amplitude = 0.004 U at 120 rad/s, U the plate's flow speed at lambda = 18."""
-    import math
-
     p = fmu_instance(plate_fmu)
     assert p.initialize(**SMALL) == 0
     q = p.get("q_inf")
