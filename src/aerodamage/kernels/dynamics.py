@@ -96,6 +96,9 @@ Numerical caveats:
   the plain loop).
 * Unstable systems: the recursion is exact and grows as ``e^{growth_rate · t̄}``; it overflows
   to inf only after ``t̄ ≈ 700 / growth_rate``.
+
+Bad arguments raise :class:`aerodamage.checks.InvalidValueError` (a ValueError) naming the
+argument: ``dt: a number > 0, got 0``.
 """
 
 from __future__ import annotations
