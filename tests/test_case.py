@@ -261,3 +261,18 @@ def test_unknown_and_malformed_tables() -> None:
     del d["aero"]
     with pytest.raises(CaseError, match=r"^aero: a table \[aero\] \(required\), got no value$"):
         case_from_dict(d)
+
+
+def test_derived_quantities_of_the_papers_case() -> None:
+    """Eqs. 4-6 against the case's own numbers: D_R = E2 h^3, mu = rho_inf a / (rho h),
+    lambda_bar <-> q, U = sqrt(2 q / rho_inf)."""
+    case = load_case("paper-cantilever")
+    h = 4 * 0.00544 * 0.0254
+    assert case.reference_stiffness == pytest.approx(case.material.E2 * h**3, rel=1e-12)
+    assert case.mass_ratio == pytest.approx(0.0058 * 3.0, rel=1e-15)
+    assert case.air_density * 0.1524 / (case.material.rho * h) == pytest.approx(
+        case.mass_ratio, rel=1e-12)
+    q = case.q_of_lambda(18.0)
+    assert case.lambda_of_q(q) == pytest.approx(18.0, rel=1e-14)
+    assert 0.5 * case.air_density * case.flow_speed(q) ** 2 == pytest.approx(q, rel=1e-12)
+    assert load_case("panel2d-ss").flow_speed(1.0) == float("inf")  # mu/M = 0: no air

@@ -174,3 +174,25 @@ def test_guid_depends_on_content(fmu_dir: Path, tmp_path: Path) -> None:
     guid = build_fmu.make_reproducible(fmu)
     assert guid != _md(fmu_dir / "AerodamageGustGenerator.fmu").get("guid")
     assert guid == _md(fmu).get("guid")
+
+
+def test_system_gust_is_the_papers_gust_at_the_preset_flow_speed() -> None:
+    """The SSP system's gust generator makes the paper's G_A = 0.004 sin(120 t) as a
+    downwash angle at the flow speed of paper-cantilever at lambda_bar = 18."""
+    import math
+
+    from aerodamage.case.loader import load_case
+
+    sys.path.insert(0, str(ROOT))
+    try:
+        import build_fmu
+    finally:
+        sys.path.remove(str(ROOT))
+    case = load_case("paper-cantilever")
+    u = case.flow_speed(case.q_of_lambda(18.0))
+    components = {name: params for name, _, params in build_fmu.SYSTEM_COMPONENTS}
+    gust = components["gust"]
+    assert gust["U"] == pytest.approx(u, rel=1e-6)
+    assert gust["velocity_amplitude"] == pytest.approx(0.004 * u, rel=1e-6)
+    assert gust["velocity_frequency"] == pytest.approx(120.0 / (2 * math.pi), rel=1e-12)
+    assert components["plate"] == {"gust.amplitude": 0.0}  # the plate's own gust is off

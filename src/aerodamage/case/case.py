@@ -135,6 +135,22 @@ class Case:
         """β = sqrt(M² - 1) (Eq. 5)."""
         return math.sqrt(self.aero.mach**2 - 1.0)
 
+    @property
+    def mass_ratio(self) -> float:
+        """μ = (μ/M) M (Eq. 6) of the case's ``aero.mu_over_mach`` and Mach number."""
+        return self.aero.mu_over_mach * self.aero.mach
+
+    @property
+    def air_density(self) -> float:
+        """ρ∞ = μ ρ h / a [kg/m³]: Eq. 6's μ = ρ∞ a / (ρ h) solved for the free-stream
+        density."""
+        return self.aero.mu_over_mach * self.aero.mach * self.mass_per_area / self.geometry.chord
+
+    def flow_speed(self, q: float) -> float:
+        """U∞ = sqrt(2 q / ρ∞) [m/s] at the dynamic pressure ``q`` [Pa] (inf when ρ∞ = 0)."""
+        rho = self.air_density
+        return math.sqrt(2.0 * q / rho) if rho > 0.0 else math.inf
+
     def lambda_of_q(self, q: float) -> float:
         """λ̄ = 2 q a³ / (β D_R) (Eq. 5) of a dynamic pressure ``q`` [Pa]."""
         return float(aero.lambda_bar(q, self.aero.mach, self.geometry.chord,
