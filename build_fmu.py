@@ -198,8 +198,8 @@ def validate(fmu: Path, *, use_fmutool: bool = True) -> list[str]:
 #: lambda_bar = 18 (its start values) with its built-in paper gust switched off; the gust
 #: generator makes that gust instead, G_A = 0.004 sin(120 t) as a downwash angle, i.e.
 #: w_g = 0.004 U sin(120 t) with U = 498.4886 m/s, the flow speed of the preset at
-#: lambda_bar = 18 (U = sqrt(2 q / rho_inf), rho_inf = (mu/M) M rho h / a), plus light
-#: Dryden turbulence at the same airspeed.
+#: lambda_bar = 18 (``Case.flow_speed``; tests/test_fmu_build.py checks these numbers), plus
+#: light Dryden turbulence at the same airspeed.
 SYSTEM_NAME = "AerodamageGustPlate"
 SYSTEM_STEP = 0.005
 SYSTEM_STOP = 1.0
