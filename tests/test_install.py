@@ -115,8 +115,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_the_installed_package_is_imported(installed: dict[str, Path]) -> None:
     code = ("import aerodamage, numpy, scipy; from aerodamage.case.loader import preset_dirs; "
             "print(aerodamage.__file__); print(preset_dirs()[-1])")
-    out = _run([str(installed["python"]), "-c", code], cwd=installed["elsewhere"]).stdout
-    out = out.split("\n")
+    res = _run([str(installed["python"]), "-c", code], cwd=installed["elsewhere"])
+    out = res.stdout.split("\n")
     venv = installed["venv"].resolve()
     assert Path(out[0]).resolve().is_relative_to(venv), out[0]
     presets = Path(out[1]).resolve()

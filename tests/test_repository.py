@@ -124,9 +124,12 @@ def test_no_absolute_imports_of_the_package_inside_it() -> None:
     for path in package_modules():
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in ast.walk(tree):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom)
-                     and node.level == 0 else [])
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            else:
+                continue
             bad += [f"{path.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
                     if n == "aerodamage" or n.startswith("aerodamage.")]
     assert not bad, "use relative imports inside src/aerodamage:\n" + "\n".join(bad)
