@@ -24,9 +24,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from aerodamage.analysis.stability import flutter_summary
 from aerodamage.case.loader import load_case
-from aerodamage.kernels import flutter
-from aerodamage.model.assembly import build_model, flutter_summary, modes, reduced_system
+from aerodamage.kernels import flutter, modal
+from aerodamage.model.assembly import build_model, modes, reduced_system
 
 
 def _lambda_plate(case_name: str, **edges: str) -> float:
@@ -69,8 +70,8 @@ def test_modal_truncation_converges_to_full_order() -> None:
     model = build_model(case)
     from aerodamage.model.assembly import structural_stiffness
 
-    full = flutter.critical_lambda(flutter.full_system(structural_stiffness(model),
-                                                       model.KA.toarray(), model.M.toarray()))
+    full = flutter.critical_lambda(modal.full_system(structural_stiffness(model),
+                                                     model.KA.toarray(), model.M.toarray()))
     errors = []
     for n in (6, 12, 24, 48):
         red = flutter.critical_lambda(reduced_system(model, basis=modes(model, n_modes=n)))
