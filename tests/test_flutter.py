@@ -1,8 +1,8 @@
 """Tests of aerodamage.kernels.flutter against closed forms and published panel-flutter values.
 
-Test systems are exact-mode Galerkin models of the 2-D simply supported panel (beam-plate) on
-x ∈ [0, 1] with D̄ = 1 and unit mass per length, in the nondimensional form of Eq. 7:
-w = Σ q_i sin(iπx),
+The test systems (``tests/panel_models.py``) are exact-mode Galerkin models of the 2-D simply
+supported panel (beam-plate) on x ∈ [0, 1] with D̄ = 1 and unit mass per length, in the
+nondimensional form of Eq. 7: w = Σ q_i sin(iπx),
 
     K_ij  = ∫ φ_i'' φ_j'' dx = (iπ)⁴/2 δ_ij,      M_ij = ∫ φ_i φ_j dx = δ_ij / 2,
     KA_ij = ∫ φ_i φ_j' dx = ∫₀¹ sin(iπx) jπ cos(jπx) dx = 2ij/(i² - j²) if i + j is odd, else 0
@@ -23,38 +23,21 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg as sla
-import scipy.sparse as sp
+from panel_models import (
+    LAM_CR_PUBLISHED,
+    PI4,
+    hermite_beam,
+    ss_panel,
+    ss_plate,
+    transformed_panel,
+)
 from scipy.optimize import brentq
 
-from aerodamage.kernels import aero
+from aerodamage.kernels import aero, modal
 from aerodamage.kernels import flutter as fl
 
-PI4 = math.pi**4
-LAM_CR_PUBLISHED = 343.36  # 2-D simply supported panel, converged (Dowell 1975)
 LAM_CR_2MODE = 45 * PI4 / 16
 KAPPA_CR_2MODE = 17 * PI4 / 2
-
-
-def ss_panel(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact-mode Galerkin (K, KA, M) of the simply supported 2-D panel with n modes."""
-    i = np.arange(1, n + 1)
-    K = np.diag((i * np.pi) ** 4 / 2)
-    M = np.eye(n) / 2
-    ii, jj = np.meshgrid(i, i, indexing="ij")
-    odd = (ii + jj) % 2 == 1
-    KA = np.zeros((n, n))
-    KA[odd] = 2.0 * ii[odd] * jj[odd] / (ii[odd] ** 2 - jj[odd] ** 2)
-    return K, KA, M
-
-
-def transformed_panel(n: int, sparse: bool = False):
-    """The same model in non-modal coordinates q = T x (T banded): same eigenvalues."""
-    K, KA, M = ss_panel(n)
-    T = sp.eye(n, format="csr") + 0.3 * sp.eye(n, k=1, format="csr") - 0.2 * sp.eye(n, k=2)
-    mats = [T.T @ sp.csr_matrix(A) @ T for A in (K, KA, M)]
-    if sparse:
-        return tuple(sp.csr_matrix(A) for A in mats)
-    return tuple(A.toarray() for A in mats)
 
 
 def lam_fl_2mode(m: float) -> float:
@@ -64,7 +47,7 @@ def lam_fl_2mode(m: float) -> float:
 
 @pytest.fixture(scope="module")
 def panel12():
-    return fl.full_system(*ss_panel(12))
+    return modal.full_system(*ss_panel(12))
 
 
 # ------------------------------------------------------------------------------------------
@@ -88,7 +71,7 @@ def test_ka_closed_form_matches_quadrature():
 
 
 def test_two_mode_panel_closed_form():
-    res = fl.critical_lambda(fl.full_system(*ss_panel(2)))
+    res = fl.critical_lambda(modal.full_system(*ss_panel(2)))
     assert res.kind == "coalescence"
     assert res.modes == (0, 1)
     assert res.lam_cr == pytest.approx(LAM_CR_2MODE, rel=1e-4)
@@ -99,7 +82,7 @@ def test_two_mode_panel_closed_form():
 
 @pytest.mark.parametrize("n", [12, 20])
 def test_simply_supported_panel_converges_to_published_value(n):
-    res = fl.critical_lambda(fl.full_system(*ss_panel(n)))
+    res = fl.critical_lambda(modal.full_system(*ss_panel(n)))
     assert res.kind == "coalescence"
     assert res.modes == (0, 1)
     assert res.lam_cr == pytest.approx(LAM_CR_PUBLISHED, rel=5e-3)
@@ -110,7 +93,7 @@ def test_simply_supported_panel_converges_to_published_value(n):
 @pytest.mark.parametrize(("k1", "k2", "a"), [(1.0, 3.0, 1.0), (10.0, 30.0, 2.0), (5.0, 4.5, -0.3)])
 def test_2x2_coalescence_closed_form(k1, k2, a):
     """κ = (k1+k2)/2 ± sqrt(((k1-k2)/2)² - λ²a²): λ_cr = |k1-k2|/(2|a|), κ_cr = (k1+k2)/2."""
-    sys = fl.full_system(np.diag([k1, k2]), np.array([[0.0, a], [-a, 0.0]]), np.eye(2))
+    sys = modal.full_system(np.diag([k1, k2]), np.array([[0.0, a], [-a, 0.0]]), np.eye(2))
     res = fl.critical_lambda(sys, rtol=1e-4)
     exact = abs(k1 - k2) / (2 * abs(a))
     assert res.kind == "coalescence"
@@ -123,7 +106,7 @@ def test_2x2_coalescence_closed_form(k1, k2, a):
 def test_2x2_divergence_closed_form():
     """K = diag(1, 4), KA = [[-1, 1/2], [1/2, 0]] (symmetric: real κ) → det(K + λKA) = 0 at
     4(1 - λ) - λ²/4 = 0, λ_div = 4√5 - 8."""
-    sys = fl.full_system(np.diag([1.0, 4.0]), np.array([[-1.0, 0.5], [0.5, 0.0]]), np.eye(2))
+    sys = modal.full_system(np.diag([1.0, 4.0]), np.array([[-1.0, 0.5], [0.5, 0.0]]), np.eye(2))
     res = fl.critical_lambda(sys, rtol=1e-4)
     exact = 4 * math.sqrt(5) - 8
     assert res.kind == "divergence"
@@ -146,15 +129,15 @@ def test_divergence_found_before_a_later_coalescence():
     K, KA, M = ss_panel(6)
     KA = KA.copy()
     KA[0, 0] = -K[0, 0] / 20.0  # mode 1: κ ≈ 2 (K11 + λ KA11) → 0 near λ = 20
-    res = fl.critical_lambda(fl.full_system(K, KA, M))
+    res = fl.critical_lambda(modal.full_system(K, KA, M))
     assert res.kind == "divergence"
     assert 10.0 < res.lam_cr < 30.0
-    kap = fl.eigenvalues(fl.full_system(K, KA, M), res.lam_cr)
+    kap = fl.eigenvalues(modal.full_system(K, KA, M), res.lam_cr)
     assert np.min(np.abs(kap)) < 1e-3 * PI4
 
 
 def test_no_instability_raises():
-    sys = fl.full_system(np.diag([1.0, 4.0]), np.diag([1.0, 2.0]), np.eye(2))
+    sys = modal.full_system(np.diag([1.0, 4.0]), np.diag([1.0, 2.0]), np.eye(2))
     with pytest.raises(fl.NoInstabilityError, match="lam_max"):
         fl.critical_lambda(sys, lam_max=1e3)
     with pytest.raises(fl.NoInstabilityError):
@@ -170,66 +153,27 @@ def test_low_mode_restriction_ignores_spurious_high_modes():
     K = sla.block_diag(K6, np.diag([2.0e6, 2.002e6]))
     KA = sla.block_diag(KA6, np.array([[0.0, 10.0], [-10.0, 0.0]]))
     M = sla.block_diag(M6, np.eye(2))
-    sys = fl.full_system(K, KA, M)
-    physical = fl.critical_lambda(fl.full_system(K6, KA6, M6))
+    sys = modal.full_system(K, KA, M)
+    physical = fl.critical_lambda(modal.full_system(K6, KA6, M6))
     restricted = fl.critical_lambda(sys, n_low=4)
     assert restricted.lam_cr == pytest.approx(physical.lam_cr, rel=1e-4)
     everything = fl.critical_lambda(sys, n_low=8)
     assert everything.lam_cr == pytest.approx(100.0, rel=1e-4)
 
 
-def ss_plate(mx: int, ny: int, b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
-    """Exact-mode Galerkin of the simply supported a x b plate (a = 1 along the flow), modes
-    sin(mπx) sin(nπy/b): K = π⁴(m² + (n/b)²)² b/4, M = b/4, KA couples equal n only."""
-    idx = [(m, n) for n in range(1, ny + 1) for m in range(1, mx + 1)]
-    N = len(idx)
-    K, KA, M = np.zeros((N, N)), np.zeros((N, N)), np.eye(N) * b / 4
-    for r, (m, n) in enumerate(idx):
-        K[r, r] = PI4 * (m**2 + (n / b) ** 2) ** 2 * b / 4
-        for c, (p, q) in enumerate(idx):
-            if q == n and (m + p) % 2 == 1:
-                KA[r, c] = b / 2 * 2 * m * p / (m**2 - p**2)
-    return K, KA, M, idx
-
-
 def test_square_plate_and_mode_identification_in_wide_panels():
-    """Square SSSS plate: λ_cr = 512.65 (FLUTTER_NOTES).  In wide panels the coupled (1,1)-(2,1)
+    """Square SSSS plate: λ_cr = 512.65, this exact-mode model converged in the number of modes
+    (Dowell 1975 quotes ≈ 512; docs/verification.md).  In wide panels the coupled (1,1)-(2,1)
     pair is not adjacent in the in-vacuo spectrum (spanwise modes lie in between and cross it);
     the reported mode indices must still be those of (1,1) and (2,1)."""
     K, KA, M, _ = ss_plate(12, 3, 1.0)
-    assert fl.critical_lambda(fl.full_system(K, KA, M)).lam_cr == pytest.approx(512.65, rel=1e-3)
+    assert fl.critical_lambda(modal.full_system(K, KA, M)).lam_cr == pytest.approx(512.65, rel=1e-3)
     K, KA, M, idx = ss_plate(10, 4, 4.0)
     order = np.argsort(np.diag(K))
-    res = fl.critical_lambda(fl.full_system(K, KA, M))
+    res = fl.critical_lambda(modal.full_system(K, KA, M))
     assert res.kind == "coalescence"
     assert [idx[order[i]] for i in res.modes] == [(1, 1), (2, 1)]
     assert res.modes[1] > 1
-
-
-def hermite_beam(ne: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cubic Hermite beam FE on [0, 1] (dofs w, w' per node): K = ∫N''ᵀN'', M = ∫NᵀN,
-    KA = ∫Nᵀ N' (flow along +x).  A small independent full-order model with a full M."""
-    h = 1.0 / ne
-    k = np.array(
-        [[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
-         [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]]
-    ) / h**3  # fmt: skip
-    m = h / 420 * np.array(
-        [[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
-         [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]]
-    )  # fmt: skip
-    ka = np.array(
-        [[-0.5, h / 10, 0.5, -h / 10], [-h / 10, 0, h / 10, -h * h / 60],
-         [-0.5, -h / 10, 0.5, h / 10], [h / 10, h * h / 60, -h / 10, 0]]
-    )  # fmt: skip
-    n = 2 * (ne + 1)
-    K, M, KA = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    for e in range(ne):
-        d = slice(2 * e, 2 * e + 4)
-        K[d, d] += k
-        M[d, d] += m
-        KA[d, d] += ka
-    return K, KA, M
 
 
 def free_leading_edge_divergence() -> float:
@@ -249,8 +193,9 @@ def free_leading_edge_divergence() -> float:
     ("fixed", "kind", "reference"),
     [
         ("ss", "coalescence", LAM_CR_PUBLISHED),
-        ("cc", "coalescence", 636.57),  # FLUTTER_NOTES
-        ("clamped upstream", "coalescence", 135.34),  # FLUTTER_NOTES
+        ("cc", "coalescence", 636.57),  # Dowell 1975
+        # beam FE converged under refinement (docs/verification.md)
+        ("clamped upstream", "coalescence", 135.34),
         ("clamped downstream", "divergence", None),  # closed form above
     ],
 )
@@ -266,10 +211,10 @@ def test_beam_fe_boundary_conditions_and_flow_direction(fixed, kind, reference):
     free = [i for i in range(n) if i not in drop]
     Kf, KAf, Mf = (A[np.ix_(free, free)] for A in (K, KA, M))
     ref = reference if reference is not None else free_leading_edge_divergence()
-    res = fl.critical_lambda(fl.full_system(Kf, KAf, Mf))
+    res = fl.critical_lambda(modal.full_system(Kf, KAf, Mf))
     assert res.kind == kind
     assert res.lam_cr == pytest.approx(ref, rel=5e-4)
-    red = fl.reduce(fl.modal_basis(Kf, Mf, 16), Kf, KAf, Mf)
+    red = modal.reduce(modal.modal_basis(Kf, Mf, 16), Kf, KAf, Mf)
     assert fl.critical_lambda(red).lam_cr == pytest.approx(res.lam_cr, rel=2e-4)
     f = fl.flutter_lambda(red, 0.1)
     assert f.kind == ("flutter" if kind == "coalescence" else "divergence")
@@ -297,7 +242,7 @@ def test_lam_start_hint(panel12):
 
 def test_eigenvalues_match_generalized_problem_and_are_sorted():
     K, KA, M = transformed_panel(8)
-    sys = fl.full_system(K, KA, M)
+    sys = modal.full_system(K, KA, M)
     for lam in (0.0, 200.0, 400.0):
         kap = fl.eigenvalues(sys, lam)
         ref = sla.eigvals(K + lam * KA, M)
@@ -307,7 +252,7 @@ def test_eigenvalues_match_generalized_problem_and_are_sorted():
 
 
 def test_root_locus_tracks_through_coalescence():
-    sys = fl.full_system(*ss_panel(4))
+    sys = modal.full_system(*ss_panel(4))
     lams = np.linspace(0.0, 400.0, 201)
     loc = fl.root_locus(sys, lams)
     assert loc.shape == (201, 4)
@@ -331,7 +276,7 @@ def test_root_locus_keeps_identity_of_crossing_uncoupled_mode():
     """Mode 3 (κ = 1.5) is not coupled; the rising lower branch 1 + ... crosses it at λ = √3/2."""
     K = np.diag([1.0, 3.0, 1.5])
     KA = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    sys = fl.full_system(K, KA, np.eye(3))
+    sys = modal.full_system(K, KA, np.eye(3))
     lams = np.linspace(0.0, 0.995, 200)
     loc = fl.root_locus(sys, lams)
     np.testing.assert_allclose(loc[:, 1], 1.5, atol=1e-12)  # column 1 = the uncoupled mode
@@ -347,7 +292,7 @@ def test_root_locus_keeps_identity_of_crossing_uncoupled_mode():
 
 @pytest.mark.parametrize("m", [0.001, 0.1, 1.0])
 def test_two_mode_flutter_closed_form(m):
-    sys = fl.full_system(*ss_panel(2))
+    sys = modal.full_system(*ss_panel(2))
     exact = lam_fl_2mode(m)
     f = fl.flutter_lambda(sys, m)
     assert f.kind == "flutter"
@@ -385,7 +330,7 @@ def test_flutter_point_satisfies_eqs_9_to_13(panel12, m):
 
 @pytest.mark.parametrize("m", [0.01, 0.1, 1.0])
 def test_kappa_and_state_space_methods_agree(m):
-    sys = fl.full_system(*ss_panel(8))
+    sys = modal.full_system(*ss_panel(8))
     a = fl.flutter_lambda(sys, m)
     b = fl.flutter_quadratic(sys, m)
     assert a.method == "kappa" and b.method == "state-space"
@@ -399,7 +344,7 @@ def test_kappa_and_state_space_methods_agree(m):
 
 def test_state_space_with_proportional_damping():
     """C = 2M doubles ḡ: the same as C = M with 4 μ/M."""
-    base = fl.full_system(*ss_panel(6))
+    base = modal.full_system(*ss_panel(6))
     damped = base.with_damping(2.0 * base.Mr)
     assert not damped.damping_is_mass
     f_auto = fl.flutter_lambda(damped, 0.05)
@@ -421,82 +366,8 @@ def test_exact_eq6_damping_via_damping_factor(panel12):
 
 
 # ------------------------------------------------------------------------------------------
-# modal basis and reduction
+# input checks
 # ------------------------------------------------------------------------------------------
-
-
-def test_modal_basis_recovers_analytic_modes():
-    K, KA, M = transformed_panel(20)
-    basis = fl.modal_basis(K, M, 8)
-    np.testing.assert_allclose(basis.kappa0, (np.arange(1, 9) * np.pi) ** 4, rtol=1e-9)
-    np.testing.assert_allclose(basis.Phi.T @ M @ basis.Phi, np.eye(8), atol=1e-10)
-    np.testing.assert_allclose(basis.omega_bar, (np.arange(1, 9) * np.pi) ** 2, rtol=1e-9)
-
-
-def test_modal_reduction_converges_to_full_order():
-    K, KA, M = transformed_panel(30)
-    full = fl.critical_lambda(fl.full_system(K, KA, M), rtol=1e-6)
-    assert full.lam_cr == pytest.approx(LAM_CR_PUBLISHED, rel=5e-4)
-    basis = fl.modal_basis(K, M, 30)
-    errors = []
-    for n in (2, 4, 8, 16, 30):
-        sub = fl.ModalBasis(kappa0=basis.kappa0[:n], Phi=basis.Phi[:, :n])
-        red = fl.reduce(sub, K, KA, M)
-        errors.append(abs(fl.critical_lambda(red, rtol=1e-6).lam_cr - full.lam_cr) / full.lam_cr)
-    assert all(e1 < e0 for e0, e1 in zip(errors, errors[1:], strict=False))
-    assert errors[0] > 0.1  # 2 modes: 274 vs 343
-    assert errors[-1] < 2e-6
-    # flutter with damping converges too
-    f_full = fl.flutter_lambda(fl.full_system(K, KA, M), 0.1).lam_fl
-    f_red = fl.flutter_lambda(fl.reduce(basis, K, KA, M), 0.1).lam_fl
-    assert f_red == pytest.approx(f_full, rel=1e-7)
-
-
-def test_sparse_shift_invert_basis_matches_dense():
-    Ks, KAs, Ms = transformed_panel(60, sparse=True)
-    dense = fl.modal_basis(Ks.toarray(), Ms.toarray(), 12)
-    sparse = fl.modal_basis(Ks, Ms, 12, dense_max=0)
-    np.testing.assert_allclose(sparse.kappa0, dense.kappa0, rtol=1e-9)
-    np.testing.assert_allclose(sparse.Phi.T @ (Ms @ sparse.Phi), np.eye(12), atol=1e-9)
-    np.testing.assert_allclose(np.abs(sparse.Phi.T @ (Ms @ dense.Phi)), np.eye(12), atol=1e-6)
-    red = fl.reduce(sparse, Ks, KAs, Ms)
-    assert red.n == 12 and red.basis is sparse
-    np.testing.assert_allclose(red.Mr, np.eye(12))
-    np.testing.assert_allclose(np.diag(red.Kr), dense.kappa0, rtol=1e-9)
-    res = fl.critical_lambda(red)
-    assert res.lam_cr == pytest.approx(LAM_CR_PUBLISHED, rel=5e-4)
-
-
-def test_reduce_with_a_foreign_basis_uses_the_given_stiffness():
-    """Basis of K, stiffness 0.8 K: 0.8K + λKA = 0.8 (K + (λ/0.8) KA); λ_cr, κ_cr scale by 0.8."""
-    K, KA, M = transformed_panel(16)
-    basis = fl.modal_basis(K, M, 16)
-    ref = fl.critical_lambda(fl.reduce(basis, K, KA, M), rtol=1e-7)
-    soft = fl.critical_lambda(fl.reduce(basis, 0.8 * K, KA, M), rtol=1e-7)
-    assert soft.lam_cr == pytest.approx(0.8 * ref.lam_cr, rel=1e-6)
-    assert soft.kappa_cr == pytest.approx(0.8 * ref.kappa_cr, rel=1e-6)
-
-
-# ------------------------------------------------------------------------------------------
-# physical output and input checks
-# ------------------------------------------------------------------------------------------
-
-
-def test_to_physical_uses_eqs_4_5_and_10():
-    a, h, rho, E2, mach = 0.3, 0.001016, 1548.0, 1.0e10, 3.0
-    D_R = E2 * h**3
-    f = fl.flutter_lambda(fl.full_system(*ss_panel(2)), 0.1)
-    p = fl.to_physical(f.lam_fl, f.kappa_fl, mach, a, D_R, rho, h)
-    w0 = math.sqrt(D_R / (rho * h * a**4))
-    assert p.q == pytest.approx(f.lam_fl * math.sqrt(mach**2 - 1) * D_R / (2 * a**3))
-    assert p.omega0 == pytest.approx(w0)
-    assert p.frequency == pytest.approx(w0 * math.sqrt(f.kappa_fl.real) / (2 * math.pi))
-    p2 = fl.to_physical(f.lam_fl, f.omega_bar, mach, a, D_R, rho, h)
-    assert p2.frequency == pytest.approx(p.frequency, rel=1e-12)
-    p3 = fl.to_physical(f.lam_fl, f.kappa_fl.real, mach, a, D_R, rho, h, is_kappa=True)
-    assert p3.frequency == pytest.approx(p.frequency, rel=1e-12)
-    with pytest.raises(ValueError, match="mach"):
-        fl.to_physical(f.lam_fl, f.omega_bar, 0.9, a, D_R, rho, h)
 
 
 def test_invalid_inputs_raise(panel12):
@@ -509,10 +380,4 @@ def test_invalid_inputs_raise(panel12):
     with pytest.raises(ValueError, match="n_low"):
         fl.critical_lambda(panel12, n_low=0)
     with pytest.raises(ValueError, match="positive definite"):
-        fl.critical_lambda(fl.full_system(np.diag([-1.0, 2.0]), np.zeros((2, 2)), np.eye(2)))
-    with pytest.raises(ValueError, match="Mr"):
-        fl.full_system(np.eye(2), np.zeros((2, 2)), np.diag([1.0, -1.0]))
-    with pytest.raises(ValueError, match="n_modes"):
-        fl.modal_basis(np.eye(3), np.eye(3), 4)
-    with pytest.raises(ValueError, match="KAr"):
-        fl.full_system(np.eye(2), np.zeros((3, 3)), np.eye(2))
+        fl.critical_lambda(modal.full_system(np.diag([-1.0, 2.0]), np.zeros((2, 2)), np.eye(2)))

@@ -8,7 +8,7 @@ The nondimensional equations of motion (Eq. 3), written with the physical time t
 
 with K = K̄_S (symmetric), K_A = K̄_A = ∫ Nᵀ ∂N/∂x̄ dĀ (flow along +x̄, not symmetric),
 M = M̄ (unit mass per area, SPD) and C = C̄_A = ∫ Nᵀ N dĀ (= M for uniform mass).  λ = λ̄ and
-ḡ are defined in :mod:`aerodamage.aero` (Eqs. 5-6).  With W = w e^{s t} and s̄ = s/ω0::
+ḡ are defined in :mod:`.aero` (Eqs. 5-6).  With W = w e^{s t} and s̄ = s/ω0::
 
     (s̄² M + ḡ s̄ C + K + λ K_A) w = 0.                                           (*)
 
@@ -26,7 +26,7 @@ Stability: for a given κ the larger root has Re s̄ > 0 exactly when the *flutt
 is positive (this covers κ_R <= 0 too: a real κ < 0 is static divergence, s̄ > 0 real).  Proof:
 max Re s̄ = (-ḡ + Re sqrt(z))/2 with z = ḡ² - 4κ, and Re sqrt(z) > ḡ ⇔ |z| > ḡ² + 4κ_R, which
 holds when ḡ² + 4κ_R < 0 and otherwise, squared, ⇔ 16 κ_I² > 16 ḡ² κ_R.  With
-ḡ² = λ μ/M (Eq. 6 for M ≫ 1; the exact Eq. 6 value ḡ²/λ is :func:`aerodamage.aero.damping_factor`)
+ḡ² = λ μ/M (Eq. 6 for M ≫ 1; the exact Eq. 6 value ḡ²/λ is :func:`.aero.damping_factor`)
 the flutter boundary m = 0 reads λ μ/M = κ_I(λ)² / κ_R(λ): Eq. 13 is an implicit equation in λ,
 solved here by bracketing and root finding.  Below the first coalescence (and divergence) all
 low κ are real and positive, so m < 0 and λ_FL >= λ_CR; λ_FL → λ_CR as μ/M → 0.
@@ -36,8 +36,8 @@ Definitions used in this module
 * λ_CR (:func:`critical_lambda`): the smallest λ at which a low eigenvalue of Eq. 7 becomes
   complex, |Im κ| > 1e-6 |κ| (coalescence of two real κ), or a real κ crosses zero
   (divergence).  "Low" = |κ| at most the ``n_low``-th in-vacuo eigenvalue (all modes when the
-  system has at most ``n_low`` of them); poorly resolved high modes are ignored
-  (docs in FLUTTER_NOTES).
+  system has at most ``n_low`` of them): the poorly resolved high modes of a truncated
+  basis or a coarse mesh are ignored, so that λ_CR converges with the mesh.
 * λ_FL (:func:`flutter_lambda`): the smallest λ at which a low mode has Re s̄ = 0 with ḡ > 0.
 * Flow direction: K_A as defined is for flow along +x̄ (leading edge at x̄ = 0); for the
   opposite flow direction pass -K_A.
@@ -50,51 +50,44 @@ the relative test |Im κ| > 1e-6 |κ| detects a coalescence δλ ≈ (1e-6 κ)²
 
 Systems
 -------
-All analyses take a :class:`ReducedSystem` (small, dense): either the projection of a large FE
-model on a mass-normalised in-vacuo modal basis (:func:`modal_basis` then :func:`reduce`), or
-the full-order model itself (:func:`full_system`, for small models and convergence checks).
-Internally the problem is transformed once to standard form with the Cholesky factor of the
-mass matrix, M = L Lᵀ: A(λ) = L⁻¹ (K + λ K_A) L⁻ᵀ, so each λ costs one small nonsymmetric
-``scipy.linalg.eigvals``.
+All analyses take a :class:`~.modal.ReducedSystem` (small, dense): the projection of a large
+FE model on a modal basis, or the full-order model itself (see :mod:`.modal`).  Each λ of a
+search costs one small nonsymmetric ``scipy.linalg.eigvals`` of the system's standard form
+A(λ) = Ks + λ KAs.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 from scipy.optimize import brentq, linear_sum_assignment
 
-from . import aero
+from .modal import ReducedSystem
 
 __all__ = [
+    "IMAG_TOL",
+    "LAM_MAX",
+    "N_LOW",
     "CriticalResult",
     "FlutterResult",
-    "ModalBasis",
     "NoInstabilityError",
-    "PhysicalFlutterPoint",
-    "ReducedSystem",
     "critical_lambda",
     "eigenvalues",
     "flutter_lambda",
     "flutter_quadratic",
-    "full_system",
-    "modal_basis",
-    "reduce",
     "root_locus",
-    "to_physical",
 ]
 
-Matrix = np.ndarray | sp.spmatrix | sp.sparray
-
-#: default relative test for a complex eigenvalue, |Im κ| > IMAG_TOL |κ| (see FLUTTER_NOTES)
+#: default relative test for a complex eigenvalue, |Im κ| > IMAG_TOL |κ|: loose enough to
+#: ignore the round-off imaginary parts of real eigenvalues of a nonsymmetric eigvals, tight
+#: enough to detect a coalescence within (IMAG_TOL κ)² / (d κ_I²/dλ) of where it happens
 IMAG_TOL = 1e-6
 #: default number of in-vacuo modes that bound the "low" part of the spectrum
 N_LOW = 10
@@ -108,239 +101,6 @@ class NoInstabilityError(RuntimeError):
     def __init__(self, message: str, lam_max: float) -> None:
         super().__init__(message)
         self.lam_max = lam_max
-
-
-# ----------------------------------------------------------------------------------------------
-# systems
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class ModalBasis:
-    """In-vacuo modes of (K, M): K Φ = M Φ diag(kappa0), Φᵀ M Φ = I.
-
-    Attributes: ``kappa0`` (n_modes,) ascending in-vacuo eigenvalues κ = (ω/ω0)²;
-    ``Phi`` (n_dof, n_modes) mass-normalised mode shapes (sign: largest entry positive).
-    """
-
-    kappa0: np.ndarray
-    Phi: np.ndarray
-
-    @property
-    def n_modes(self) -> int:
-        return int(self.kappa0.shape[0])
-
-    @property
-    def n_dof(self) -> int:
-        return int(self.Phi.shape[0])
-
-    @property
-    def omega_bar(self) -> np.ndarray:
-        """In-vacuo frequencies ω/ω0 = sqrt(kappa0)."""
-        return np.sqrt(np.maximum(self.kappa0, 0.0))
-
-
-def _check_square(name: str, A: Matrix, n: int | None = None) -> int:
-    shape = getattr(A, "shape", None)
-    if shape is None or len(shape) != 2 or shape[0] != shape[1]:
-        raise ValueError(f"{name} must be a square matrix, got shape {shape}")
-    if n is not None and shape[0] != n:
-        raise ValueError(f"{name} has shape {shape}, expected ({n}, {n})")
-    return int(shape[0])
-
-
-def _dense(A: Matrix) -> np.ndarray:
-    if sp.issparse(A):
-        return np.asarray(A.toarray(), dtype=float)
-    return np.array(A, dtype=float)
-
-
-def _project(A: Matrix, Phi: np.ndarray) -> np.ndarray:
-    """Φᵀ A Φ for dense or sparse A."""
-    return Phi.T @ np.asarray(A @ Phi)
-
-
-def modal_basis(
-    K: Matrix,
-    M: Matrix,
-    n_modes: int,
-    *,
-    dense_max: int = 600,
-    sigma: float = 0.0,
-) -> ModalBasis:
-    """Lowest ``n_modes`` in-vacuo modes of K φ = κ M φ (K symmetric, M SPD).
-
-    Dense ``scipy.linalg.eigh`` (subset) when the model has at most ``dense_max`` dofs or is
-    dense; sparse shift-invert ``eigsh`` about ``sigma`` (K must be nonsingular for the default
-    0) otherwise.  Shapes: K, M (n_dof, n_dof) → kappa0 (n_modes,), Phi (n_dof, n_modes).
-    """
-    n = _check_square("K", K)
-    _check_square("M", M, n)
-    n_modes = int(n_modes)
-    if not 1 <= n_modes <= n:
-        raise ValueError(f"n_modes = {n_modes} is out of range: 1 <= n_modes <= n_dof = {n}")
-    use_sparse = sp.issparse(K) and n > dense_max and n_modes < n - 1
-    if use_sparse:
-        v0 = np.random.default_rng(12345).standard_normal(n)
-        w, V = spla.eigsh(
-            sp.csc_matrix(K), k=n_modes, M=sp.csc_matrix(M), sigma=sigma, which="LM", v0=v0
-        )
-    else:
-        Kd, Md = _dense(K), _dense(M)
-        Kd = 0.5 * (Kd + Kd.T)
-        Md = 0.5 * (Md + Md.T)
-        # Standard form with M = L Lᵀ and the MRRR driver: LAPACK's generalised subset
-        # driver (gvx, scipy's default here) is ~100x slower on these matrices.
-        try:
-            L = sla.cholesky(Md, lower=True)
-        except np.linalg.LinAlgError as exc:
-            raise ValueError("M must be symmetric positive definite") from exc
-        A = sla.solve_triangular(L, sla.solve_triangular(L, Kd, lower=True).T, lower=True)
-        w, Y = sla.eigh(0.5 * (A + A.T), subset_by_index=[0, n_modes - 1], driver="evr")
-        V = sla.solve_triangular(L.T, Y, lower=False)
-    order = np.argsort(w)
-    w, V = np.asarray(w[order], dtype=float), np.asarray(V[:, order], dtype=float)
-    # mass-normalise (eigsh does not guarantee it) and fix the sign
-    mass = np.einsum("ij,ij->j", V, np.asarray(M @ V))
-    V = V / np.sqrt(mass)
-    idx = np.argmax(np.abs(V), axis=0)
-    V = V * np.sign(V[idx, np.arange(V.shape[1])])
-    w.setflags(write=False)
-    V.setflags(write=False)
-    return ModalBasis(kappa0=w, Phi=V)
-
-
-@dataclass(frozen=True, eq=False)
-class ReducedSystem:
-    """Small dense aeroelastic system (K + λ K_A) w = κ M w with damping matrix C.
-
-    Attributes (all (n, n) float arrays): ``Kr`` stiffness (symmetric), ``KAr`` aerodynamic
-    stiffness, ``Mr`` mass (SPD), ``Cr`` aerodynamic damping (``None`` on input → Mr);
-    ``kappa0`` (n,) ascending in-vacuo eigenvalues of (Kr, Mr) (computed when not given);
-    ``basis`` the :class:`ModalBasis` it was projected on (``None`` for a full-order system).
-    ``damping_is_mass`` tells whether Cr = Mr (the κ-approach of Eq. 7 is then exact).
-    """
-
-    Kr: np.ndarray
-    KAr: np.ndarray
-    Mr: np.ndarray
-    Cr: np.ndarray | None = None
-    kappa0: np.ndarray | None = None
-    basis: ModalBasis | None = None
-    damping_is_mass: bool = field(init=False)
-    _Ks: np.ndarray = field(init=False, repr=False)
-    _KAs: np.ndarray = field(init=False, repr=False)
-    _Cs: np.ndarray = field(init=False, repr=False)
-    _V: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        n = _check_square("Kr", self.Kr)
-        Kr = _dense(self.Kr)
-        KAr = _dense(self.KAr)
-        Mr = _dense(self.Mr)
-        _check_square("KAr", KAr, n)
-        _check_square("Mr", Mr, n)
-        for name, A in (("Kr", Kr), ("KAr", KAr), ("Mr", Mr)):
-            if not np.all(np.isfinite(A)):
-                raise ValueError(f"{name} contains non-finite entries")
-        scale_k = max(float(np.max(np.abs(Kr))), 1e-300)
-        scale_m = max(float(np.max(np.abs(Mr))), 1e-300)
-        if np.max(np.abs(Kr - Kr.T)) > 1e-8 * scale_k:
-            raise ValueError("Kr must be symmetric")
-        if np.max(np.abs(Mr - Mr.T)) > 1e-8 * scale_m:
-            raise ValueError("Mr must be symmetric positive definite (it is not symmetric)")
-        Kr = 0.5 * (Kr + Kr.T)
-        Mr = 0.5 * (Mr + Mr.T)
-        if self.Cr is None:
-            Cr = Mr.copy()
-            is_mass = True
-        else:
-            Cr = _dense(self.Cr)
-            _check_square("Cr", Cr, n)
-            is_mass = bool(np.max(np.abs(Cr - Mr)) <= 1e-12 * scale_m)
-            if is_mass:
-                Cr = Mr.copy()
-        # standard form with M = L Lᵀ
-        eye = np.eye(n)
-        if np.max(np.abs(Mr - eye)) <= 1e-12:
-            Ks, KAs, Cs = Kr.copy(), KAr.copy(), Cr.copy()
-        else:
-            try:
-                L = sla.cholesky(Mr, lower=True)
-            except np.linalg.LinAlgError as exc:
-                raise ValueError("Mr must be symmetric positive definite") from exc
-            Linv = sla.solve_triangular(L, eye, lower=True)
-            Ks = Linv @ Kr @ Linv.T
-            KAs = Linv @ KAr @ Linv.T
-            Cs = eye.copy() if is_mass else Linv @ Cr @ Linv.T
-        Ks = 0.5 * (Ks + Ks.T)
-        w, V = sla.eigh(Ks)
-        if self.kappa0 is None:
-            kappa0 = w
-        else:
-            kappa0 = np.sort(np.asarray(self.kappa0, dtype=float).ravel())
-            if kappa0.shape != (n,):
-                raise ValueError(f"kappa0 must have shape ({n},), got {kappa0.shape}")
-        for name, A in (
-            ("Kr", Kr),
-            ("KAr", KAr),
-            ("Mr", Mr),
-            ("Cr", Cr),
-            ("kappa0", kappa0),
-            ("_Ks", Ks),
-            ("_KAs", KAs),
-            ("_Cs", Cs),
-            ("_V", V),
-        ):
-            A = np.asfortranarray(A) if A.ndim == 2 else A
-            A.setflags(write=False)
-            set_(self, name, A)
-        set_(self, "damping_is_mass", is_mass)
-
-    @property
-    def n(self) -> int:
-        """Number of (reduced) degrees of freedom."""
-        return int(self.Kr.shape[0])
-
-    def with_damping(self, Cr: ArrayLike) -> ReducedSystem:
-        """Same system with another aerodynamic damping matrix (reduced coordinates)."""
-        return ReducedSystem(self.Kr, self.KAr, self.Mr, np.asarray(Cr), None, self.basis)
-
-
-def reduce(
-    basis: ModalBasis,
-    K: Matrix,
-    KA: Matrix,
-    M: Matrix,
-    C: Matrix | None = None,
-) -> ReducedSystem:
-    """Project (K, K_A, M, C) on ``basis``: Kr = ΦᵀKΦ, KAr = ΦᵀK_AΦ, Mr = ΦᵀMΦ, Cr = ΦᵀCΦ.
-
-    With the basis of the same K and M, Kr = diag(kappa0) and Mr = I (to solver accuracy; Mr is
-    snapped to I when within 1e-10).  The basis may also come from another stiffness (e.g. the
-    undamaged plate), then Kr is full.  ``C=None`` means C = M.  Full matrices (n_dof, n_dof),
-    dense or sparse; result (n_modes, n_modes).
-    """
-    n = basis.n_dof
-    for name, A in (("K", K), ("KA", KA), ("M", M)):
-        _check_square(name, A, n)
-    Phi = np.asarray(basis.Phi)
-    Kr = _project(K, Phi)
-    Mr = _project(M, Phi)
-    Mr = 0.5 * (Mr + Mr.T)
-    if np.max(np.abs(Mr - np.eye(basis.n_modes))) <= 1e-10:
-        Mr = np.eye(basis.n_modes)
-    Cr = None
-    if C is not None:
-        _check_square("C", C, n)
-        Cr = _project(C, Phi)
-    return ReducedSystem(Kr=Kr, KAr=_project(KA, Phi), Mr=Mr, Cr=Cr, basis=basis)
-
-
-def full_system(K: Matrix, KA: Matrix, M: Matrix, C: Matrix | None = None) -> ReducedSystem:
-    """Full-order (unreduced) system, densified: for small models and convergence checks."""
-    return ReducedSystem(Kr=_dense(K), KAr=_dense(KA), Mr=_dense(M), Cr=None if C is None else C)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -360,7 +120,7 @@ def _sort_kappa(k: np.ndarray) -> np.ndarray:
 
 
 def _eigvals_std(sys: ReducedSystem, lam: float) -> np.ndarray:
-    A = sys._Ks + lam * sys._KAs
+    A = sys.Ks + lam * sys.KAs
     return sla.eigvals(A, overwrite_a=True, check_finite=False)
 
 
@@ -370,6 +130,13 @@ def eigenvalues(sys: ReducedSystem, lam: float) -> np.ndarray:
     Returns shape (n,); conjugate pairs are ordered by imaginary part (negative first).
     """
     return _sort_kappa(_eigvals_std(sys, _check_lam(lam)))
+
+
+def _eig_normalised(sys: ReducedSystem, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (n,) and unit-norm eigenvectors (n, n) of the standard form at λ."""
+    k, V = sla.eig(sys.Ks + lam * sys.KAs, check_finite=False)
+    V = V / np.linalg.norm(V, axis=0)
+    return k, V
 
 
 def root_locus(sys: ReducedSystem, lambdas: ArrayLike) -> np.ndarray:
@@ -389,19 +156,13 @@ def root_locus(sys: ReducedSystem, lambdas: ArrayLike) -> np.ndarray:
         raise ValueError("lambdas must be finite")
     n = sys.n
     out = np.empty((lams.size, n), dtype=complex)
-
-    def eig(lam: float) -> tuple[np.ndarray, np.ndarray]:
-        k, V = sla.eig(sys._Ks + lam * sys._KAs, check_finite=False)
-        V = V / np.linalg.norm(V, axis=0)
-        return k, V
-
-    k, V = eig(lams[0])
+    k, V = _eig_normalised(sys, lams[0])
     order = np.lexsort((k.imag, k.real))
     k_prev, V_prev = k[order], V[:, order]
     out[0] = k_prev
     k_prev2: np.ndarray | None = None
     for t in range(1, lams.size):
-        k, V = eig(lams[t])
+        k, V = _eig_normalised(sys, lams[t])
         if k_prev2 is None:
             pred = k_prev
             scale = 1e-2 * np.abs(k_prev)
@@ -454,8 +215,8 @@ def _lambda_scale(sys: ReducedSystem, n_low: int) -> float:
     divergence λ = κ_i / (-a_ii).
     """
     m = min(sys.n, max(int(n_low), 2))
-    V = sys._V[:, :m]
-    A = V.T @ sys._KAs @ V
+    V = sys.Vs[:, :m]
+    A = V.T @ sys.KAs @ V
     k = sys.kappa0[:m]
     est = math.inf
     for i in range(m):
@@ -586,6 +347,21 @@ def _first_event_bracket(
             h = h_max
 
 
+def _check_lam_max(lam_max: float) -> float:
+    lam_max = _check_lam(lam_max, "lam_max")
+    if lam_max <= 0:
+        raise ValueError(f"lam_max = {lam_max} is out of range: lam_max > 0")
+    return lam_max
+
+
+def _check_search(lam_max: float, rtol: float) -> float:
+    """Validated ``lam_max`` of a search with relative tolerance ``rtol``."""
+    lam_max = _check_lam_max(lam_max)
+    if not 0 < rtol < 1:
+        raise ValueError(f"rtol = {rtol} is out of range: 0 < rtol < 1")
+    return lam_max
+
+
 def _bisect_event(s: _Search, lo: float, hi: float, rtol: float) -> tuple[float, float]:
     while hi - lo > rtol * hi:
         mid = 0.5 * (lo + hi)
@@ -658,11 +434,7 @@ def critical_lambda(
 
     Raises :class:`NoInstabilityError` when nothing happens up to ``lam_max``.
     """
-    lam_max = _check_lam(lam_max, "lam_max")
-    if lam_max <= 0:
-        raise ValueError(f"lam_max = {lam_max} is out of range: lam_max > 0")
-    if not 0 < rtol < 1:
-        raise ValueError(f"rtol = {rtol} is out of range: 0 < rtol < 1")
+    lam_max = _check_search(lam_max, rtol)
     s = _Search(sys, n_low, imag_tol)
     lo, hi = _first_event_bracket(s, lam_max, lam_start, max_growth)
     lo, hi = _bisect_event(s, lo, hi, rtol)
@@ -747,20 +519,26 @@ def flutter_lambda(
     """λ_FL: smallest λ where a low mode loses its damping, with ḡ² = λ · ``mu_over_mach``.
 
     ``mu_over_mach`` is μ/M (Eq. 6 for M ≫ 1, as in Eq. 13) or, for the exact Eq. 6, the value of
-    :func:`aerodamage.aero.damping_factor`.  κ method (C = M): solve Eq. 7 and find the root of
+    :func:`.aero.damping_factor`.  κ method (C = M): solve Eq. 7 and find the root of
     F(λ) = max over low κ of (κ_I² - ḡ² κ_R) -- zero exactly where max Re s̄ = 0 with
     s̄ = (-ḡ ± sqrt(ḡ² - 4κ))/2, i.e. the implicit Eq. 13 λ = (M/μ) κ_I²/κ_R.
 
-    Search: F < 0 below the first undamped event, so λ_CR is bracketed first (as in
-    :func:`critical_lambda`, without bisection); from there λ marches upward (steps <=
-    ``max_growth`` λ) with secant predictions on the margin of the critical pair, continued
-    analytically through the coalescence as -(Δκ/2)² - ḡ² κ_mean so that it is smooth; the
-    final bracket (narrowed to 2 %) is solved by ``brentq`` on that smooth margin to ``rtol``
-    (``brentq`` on F itself if that fails or if F is not negative just below the root).  A
-    divergence (real κ through 0) before any flutter gives λ_FL = λ_div.  Each step is one
-    ``eigvals`` of an (n, n) matrix, cached; typically 10-15 of them in all.
-    ``lam_start`` as in :func:`critical_lambda`.  ``method="auto"`` uses
-    :func:`flutter_quadratic` when C ≠ M.  μ/M = 0 returns λ_CR.
+    Search, in four steps:
+
+    1. F < 0 below the first undamped event, so λ_CR is bracketed first (as in
+       :func:`critical_lambda`, without bisection; :func:`_stable_lower_end`);
+    2. from there λ marches upward (steps <= ``max_growth`` λ) with secant predictions on the
+       margin of the critical pair, continued analytically through the coalescence as
+       -(Δκ/2)² - ḡ² κ_mean so that it is smooth (:func:`_march_to_instability`);
+    3. the final bracket is narrowed to 2 % and solved by ``brentq`` on that smooth margin to
+       ``rtol`` (``brentq`` on F itself if that fails or if F is not negative just below the
+       root); a divergence (real κ through 0) before any flutter gives λ_FL = λ_div
+       (:func:`_solve_boundary`);
+    4. the fluttering root is characterised (:func:`_flutter_point`).
+
+    Each step is one ``eigvals`` of an (n, n) matrix, cached per λ.  ``lam_start`` as in
+    :func:`critical_lambda`.  ``method="auto"`` uses :func:`flutter_quadratic` when C ≠ M.
+    μ/M = 0 returns λ_CR.
 
     Raises :class:`NoInstabilityError` when nothing is found up to ``lam_max``.
     """
@@ -771,129 +549,156 @@ def flutter_lambda(
         return flutter_quadratic(sys, mu, lam_max=lam_max, rtol=rtol, n_low=n_low)
     if not sys.damping_is_mass:
         raise ValueError("method='kappa' needs C = M; use flutter_quadratic for C != M")
-    lam_max = _check_lam(lam_max, "lam_max")
-    if lam_max <= 0:
-        raise ValueError(f"lam_max = {lam_max} is out of range: lam_max > 0")
-    if not 0 < rtol < 1:
-        raise ValueError(f"rtol = {rtol} is out of range: 0 < rtol < 1")
-
+    lam_max = _check_search(lam_max, rtol)
     if mu == 0.0:
-        cr = critical_lambda(
-            sys,
-            lam_max,
-            rtol,
-            n_low,
-            imag_tol=imag_tol,
-            lam_start=lam_start,
-            max_growth=max_growth,
-        )
-        kind0: Literal["flutter", "divergence"] = (
-            "flutter" if cr.kind == "coalescence" else "divergence"
-        )
-        return FlutterResult(
-            lam_fl=cr.lam_cr,
-            kappa_fl=complex(cr.kappa_cr, 0.0),
-            omega_bar=cr.omega_bar,
-            g_bar=0.0,
-            s_bar=complex(0.0, cr.omega_bar),
-            mu_over_mach=0.0,
-            kind=kind0,
-            method="kappa",
-            event_bracket=cr.bracket,
-            n_eval=cr.n_eval,
-        )
-
+        return _undamped_flutter(sys, lam_max, rtol, n_low, imag_tol, lam_start, max_growth)
     s = _Search(sys, n_low, imag_tol)
     lo, hi = _first_event_bracket(s, lam_max, lam_start, max_growth)
     bracket = (float(lo), float(hi))
-    while lo == 0.0:  # F(0) = 0: need a strictly stable lower end
+    lo, hi = _stable_lower_end(s, lo, hi)
+    a, b = _march_to_instability(s, mu, lo, hi, lam_max, max_growth)
+    lam_fl = _solve_boundary(s, mu, a, b, rtol)
+    return _flutter_point(s, mu, lam_fl, bracket)
+
+
+def _undamped_flutter(sys: ReducedSystem, lam_max: float, rtol: float, n_low: int,
+                      imag_tol: float, lam_start: float | None,
+                      max_growth: float) -> FlutterResult:
+    """λ_FL for ḡ = 0 (μ/M = 0): the first coalescence or divergence, λ_CR."""
+    cr = critical_lambda(sys, lam_max, rtol, n_low, imag_tol=imag_tol, lam_start=lam_start,
+                         max_growth=max_growth)
+    kind: Literal["flutter", "divergence"] = (
+        "flutter" if cr.kind == "coalescence" else "divergence"
+    )
+    return FlutterResult(
+        lam_fl=cr.lam_cr,
+        kappa_fl=complex(cr.kappa_cr, 0.0),
+        omega_bar=cr.omega_bar,
+        g_bar=0.0,
+        s_bar=complex(0.0, cr.omega_bar),
+        mu_over_mach=0.0,
+        kind=kind,
+        method="kappa",
+        event_bracket=cr.bracket,
+        n_eval=cr.n_eval,
+    )
+
+
+def _stable_lower_end(s: _Search, lo: float, hi: float) -> tuple[float, float]:
+    """The bracket (lo, hi) of the first event with lo > 0: F(0) = 0, and the march needs a
+    strictly stable lower end (bisection towards 0 until one is found)."""
+    while lo == 0.0:
         mid = 0.5 * hi
         if s.event(mid):
             hi = mid
         else:
             lo = mid
+    return lo, hi
 
-    def F(lam: float) -> float:
-        """max over low κ of the flutter margin κ_I² - ḡ² κ_R (> 0: unstable)."""
-        k = s.kappa(lam)
-        if k.size == 0:
-            return -mu * lam * s.thr
-        return float(np.max(_margins(k, mu * lam)))
 
-    def critical_term(lam: float) -> tuple[bool, float]:
-        """(is complex, κ_R) of the eigenvalue with the largest margin at λ."""
-        k = s.kappa(lam)
-        j = int(np.argmax(_margins(k, mu * lam)))
-        return bool(abs(k[j].imag) > imag_tol * abs(k[j])), float(k[j].real)
+def _max_margin(lam: float, s: _Search, mu: float) -> float:
+    """F(λ): max over the low κ of the flutter margin κ_I² - ḡ² κ_R, ḡ² = μ λ (> 0: unstable)."""
+    k = s.kappa(lam)
+    if k.size == 0:
+        return -mu * lam * s.thr
+    return float(np.max(_margins(k, mu * lam)))
 
-    def P(lam: float, target: float) -> float:
-        """Smooth margin of the pair whose (mean) κ_R is nearest ``target``.
 
-        Complex pair: κ_I² - ḡ² κ_R; real pair before it coalesces: -(Δκ/2)² - ḡ² mean, the
-        analytic continuation through the coalescence (κ_I² ↔ -(Δκ/2)²).
-        """
-        cplx, real = s.split(lam)
-        g2 = mu * lam
-        best, dist = -g2 * target, math.inf
-        if cplx.size:
-            i = int(np.argmin(np.abs(cplx.real - target)))
-            dist = abs(cplx[i].real - target)
-            best = float(cplx[i].imag ** 2 - g2 * cplx[i].real)
-        if real.size >= 2:
-            means = 0.5 * (real[1:] + real[:-1])
-            i = int(np.argmin(np.abs(means - target)))
-            if abs(means[i] - target) < dist:
-                best = float(-((0.5 * (real[i + 1] - real[i])) ** 2) - g2 * means[i])
-        return best
+def _critical_term(s: _Search, mu: float, lam: float) -> tuple[bool, float]:
+    """(is complex, κ_R) of the eigenvalue with the largest margin at λ."""
+    k = s.kappa(lam)
+    j = int(np.argmax(_margins(k, mu * lam)))
+    return bool(abs(k[j].imag) > s.imag_tol * abs(k[j])), float(k[j].real)
 
-    def neg_kappa_min(lam: float) -> float:
-        """-(lowest real κ): crosses zero upward at divergence."""
-        _, real = s.split(lam)
-        return -float(real[0]) if real.size else 1.0
 
+def _pair_margin(lam: float, s: _Search, mu: float, target: float) -> float:
+    """Smooth margin of the pair whose (mean) κ_R is nearest ``target``.
+
+    Complex pair: κ_I² - ḡ² κ_R; real pair before it coalesces: -(Δκ/2)² - ḡ² mean, the
+    analytic continuation through the coalescence (κ_I² ↔ -(Δκ/2)²).
+    """
+    cplx, real = s.split(lam)
+    g2 = mu * lam
+    best, dist = -g2 * target, math.inf
+    if cplx.size:
+        i = int(np.argmin(np.abs(cplx.real - target)))
+        dist = abs(cplx[i].real - target)
+        best = float(cplx[i].imag ** 2 - g2 * cplx[i].real)
+    if real.size >= 2:
+        means = 0.5 * (real[1:] + real[:-1])
+        i = int(np.argmin(np.abs(means - target)))
+        if abs(means[i] - target) < dist:
+            best = float(-((0.5 * (real[i + 1] - real[i])) ** 2) - g2 * means[i])
+    return best
+
+
+def _neg_kappa_min(lam: float, s: _Search) -> float:
+    """-(lowest real κ): crosses zero upward at divergence."""
+    _, real = s.split(lam)
+    return -float(real[0]) if real.size else 1.0
+
+
+def _march_step(s: _Search, mu: float, a: float, b: float, max_growth: float) -> float:
+    """Next step from b: at most ``max_growth`` b, shortened to land 5 % past the secant zero
+    (through a and b) of the critical pair's smooth margin when it is complex and rising."""
+    is_c, target = _critical_term(s, mu, b)
+    pred = math.inf
+    if is_c:
+        pa, pb = _pair_margin(a, s, mu, target), _pair_margin(b, s, mu, target)
+        if pb > pa:
+            pred = b - pb * (b - a) / (pb - pa)
+    h_max = max_growth * b
+    return min(h_max, max(1.05 * (pred - b), 1e-4 * b)) if math.isfinite(pred) else h_max
+
+
+def _march_to_instability(s: _Search, mu: float, lo: float, hi: float, lam_max: float,
+                          max_growth: float) -> tuple[float, float]:
+    """(a, b) with F(a) < 0 <= F(b), marching up from the first-event bracket (lo, hi)."""
     a, b = lo, hi
-    fb = F(b)
+    fb = _max_margin(b, s, mu)
     while fb < 0:
         if b >= lam_max:
             raise NoInstabilityError(
                 f"no flutter for lam <= lam_max = {lam_max:g} (mu_over_mach = {mu:g})", lam_max
             )
-        is_c, target = critical_term(b)
-        pred = math.inf
-        if is_c:
-            pa, pb = P(a, target), P(b, target)
-            if pb > pa:
-                pred = b - pb * (b - a) / (pb - pa)
-        h_max = max_growth * b
-        h = min(h_max, max(1.05 * (pred - b), 1e-4 * b)) if math.isfinite(pred) else h_max
+        h = _march_step(s, mu, a, b, max_growth)
         a, b = b, min(b + h, lam_max)
-        fb = F(b)
+        fb = _max_margin(b, s, mu)
+    return a, b
 
-    # F(a) < 0 <= F(b): solve on the smooth function of the term that crosses at b, then check
-    # that nothing crossed earlier (else fall back to the max-margin function itself).
+
+def _solve_boundary(s: _Search, mu: float, a: float, b: float, rtol: float) -> float:
+    """λ_FL in the bracket F(a) < 0 <= F(b).
+
+    Solved on the smooth function of the term that crosses at b (the critical pair's margin
+    for flutter, the lowest real κ for divergence), then checked that nothing crossed earlier
+    (else ``brentq`` on the max-margin function F itself).
+    """
     xtol = 1e-14 * b
     rt = max(rtol, 1e-15)
     while b - a > 0.02 * b:  # narrow the bracket so that the pair is identified reliably
         mid = 0.5 * (a + b)
-        if F(mid) >= 0:
+        if _max_margin(mid, s, mu) >= 0:
             b = mid
         else:
             a = mid
-    is_c, target = critical_term(b)
-
-    def pair(lam: float) -> float:
-        return P(lam, target)
-
-    # flutter: the critical pair's smooth margin; divergence: the lowest real κ crosses zero
-    g: Callable[[float], float] = pair if is_c else neg_kappa_min
+    is_c, target = _critical_term(s, mu, b)
+    g: Callable[..., float] = _pair_margin if is_c else _neg_kappa_min
+    args: tuple[object, ...] = (s, mu, target) if is_c else (s,)
     lam_fl = math.nan
-    if g(a) < 0 <= g(b):
+    if g(a, *args) < 0 <= g(b, *args):
         try:
-            lam_fl = float(brentq(g, a, b, xtol=xtol, rtol=rt, maxiter=40))
+            lam_fl = float(brentq(g, a, b, args=args, xtol=xtol, rtol=rt, maxiter=40))
         except RuntimeError:
             lam_fl = math.nan
-    if math.isnan(lam_fl) or F(lam_fl * (1 - 4 * rt) - 2 * xtol) >= 0:
-        lam_fl = float(brentq(F, a, b, xtol=xtol, rtol=rt))
+    if math.isnan(lam_fl) or _max_margin(lam_fl * (1 - 4 * rt) - 2 * xtol, s, mu) >= 0:
+        lam_fl = float(brentq(_max_margin, a, b, args=(s, mu), xtol=xtol, rtol=rt))
+    return lam_fl
+
+
+def _flutter_point(s: _Search, mu: float, lam_fl: float,
+                   bracket: tuple[float, float]) -> FlutterResult:
+    """The :class:`FlutterResult` of the κ method at λ_FL (Eqs. 9-12)."""
     k = s.kappa(lam_fl)
     g2 = mu * lam_fl
     j = int(np.argmax(_margins(k, g2)))
@@ -902,7 +707,7 @@ def flutter_lambda(
     root = complex((-gb + np.sqrt(complex(gb * gb - 4 * kap))) / 2)
     # divergence: the critical κ is real and (numerically) zero; a real κ_R > 0 at the root only
     # happens when λ_FL coincides with a coalescence (μ/M → 0), which is flutter.
-    if abs(k[j].imag) <= imag_tol * abs(k[j]) and k[j].real <= 1e-3 * sys.kappa0[0]:
+    if abs(k[j].imag) <= s.imag_tol * abs(k[j]) and k[j].real <= 1e-3 * s.sys.kappa0[0]:
         kind: Literal["flutter", "divergence"] = "divergence"
         omega_bar = 0.0
     else:
@@ -919,6 +724,96 @@ def flutter_lambda(
         method="kappa",
         event_bracket=bracket,
         n_eval=s.n_eval,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# λ_FL from the quadratic eigenproblem
+# ----------------------------------------------------------------------------------------------
+
+
+def _sqrt_mu_lambda(mu: float, lam: float) -> float:
+    """ḡ = sqrt(λ μ/M) (Eq. 6 for M ≫ 1)."""
+    return math.sqrt(mu * lam)
+
+
+class _StateSpaceSearch:
+    """Low roots s̄ of the first-order form of (*) at λ, counted, with the growth-rate test."""
+
+    def __init__(self, sys: ReducedSystem, g_fun: Callable[[float], float], n_low: int) -> None:
+        self.sys = sys
+        self.g_fun = g_fun
+        self.thr = _low_threshold(sys, n_low)
+        n = sys.n
+        self.eye, self.zero = np.eye(n), np.zeros((n, n))
+        self.scale = math.sqrt(sys.kappa0[min(n, max(int(n_low), 1)) - 1])
+        self.tol = 1e-10 * self.scale
+        self.n_eval = 0
+
+    def roots(self, lam: float) -> tuple[np.ndarray, float]:
+        """(low roots s̄, ḡ) at λ: eigenvalues of [[0, I], [-(Ks + λ KAs), -ḡ Cs]] whose
+        κ = -s̄² - ḡ s̄ is at most the ``n_low``-th in-vacuo eigenvalue in modulus."""
+        sys = self.sys
+        gb = float(self.g_fun(lam))
+        A = np.block([[self.zero, self.eye], [-(sys.Ks + lam * sys.KAs), -gb * sys.Cs]])
+        sv = sla.eigvals(A, overwrite_a=True, check_finite=False)
+        self.n_eval += 1
+        kap = -(sv**2) - gb * sv
+        return sv[np.abs(kap) <= self.thr], gb
+
+    def growth(self, lam: float) -> float:
+        """max Re s̄ of the low roots minus a round-off tolerance (>= 0: unstable)."""
+        sv, _ = self.roots(lam)
+        return float(np.max(sv.real)) - self.tol if sv.size else -self.tol
+
+
+def _damping_function(
+    g_of_lambda: Callable[[float], float] | float,
+) -> tuple[Callable[[float], float], float | None]:
+    """(ḡ(λ), μ/M or None): a callable as given, a number μ/M as ḡ = sqrt(λ μ/M)."""
+    if callable(g_of_lambda):
+        return g_of_lambda, None
+    mu = _check_mu(float(g_of_lambda))
+    return functools.partial(_sqrt_mu_lambda, mu), mu
+
+
+def _scan_to_instability(q: _StateSpaceSearch, lam_min: float, lam_max: float,
+                         rel_step: float) -> tuple[float, float]:
+    """(prev, lam): consecutive points of the geometric scan from ``lam_min`` with the system
+    stable at prev and unstable at lam."""
+    lam = float(lam_min)
+    if not 0 < lam < lam_max:
+        raise ValueError(f"lam_min = {lam_min} is out of range: 0 < lam_min < lam_max")
+    prev: float | None = None
+    while not q.growth(lam) >= 0:  # (a NaN growth rate keeps scanning)
+        if lam >= lam_max:
+            raise NoInstabilityError(f"no flutter for lam <= lam_max = {lam_max:g}", lam_max)
+        prev = lam
+        lam = min(lam * (1.0 + rel_step), lam_max)
+    if prev is None:
+        raise ValueError(f"the system is already unstable at lam_min = {lam_min:g}")
+    return prev, lam
+
+
+def _state_space_point(q: _StateSpaceSearch, lam_fl: float, mu: float | None) -> FlutterResult:
+    """The :class:`FlutterResult` of the state-space method at λ_FL."""
+    sv, gb = q.roots(lam_fl)
+    sv = sv[sv.imag >= 0] if np.any(sv.imag >= 0) else sv
+    root = complex(sv[np.argmax(sv.real)])
+    kap = -(root**2) - gb * root
+    real_root = abs(root.imag) <= 1e-6 * max(abs(root), 1e-300) or abs(root) <= 1e-6 * q.scale
+    kind: Literal["flutter", "divergence"] = "divergence" if real_root else "flutter"
+    return FlutterResult(
+        lam_fl=lam_fl,
+        kappa_fl=complex(kap.real, -abs(kap.imag)),
+        omega_bar=0.0 if real_root else abs(root.imag),
+        g_bar=gb,
+        s_bar=root,
+        mu_over_mach=mu,
+        kind=kind,
+        method="state-space",
+        event_bracket=None,
+        n_eval=q.n_eval,
     )
 
 
@@ -943,124 +838,15 @@ def flutter_quadratic(
     Independent of the κ method (no assumption λ_FL >= λ_CR), so it also covers
     damping-induced instabilities when C ≠ M.
     """
-    if callable(g_of_lambda):
-        g_fun = g_of_lambda
-        mu: float | None = None
-    else:
-        mu = _check_mu(float(g_of_lambda))
-        mu_ = mu
-
-        def g_fun(lam: float) -> float:
-            return math.sqrt(mu_ * lam)
-
+    g_fun, mu = _damping_function(g_of_lambda)
     _check_positive_definite(sys)
-    lam_max = _check_lam(lam_max, "lam_max")
-    if lam_max <= 0:
-        raise ValueError(f"lam_max = {lam_max} is out of range: lam_max > 0")
+    lam_max = _check_lam_max(lam_max)
     if not 0 < rel_step < 1:
         raise ValueError(f"rel_step = {rel_step} is out of range: 0 < rel_step < 1")
-    n = sys.n
-    thr = _low_threshold(sys, n_low)
-    eye, zero = np.eye(n), np.zeros((n, n))
-    n_eval = 0
-    scale = math.sqrt(sys.kappa0[min(n, max(int(n_low), 1)) - 1])
-    tol = 1e-10 * scale
-
-    def roots(lam: float) -> tuple[np.ndarray, float]:
-        nonlocal n_eval
-        gb = float(g_fun(lam))
-        A = np.block([[zero, eye], [-(sys._Ks + lam * sys._KAs), -gb * sys._Cs]])
-        sv = sla.eigvals(A, overwrite_a=True, check_finite=False)
-        n_eval += 1
-        kap = -(sv**2) - gb * sv
-        return sv[np.abs(kap) <= thr], gb
-
-    def G(lam: float) -> float:
-        sv, _ = roots(lam)
-        return float(np.max(sv.real)) - tol if sv.size else -tol
-
+    q = _StateSpaceSearch(sys, g_fun, n_low)
     if lam_min is None:
         est = _lambda_scale(sys, n_low)
         lam_min = 1e-3 * est if math.isfinite(est) else 1e-6 * lam_max
-    lam = float(lam_min)
-    if not 0 < lam < lam_max:
-        raise ValueError(f"lam_min = {lam_min} is out of range: 0 < lam_min < lam_max")
-    prev: float | None = None
-    while True:
-        if G(lam) >= 0:
-            break
-        if lam >= lam_max:
-            raise NoInstabilityError(f"no flutter for lam <= lam_max = {lam_max:g}", lam_max)
-        prev = lam
-        lam = min(lam * (1.0 + rel_step), lam_max)
-    if prev is None:
-        raise ValueError(f"the system is already unstable at lam_min = {lam_min:g}")
-    lam_fl = float(brentq(G, prev, lam, xtol=1e-14 * lam, rtol=max(rtol, 1e-15)))
-    sv, gb = roots(lam_fl)
-    sv = sv[sv.imag >= 0] if np.any(sv.imag >= 0) else sv
-    root = complex(sv[np.argmax(sv.real)])
-    kap = -(root**2) - gb * root
-    real_root = abs(root.imag) <= 1e-6 * max(abs(root), 1e-300) or abs(root) <= 1e-6 * scale
-    kind: Literal["flutter", "divergence"] = "divergence" if real_root else "flutter"
-    return FlutterResult(
-        lam_fl=lam_fl,
-        kappa_fl=complex(kap.real, -abs(kap.imag)),
-        omega_bar=0.0 if real_root else abs(root.imag),
-        g_bar=gb,
-        s_bar=root,
-        mu_over_mach=mu,
-        kind=kind,
-        method="state-space",
-        event_bracket=None,
-        n_eval=n_eval,
-    )
-
-
-# ----------------------------------------------------------------------------------------------
-# physical output
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PhysicalFlutterPoint:
-    """Flutter point in SI units: ``q`` [Pa], ``frequency`` [Hz], ``omega`` and ``omega0``
-    [rad/s]."""
-
-    q: float
-    frequency: float
-    omega: float
-    omega0: float
-
-
-def to_physical(
-    lam: float,
-    kappa_or_omega_bar: complex | float,
-    mach: float,
-    a: float,
-    D_R: float,
-    rho: float,
-    h: float,
-    *,
-    is_kappa: bool | None = None,
-) -> PhysicalFlutterPoint:
-    """Dynamic pressure [Pa] and frequency [Hz] of a nondimensional flutter point.
-
-    q = λ̄ β D_R / (2 a³) (:func:`aerodamage.aero.dynamic_pressure`); f = ω0 ω̄ / (2π) with
-    ω0 = sqrt(D_R/(ρ h a⁴)).  ``kappa_or_omega_bar``: a complex value is taken as κ (ω̄ =
-    sqrt(κ_R), Eq. 10), a real value as ω̄ -- override with ``is_kappa`` (True: real κ_R).
-    """
-    q = float(aero.dynamic_pressure(lam, mach, a, D_R))
-    w0 = float(aero.omega0(D_R, rho, h, a))
-    if is_kappa is None:
-        is_kappa = isinstance(kappa_or_omega_bar, complex) or np.iscomplexobj(kappa_or_omega_bar)
-    if is_kappa:
-        kr = float(np.real(kappa_or_omega_bar))
-        if kr < 0:
-            raise ValueError(f"kappa = {kappa_or_omega_bar} is out of range: Re(kappa) >= 0")
-        omega_bar = math.sqrt(kr)
-    else:
-        omega_bar = float(kappa_or_omega_bar)
-        if not (math.isfinite(omega_bar) and omega_bar >= 0):
-            raise ValueError(f"omega_bar = {omega_bar} is out of range: omega_bar >= 0")
-    omega = w0 * omega_bar
-    return PhysicalFlutterPoint(q=q, frequency=omega / (2 * math.pi), omega=omega, omega0=w0)
+    prev, lam = _scan_to_instability(q, lam_min, lam_max, rel_step)
+    lam_fl = float(brentq(q.growth, prev, lam, xtol=1e-14 * lam, rtol=max(rtol, 1e-15)))
+    return _state_space_point(q, lam_fl, mu)

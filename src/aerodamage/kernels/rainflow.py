@@ -1,0 +1,371 @@
+"""Rainflow counting of stress histories (ASTM E1049-85, 5.4.4) and their damage sums.
+
+Counting
+--------
+:func:`rainflow_cycles` is a literal implementation of the standard's three-point
+procedure for one signal (the reference). :func:`rainflow_damage_sum` handles arrays of
+signals in one go. Reversals are extracted with numpy over all signals at once (a plateau
+counts once, at its first sample). All signals' reversals go into one flat array, with a NaN
+sentinel after each signal.
+Full cycles are then removed in vectorised sweeps with the equivalent four-point criterion:
+an inner pair (b, c) of consecutive reversals a, b, c, d of one signal is a closed cycle if
+|b-c| <= |a-b| and |b-c| <= |c-d|. Removing a closed cycle never destroys another
+qualifying pair, so all disjoint qualifying pairs can go in the same sweep. Ties (runs of
+overlapping qualifying pairs) are taken alternately. The array shrinks each sweep. What is
+left (the residue, with unimodal ranges) is counted as half cycles. On a unimodal residue
+this is exactly what the three-point ASTM procedure does, so the two give the same cycles.
+The tests check this against :func:`rainflow_cycles` on random histories, including
+heavily tied integer ones.
+
+Driving stress of a cycle
+-------------------------
+``driving="peak"`` (default): sigma_bar_c = max(sigma_max,c - threshold, 0), the peak
+tensile stress of the cycle. The energy release rate of an opening matrix crack is set by
+the largest opening stress in the cycle: Eq. (23) is read with G at the cycle's maximum load
+(G_max), which is how Lo, Allen & Harris' law is usually summarised. The original was not
+available to check. Compression closes the cracks, so cycles that stay in compression add
+nothing. ``driving="range"``: sigma_bar_c = max(max(sigma_max,0) - max(sigma_min,0) -
+threshold, 0), the tensile part of the range. This is the choice for a Delta G-type law.
+With peak driving every counted cycle adds sigma_max^m whatever its range, so a tiny
+vibration on top of a large static tension counts as a full tension cycle. ``min_range``
+filters such cycles: those with range <= min_range add nothing. Consecutive reversals
+always differ, so the default 0 drops nothing. A constant stress has no cycles at all and
+does not grow damage.
+
+``periodic=True`` treats the history as one period of a repeating load (the case for a
+block that a cycle jump repeats). Each signal is rotated to start and end at its highest
+peak, so all cycles close (no residue half cycles).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..checks import check_choice, check_number
+
+__all__ = [
+    "Driving",
+    "rainflow_cycles",
+    "rainflow_damage_sum",
+]
+
+#: driving stress of a cycle: its peak tensile stress, or the tensile part of its range
+Driving = Literal["peak", "range"]
+
+
+def _as_history(sigma: ArrayLike, name: str = "sigma") -> NDArray[np.float64]:
+    x = np.asarray(sigma, dtype=np.float64)
+    if x.ndim == 0:
+        raise ValueError(f"{name} must have a time axis first: shape (n_t, ...), got a scalar")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name} contains non-finite values (NaN/inf)")
+    return x
+
+
+# Internal layout: all signals' reversals in ONE flat float array ``v``, signal after signal,
+# with a NaN sentinel after each signal, plus ``sg`` (signal id of every entry, sentinels
+# included). Ranges next to a sentinel are NaN and every comparison with NaN is False, so no
+# vectorised test ever pairs points of two different signals. Compaction uses
+# flatnonzero + take (several times faster than boolean indexing at ~50 % density).
+
+
+def _compact(
+    keep: NDArray[np.bool_], v: NDArray[np.float64], sg: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    kept = np.flatnonzero(keep)
+    return v.take(kept), sg.take(kept)
+
+
+def _flat_reversals(x2: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Reversals (peaks/valleys) of every column of ``x2`` (n_t >= 2, S), in the flat
+    sentinel layout. First and last samples are kept; a plateau counts once (its first
+    sample); monotone stretches and constant signals collapse."""
+    n_t, n_sig = x2.shape
+    d = np.diff(x2, axis=0)  # (n_t - 1, S)
+    up = d > 0.0
+    mask = np.empty((n_sig, n_t + 1), dtype=bool)  # signal-major + sentinel column
+    mask[:, 0] = True
+    mask[:, n_t - 1 :] = True
+    inner = up[:-1] != up[1:]
+    zero = d == 0.0
+    has_zero = bool(zero.any())
+    if has_zero:  # keep both ends of every plateau; cleaned up on the flat arrays below
+        inner |= zero[:-1]
+        inner |= zero[1:]
+    mask[:, 1 : n_t - 1] = inner.T
+    idx = np.flatnonzero(mask)
+    sg = idx // (n_t + 1)
+    if 8 * idx.size > mask.size:  # dense (noisy) histories: sequential gather from a copy
+        ext = np.empty((n_sig, n_t + 1))
+        ext[:, :n_t] = x2.T
+        ext[:, n_t] = np.nan
+        v = ext.ravel().take(idx)
+    else:
+        t = idx - sg * (n_t + 1)
+        sentinel = t == n_t
+        v = x2.ravel().take(np.minimum(t, n_t - 1) * n_sig + sg)
+        v[sentinel] = np.nan
+    if has_zero:
+        v, sg = _drop_non_reversals(v, sg)
+    return v, sg
+
+
+def _drop_non_reversals(
+    v: NDArray[np.float64], sg: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Remove repeated values (keeping the first) and interior points of monotone runs."""
+    keep = np.ones(v.size, dtype=bool)
+    np.not_equal(v[1:], v[:-1], out=keep[1:])  # NaN != NaN: sentinels are kept
+    v, sg = _compact(keep, v, sg)
+    if v.size < 3:
+        return v, sg
+    d = np.diff(v)
+    keep = np.ones(v.size, dtype=bool)
+    keep[1:-1] = ~(d[:-1] * d[1:] > 0.0)  # NaN (signal ends) compares False: kept
+    return _compact(keep, v, sg)
+
+
+def _strip(
+    v: NDArray[np.float64], sg: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    return _compact(~np.isnan(v), v, sg)
+
+
+def _add_sentinels(
+    vals: NDArray[np.float64], seg: NDArray[np.intp], n_sig: int
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    counts = np.bincount(seg, minlength=n_sig)
+    v = np.full(vals.size + n_sig, np.nan)
+    v[np.arange(vals.size) + seg] = vals  # seg is sorted: signal j shifts by j places
+    return v, np.repeat(np.arange(n_sig), counts + 1)
+
+
+def _rotate_to_max(
+    v: NDArray[np.float64], sg: NDArray[np.intp], n_sig: int
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Treat each signal as one period: rotate it to start at its (first) highest point,
+    close it by appending that point again, then clean up the junction."""
+    vals, seg = _strip(v, sg)
+    counts = np.bincount(seg, minlength=n_sig)
+    if (counts == 0).any():  # cannot happen for n_t >= 2 (first sample always kept)
+        raise AssertionError("empty signal in rainflow layout")
+    starts = np.cumsum(counts) - counts
+    segmax = np.maximum.reduceat(vals, starts)
+    pos = np.where(vals == segmax[seg], np.arange(vals.size), vals.size)
+    offset = np.minimum.reduceat(pos, starts) - starts
+    new_counts = counts + 1
+    new_starts = np.cumsum(new_counts) - new_counts
+    j = np.arange(int(new_counts.sum())) - np.repeat(new_starts, new_counts)
+    src = np.repeat(starts, new_counts) + (np.repeat(offset, new_counts) + j) % np.repeat(
+        counts, new_counts
+    )
+    v2, sg2 = _add_sentinels(vals[src], np.repeat(np.arange(n_sig), new_counts), n_sig)
+    return _drop_non_reversals(v2, sg2)
+
+
+def _power(x: NDArray[np.float64], m: float) -> NDArray[np.float64]:
+    """x**m for x >= 0; exponentiation by squaring for integer m (faster than np.power)."""
+    if m == int(m) and 1 <= m <= 64:
+        e = int(m)
+        base = x
+        while not e & 1:  # powers of two below the lowest set bit of m
+            base = base * base
+            e >>= 1
+        result = base.copy()
+        e >>= 1
+        while e:
+            base = base * base
+            if e & 1:
+                result = result * base
+            e >>= 1
+        return result
+    return np.power(x, m)
+
+
+def _cycle_damage(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    weight: float,
+    exponent: float,
+    driving: Driving,
+    threshold: float,
+    min_range: float,
+) -> NDArray[np.float64]:
+    """w * sigma_bar^m of the cycles (a_j, b_j) (points of a cycle, either order)."""
+    hi = np.maximum(a, b)
+    if driving == "peak":
+        sb = hi - threshold
+    else:
+        sb = np.maximum(hi, 0.0) - np.maximum(np.minimum(a, b), 0.0) - threshold
+    np.maximum(sb, 0.0, out=sb)
+    dmg = _power(sb, exponent)
+    if weight != 1.0:
+        dmg *= weight
+    # consecutive reversals always differ, so ranges are > 0 and min_range = 0 drops nothing
+    if min_range > 0.0:
+        dmg[np.abs(a - b) <= min_range] = 0.0
+    return dmg
+
+
+def _check_options(exponent: float, threshold: float, driving: str, min_range: float) -> None:
+    check_number("exponent", exponent, 0.0, lo_open=True)
+    check_number("threshold", threshold, 0.0, unit="Pa")
+    check_number("min_range", min_range, 0.0)
+    check_choice("driving", driving, ("peak", "range"))
+
+
+def _remove_closed_cycles(
+    v: NDArray[np.float64],
+    sg: NDArray[np.intp],
+    n_sig: int,
+    out: NDArray[np.float64],
+    exponent: float,
+    driving: Driving,
+    threshold: float,
+    min_range: float,
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Remove all closed (full) rainflow cycles with vectorised four-point sweeps, adding
+    their damage to ``out`` (per signal). Returns the residue (same layout)."""
+    while v.size >= 4:
+        r = np.diff(v)
+        np.abs(r, out=r)
+        rm = r[1:-1]
+        # candidate k <-> inner pair (k+1, k+2) with neighbours k and k+3 (same signal)
+        cand = rm <= r[:-2]
+        cand &= rm <= r[2:]
+        if not cand.any():
+            break
+        if (cand[1:] & cand[:-1]).any():
+            # ties: runs of overlapping candidates; take every other one (disjoint pairs)
+            run_start = cand.copy()
+            run_start[1:] &= ~cand[:-1]
+            k = np.arange(cand.size)
+            first = np.where(run_start, k, 0)
+            np.maximum.accumulate(first, out=first)
+            cand &= (k - first) % 2 == 0
+        i = np.flatnonzero(cand)
+        i += 1
+        dmg = _cycle_damage(v[i], v[i + 1], 1.0, exponent, driving, threshold, min_range)
+        out += np.bincount(sg[i], weights=dmg, minlength=n_sig)
+        keep = np.ones(v.size, dtype=bool)
+        keep[i] = False
+        keep[i + 1] = False
+        v, sg = _compact(keep, v, sg)
+    return v, sg
+
+
+def _residue_damage(
+    v: NDArray[np.float64],
+    sg: NDArray[np.intp],
+    n_sig: int,
+    out: NDArray[np.float64],
+    exponent: float,
+    driving: Driving,
+    threshold: float,
+    min_range: float,
+) -> None:
+    """Every remaining range (no NaN) is a half cycle."""
+    if v.size < 2:
+        return
+    pair = np.flatnonzero(~np.isnan(np.diff(v)))
+    dmg = _cycle_damage(v[pair], v[pair + 1], 0.5, exponent, driving, threshold, min_range)
+    out += np.bincount(sg[pair], weights=dmg, minlength=n_sig)
+
+
+def rainflow_damage_sum(
+    sigma: ArrayLike,
+    exponent: float,
+    *,
+    threshold: float = 0.0,
+    driving: Driving = "peak",
+    periodic: bool = False,
+    min_range: float = 0.0,
+) -> NDArray[np.float64]:
+    """Rainflow damage sum ``sum_c w_c sigma_bar_c^exponent`` of every signal.
+
+    Parameters
+    ----------
+    sigma : array (n_t, ...)
+        Stress histories with time first and any trailing shape, e.g. (n_t, n_elem, n_gp, n_ply).
+    exponent : float > 0
+        m = 2n + 1 (``DamageLaw.exponent``).
+    threshold : float >= 0
+        Subtracted from each cycle's driving stress, which is then clipped at 0
+        (``DamageLaw.sigma_ref``).
+    driving : "peak" | "range"
+        Driving stress of a cycle: peak tensile stress max(sigma_max - threshold, 0)
+        (default), or the tensile part of the range (see the module docstring).
+    periodic : bool
+        Count the history as one period of a repeating load (all cycles closed).
+    min_range : float >= 0
+        Cycles with range <= min_range add nothing.
+
+    Returns
+    -------
+    array with the trailing shape of ``sigma`` (0-d for a 1-D history). Full ASTM E1049-85
+    cycles have weight w = 1 and residue half cycles w = 0.5. Histories with n_t < 2 give 0.
+    """
+    x = _as_history(sigma)
+    _check_options(exponent, threshold, driving, min_range)
+    trail = x.shape[1:]
+    n_sig = int(np.prod(trail, dtype=np.int64))
+    out = np.zeros(n_sig, dtype=np.float64)
+    if x.shape[0] < 2 or n_sig == 0:
+        return out.reshape(trail)
+    opts = (float(exponent), driving, float(threshold), float(min_range))
+    v, sg = _flat_reversals(x.reshape(x.shape[0], n_sig))
+    v, sg = _remove_closed_cycles(v, sg, n_sig, out, *opts)
+    if periodic:
+        # The closed cycles of the open history are also closed cycles of the repeating
+        # one (an inner pair keeps its neighbours), so only the residue is rotated.
+        v, sg = _rotate_to_max(v, sg, n_sig)
+        v, sg = _remove_closed_cycles(v, sg, n_sig, out, *opts)
+    _residue_damage(v, sg, n_sig, out, *opts)
+    return out.reshape(trail)
+
+
+def rainflow_cycles(
+    signal_1d: ArrayLike, *, periodic: bool = False
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """ASTM E1049-85 rainflow counting (5.4.4, three-point method) of one history.
+
+    Returns ``(ranges, means, counts)``, each of shape (n_cycles,), in the order the
+    standard counts them. counts is 1.0 for a full cycle and 0.5 for a half cycle; the
+    residue half cycles come last. ``periodic=True``: as in :func:`rainflow_damage_sum`
+    (reversals rotated to start and end at the highest peak). The peak of a cycle is
+    ``means + ranges / 2``. A constant history has no cycles.
+    """
+    x = _as_history(signal_1d, "signal_1d")
+    if x.ndim != 1:
+        raise ValueError(f"signal_1d must be one-dimensional, got shape {x.shape}")
+    empty = np.zeros(0, dtype=np.float64)
+    if x.size < 2:
+        return empty, empty.copy(), empty.copy()
+    v, sg = _flat_reversals(x[:, None])
+    if periodic:
+        v, sg = _rotate_to_max(v, sg, 1)
+    stack: list[float] = []
+    lo_hi: list[tuple[float, float, float]] = []
+    for p in v[~np.isnan(v)].tolist():
+        stack.append(p)
+        while len(stack) >= 3:
+            rx = abs(stack[-1] - stack[-2])
+            ry = abs(stack[-2] - stack[-3])
+            if rx < ry:
+                break
+            if len(stack) == 3:  # range Y contains the starting point: half cycle
+                lo_hi.append((stack[0], stack[1], 0.5))
+                stack.pop(0)
+            else:  # full cycle Y; discard its peak and valley
+                lo_hi.append((stack[-3], stack[-2], 1.0))
+                last = stack.pop()
+                del stack[-2:]
+                stack.append(last)
+    lo_hi.extend((a, b, 0.5) for a, b in zip(stack[:-1], stack[1:], strict=True))
+    if not lo_hi:
+        return empty, empty.copy(), empty.copy()
+    arr = np.asarray(lo_hi, dtype=np.float64)
+    return np.abs(arr[:, 0] - arr[:, 1]), 0.5 * (arr[:, 0] + arr[:, 1]), arr[:, 2].copy()
