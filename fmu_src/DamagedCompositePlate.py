@@ -40,7 +40,8 @@ from typing import Any
 
 from pythonfmu import DefaultExperiment
 
-from aerodamage.analysis.evolution import Simulator, SimulatorSettings, gust_pressure_per_unit
+from aerodamage.analysis.evolution import gust_pressure_per_unit
+from aerodamage.analysis.simulator import Simulator, SimulatorSettings
 from aerodamage.case import schema
 from aerodamage.case.loader import case_from_dict
 from fmi_support import GuardedSlave as Fmi2Slave

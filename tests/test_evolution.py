@@ -1,4 +1,4 @@
-"""Reduced plant, time response, damage evolution and the time-domain simulator.
+"""Reduced plant, periodic response and the service-life damage evolution (``evolve``).
 
 Physics checks against closed forms (Euler-Bernoulli cantilever under uniform load), the
 paper's qualitative findings (damage in the outer laminae, little in the inner; time to
@@ -7,7 +7,6 @@ failure shrinks towards λ̄_FL), and the agreement of cycle-jump with the direc
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -16,9 +15,11 @@ import pytest
 from aerodamage.analysis import evolution
 from aerodamage.case.loader import load_case
 from aerodamage.kernels import dynamics, flutter
+from aerodamage.kernels.gust import Gust
 from aerodamage.model.assembly import build_model, modes, reduced_system, structural_stiffness
 from aerodamage.model.plant import (
     build_plant,
+    operating_system,
     reduced_stiffness,
     stress_operators,
 )
@@ -63,16 +64,16 @@ def test_fixed_basis_projection_is_exact_and_converged(plant) -> None:
     own = flutter.flutter_lambda(reduced_system(model, xi, modes(model, xi, 40)),
                                  plant.damping_per_lambda).lam_fl
     fixed = evolution.flutter_boundary(plant, xi)
-    assert fixed == pytest.approx(own, rel=2e-3)  # re-based: REBASE_DXI
+    assert fixed == pytest.approx(own, rel=2e-3)  # re-based: plant.REBASE_DXI
 
 
 def test_periodic_response_is_periodic_and_matches_harmonic_steady_state(plant) -> None:
     xi = np.zeros((plant.model.n_elem, 4))
-    gust = evolution.Gust(samples_per_period=128)
+    gust = Gust(samples_per_period=128)
     r = evolution.periodic_response(plant, xi, 15.0, gust, plant.case.damage_law)
     assert np.allclose(r.eta[0], r.eta[-1], atol=1e-12 * abs(r.eta).max())
     # closed-form steady state of the modal system at the gust frequency
-    sys_ = evolution._operating_system(plant, reduced_stiffness(plant, xi), 15.0)
+    sys_ = operating_system(plant, reduced_stiffness(plant, xi), 15.0)
     w_bar = gust.omega / plant.model.omega0
     amp = gust.amplitude * evolution.gust_pressure_per_unit(plant.case, 15.0, gust.kind)
     eta_hat = dynamics.harmonic_steady_state(sys_, -1j * amp * plant.load, w_bar)
@@ -127,73 +128,6 @@ def test_evolve_rejects_bad_input(plant) -> None:
         evolution.evolve(plant, 10.0, method="magic")
     with pytest.raises(ValueError, match="max_cycles"):
         evolution.evolve(plant, 10.0, max_cycles=0)
-
-
-# ------------------------------------------------------------------------- simulator
-def _sim(**kw):
-    case = load_case("paper-cantilever")
-    return evolution.Simulator(case, evolution.SimulatorSettings(**kw))
-
-
-def test_simulator_harmonic_gust_matches_periodic_response() -> None:
-    """Stepping the Simulator through the paper's harmonic gust reaches the exact periodic
-    steady state of ``periodic_response`` (same physics, different driver)."""
-    sim = _sim(flutter_update_interval=1e3)
-    lam = 12.0
-    c = sim.case
-    q = lam * math.sqrt(c.aero.mach**2 - 1) * sim.plant.model.D_R / (2 * c.geometry.chord**3)
-    sim.set_inputs(q_pa=q)
-    assert sim.lambda_bar == pytest.approx(lam, rel=1e-12)
-    gust = c.gust
-    amp = gust.amplitude * evolution.gust_pressure_per_unit(c, lam, "downwash")
-    n_per = 256
-    dt = gust.period / n_per
-    tips = []
-    for k in range(n_per * 40):
-        sim.set_inputs(gust_pressure=amp * math.sin(gust.omega * (k + 0.5) * dt))
-        assert sim.advance(dt)
-        tips.append(sim.outputs["tip_displacement"])
-    ref = evolution.periodic_response(sim.plant, sim.xi, lam,
-                                      replace(gust, samples_per_period=256), c.damage_law)
-    amp_ref = abs(ref.eta[:, : sim.plant.n] @ sim.plant.tip_te).max()
-    assert max(abs(t) for t in tips[-n_per:]) == pytest.approx(amp_ref, rel=0.01)
-
-
-def test_simulator_state_round_trip_is_bit_identical() -> None:
-    sim = _sim(time_scale=1e3, flutter_update_interval=0.02)
-    sim.set_inputs(q_pa=12000.0, gust_pressure=40.0)
-    for _ in range(10):
-        sim.advance(0.01)
-    state = sim.get_state()
-    a = [(sim.advance(0.01), sim.outputs)[1] for _ in range(10)]
-    sim.set_state(state)
-    b = [(sim.advance(0.01), sim.outputs)[1] for _ in range(10)]
-    assert a == b
-    assert a[-1]["xi_max"] > 0.0
-
-
-def test_simulator_flags_flutter_and_stays_finite() -> None:
-    sim = _sim()
-    q_fl = sim.outputs["q_flutter"]
-    sim.set_inputs(q_pa=1.05 * q_fl, gust_pressure=1.0)
-    ok = [sim.advance(0.01) for _ in range(5)]
-    out = sim.outputs
-    assert ok == [False] * 5 and out["failed"] is True
-    assert all(math.isfinite(v) for k, v in out.items() if k != "failed")
-    assert out["flutter_margin"] < 0
-
-
-def test_simulator_rejects_bad_inputs_without_losing_state() -> None:
-    sim = _sim()
-    sim.set_inputs(q_pa=5000.0)
-    sim.advance(0.01)
-    before = sim.get_state()
-    for kw in ({"q_pa": -1.0}, {"q_pa": float("nan")}, {"gust_velocity": float("inf")}):
-        with pytest.raises(ValueError, match=next(iter(kw)).replace("q_pa", "q_inf")):
-            sim.set_inputs(**kw)
-    with pytest.raises(ValueError, match="dt"):
-        sim.advance(0.0)
-    assert sim.get_state()["state"].q == before["state"].q
 
 
 def test_sampled_gust_history_equals_harmonic_and_handles_non_harmonic(plant) -> None:

@@ -152,7 +152,7 @@ def test_bad_gust_parameter(gust_fmu: Path, fmu_instance: Any) -> None:
 def test_gust_generator_drives_the_plate(gust_fmu: Path, plate_fmu: Path,
                                          fmu_instance: Any) -> None:
     """A step-by-step master couples gust -> plate; the plate sees exactly the gusts."""
-    from aerodamage.analysis.evolution import Simulator, SimulatorSettings
+    from aerodamage.analysis.simulator import Simulator, SimulatorSettings
     from aerodamage.case.loader import case_from_dict
 
     g = fmu_instance(gust_fmu, "gust")

@@ -25,7 +25,7 @@ OUTPUTS = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi
 
 def direct_simulator(**overrides: Any) -> Any:
     """The physics package's Simulator for the FMU's start values plus SMALL."""
-    from aerodamage.analysis.evolution import Simulator, SimulatorSettings
+    from aerodamage.analysis.simulator import Simulator, SimulatorSettings
     from aerodamage.case.loader import case_from_dict
 
     data = tomllib.loads(preset_path("paper-cantilever").read_text())
@@ -328,8 +328,9 @@ def test_initial_uniform_damage_moves_the_flutter_boundary(plate_fmu: Path) -> N
     boundary, as in Table 2's uniform column."""
     from fmpy import simulate_fmu
 
+    from aerodamage.analysis.stability import flutter_summary
     from aerodamage.case.loader import load_case
-    from aerodamage.model.assembly import build_model, flutter_summary
+    from aerodamage.model.assembly import build_model
 
     res = simulate_fmu(str(plate_fmu), stop_time=0.004, output_interval=0.002,
                        start_values={"damage.xi_uniform": 0.167, "gust.amplitude": 0.0},

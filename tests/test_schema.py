@@ -90,7 +90,7 @@ def test_readme_rewrite(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------ settings
 def test_simulator_settings_rows_are_simulator_settings() -> None:
-    from aerodamage.analysis.evolution import SimulatorSettings
+    from aerodamage.analysis.simulator import SimulatorSettings
 
     default = SimulatorSettings()
     rows = {k.name: k for k in schema.SIMULATOR_SETTINGS}

@@ -230,7 +230,8 @@ def _save(fig: Any, path_text: str) -> Path:
 
 
 def cmd_flutter(args: argparse.Namespace) -> int:
-    from ..model.assembly import build_model, flutter_summary
+    from ..analysis.stability import flutter_summary
+    from ..model.assembly import build_model
 
     case = load_case(args.case)
     if args.xi_uniform is not None:

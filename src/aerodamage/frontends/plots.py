@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ..analysis.evolution import EvolutionResult
-    from ..model.assembly import FlutterSummary
+    from ..analysis.stability import FlutterSummary
 
 
 def pyplot() -> Any:

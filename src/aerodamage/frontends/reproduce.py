@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..analysis.evolution import EvolutionResult, current_plant, evolve, periodic_response
+from ..analysis.evolution import EvolutionResult, evolve, periodic_response
+from ..analysis.stability import FlutterSummary, flutter_summary
 from ..case.loader import Case, load_case
 from ..kernels.plate import PlateMesh
-from ..model.assembly import FlutterSummary, build_model, flutter_summary
-from ..model.plant import Plant, build_plant
+from ..model.assembly import build_model
+from ..model.plant import Plant, build_plant, current_plant
 
 FloatArray = NDArray[np.float64]
 

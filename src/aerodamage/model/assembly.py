@@ -17,7 +17,7 @@ restricted to the unconstrained dofs, so that [K̄_S + λ̄ K̄_A - κ M̄] w̄ 
 
 The displacement dofs of the nondimensional model are w [m] and its derivatives with
 respect to x̄, ȳ: a slope dof w,x̄ = a·w,x, so physical curvatures are the FE curvatures
-divided by a² (``reduced.py`` does this for its stress operators).
+divided by a² (``plant.py`` does this for its stress operators).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from ..case.loader import Case
-from ..kernels import aero, beam, flutter, plate
+from ..kernels import aero, beam, modal, plate
 from ..kernels.laminate import abd, reduced_bending_stiffness
 from ..kernels.materials import xi_limit
 
@@ -81,16 +81,18 @@ class Model:
 
 def build_model(case: Case) -> Model:
     """Assemble the damage-independent matrices of ``case`` (mesh, K̄_A, M̄, free dofs)."""
+    mesh: plate.PlateMesh | beam.BeamMesh
     if case.geometry.model == "plate":
-        mesh = plate.rectangular_mesh(1.0, case.geometry.aspect, case.mesh.nx, case.mesh.ny)
-        free = plate.free_dofs(mesh, case.edge_map)
-        ka = plate.advection(mesh, np.deg2rad(case.aero.flow_angle_deg))
-        m = plate.mass(mesh, 1.0)
+        mesh = plate_mesh = plate.rectangular_mesh(1.0, case.geometry.aspect, case.mesh.nx,
+                                                   case.mesh.ny)
+        free = plate.free_dofs(plate_mesh, case.edge_map)
+        ka = plate.advection(plate_mesh, np.deg2rad(case.aero.flow_angle_deg))
+        m = plate.mass(plate_mesh, 1.0)
     else:
-        mesh = beam.beam_mesh(1.0, case.mesh.nx)
-        free = beam.free_dofs(mesh, case.edge_map)
-        ka = beam.advection(mesh)
-        m = beam.mass(mesh, 1.0)
+        mesh = beam_mesh = beam.beam_mesh(1.0, case.mesh.nx)
+        free = beam.free_dofs(beam_mesh, case.edge_map)
+        ka = beam.advection(beam_mesh)
+        m = beam.mass(beam_mesh, 1.0)
     return Model(case=case, mesh=mesh, free=free,
                  KA=plate.reduce_matrix(ka, free), M=plate.reduce_matrix(m, free),
                  D_R=case.reference_stiffness, rho_h=case.mass_per_area,
@@ -133,24 +135,30 @@ def bending_stiffness(model: Model, xi: ArrayLike | None = None) -> FloatArray:
 def structural_stiffness(model: Model, xi: ArrayLike | None = None) -> sp.csr_matrix:
     """K̄_S(ξ) restricted to the free dofs (sparse, symmetric)."""
     d_bar = bending_stiffness(model, xi)
-    if model.is_plate:
-        k = plate.stiffness(model.mesh, d_bar)
+    mesh = model.mesh
+    if isinstance(mesh, plate.PlateMesh):
+        k = plate.stiffness(mesh, d_bar)
     else:
-        k = beam.stiffness(model.mesh, d_bar[:, 0, 0])
+        k = beam.stiffness(mesh, d_bar[:, 0, 0])
     return plate.reduce_matrix(k, model.free)
 
 
 # ------------------------------------------------------------------------ flutter analysis
+def flutter_basis_size(model: Model) -> int:
+    """Modes of the flutter analysis: the case's ``mesh.n_modes``, at most the free dofs."""
+    return min(model.case.mesh.n_modes, int(model.free.size))
+
+
 def modes(model: Model, xi: ArrayLike | None = None, n_modes: int | None = None
-          ) -> flutter.ModalBasis:
-    """In-vacuo modal basis of K̄_S(ξ) (κ0 = (ω/ω0)², mass-normalised Φ on the free dofs)."""
-    n = model.case.mesh.n_modes if n_modes is None else n_modes
-    n = min(n, model.free.size)
-    return flutter.modal_basis(structural_stiffness(model, xi), model.M, n)
+          ) -> modal.ModalBasis:
+    """In-vacuo modal basis of K̄_S(ξ) (κ0 = (ω/ω0)², mass-normalised Φ on the free dofs);
+    ``n_modes`` modes (at most the free dofs), by default :func:`flutter_basis_size`."""
+    n = flutter_basis_size(model) if n_modes is None else min(n_modes, model.free.size)
+    return modal.modal_basis(structural_stiffness(model, xi), model.M, n)
 
 
 def reduced_system(model: Model, xi: ArrayLike | None = None,
-                   basis: flutter.ModalBasis | None = None) -> flutter.ReducedSystem:
+                   basis: modal.ModalBasis | None = None) -> modal.ReducedSystem:
     """The reduced Eq. 7 system on a modal basis (the in-vacuo modes of ξ by default).
 
     Passing the basis of another damage state (e.g. the undamaged modes during an evolution)
@@ -158,8 +166,8 @@ def reduced_system(model: Model, xi: ArrayLike | None = None,
     """
     k = structural_stiffness(model, xi)
     if basis is None:
-        basis = flutter.modal_basis(k, model.M, min(model.case.mesh.n_modes, model.free.size))
-    return flutter.reduce(basis, k, model.KA, model.M)
+        basis = modal.modal_basis(k, model.M, flutter_basis_size(model))
+    return modal.reduce(basis, k, model.KA, model.M)
 
 
 def damping_per_lambda(case: Case) -> float:
@@ -167,70 +175,3 @@ def damping_per_lambda(case: Case) -> float:
     mach = case.aero.mach
     mu = case.aero.mu_over_mach * mach
     return float(aero.damping_factor(mu, mach, approx=case.aero.damping_form == "high-mach"))
-
-
-@dataclass(frozen=True)
-class FlutterSummary:
-    """Flutter characteristics of one damage state (Table 2 quantities and their SI values).
-
-    lambda_cr, kappa_cr : coalescence (or divergence) λ̄_CR and κ_R there (Eq. 7).
-    lambda_fl, kappa_fl, kappa_fl_imag : zero-damping λ̄_FL (Eqs. 12-13 solved implicitly
-        with the case's μ/M) and κ_R, κ_I of the fluttering mode there.
-    omega_bar_fl : flutter frequency ω/ω0 from the quadratic eigenproblem.
-    q_flutter_pa, flutter_frequency_hz : the flutter point in SI (Mach of the case).
-    locus_lambda (n_lam,), locus_kappa (n_lam, n_branch) complex : tracked root locus (or None).
-    """
-
-    lambda_cr: float
-    kappa_cr: float
-    kind_cr: str
-    lambda_fl: float
-    kappa_fl: float
-    kappa_fl_imag: float
-    omega_bar_fl: float
-    q_flutter_pa: float
-    flutter_frequency_hz: float
-    q_critical_pa: float
-    mu_over_mach: float
-    n_modes: int
-    locus_lambda: FloatArray | None = None
-    locus_kappa: NDArray[np.complex128] | None = None
-
-    def as_dict(self) -> dict[str, float | int | str]:
-        """The scalar results (the CLI's JSON keys)."""
-        return {
-            "lambda_cr": self.lambda_cr, "kappa_cr": self.kappa_cr, "kind_cr": self.kind_cr,
-            "lambda_fl": self.lambda_fl, "kappa_fl": self.kappa_fl,
-            "kappa_fl_imag": self.kappa_fl_imag, "omega_bar_fl": self.omega_bar_fl,
-            "q_flutter_pa": self.q_flutter_pa, "flutter_frequency_hz": self.flutter_frequency_hz,
-            "q_critical_pa": self.q_critical_pa, "mu_over_mach": self.mu_over_mach,
-            "n_modes": self.n_modes,
-        }
-
-
-def flutter_summary(model: Model, xi: ArrayLike | None = None, *,
-                    system: flutter.ReducedSystem | None = None, with_locus: bool = False,
-                    n_locus: int = 241) -> FlutterSummary:
-    """λ̄_CR, λ̄_FL and the SI flutter point of the damage state ξ (Eqs. 7-13).
-
-    ``system`` may be given to reuse a reduced system (e.g. one projected on a fixed basis).
-    """
-    case = model.case
-    sys_ = reduced_system(model, xi) if system is None else system
-    cr = flutter.critical_lambda(sys_)
-    fl = flutter.flutter_lambda(sys_, damping_per_lambda(case))
-    a, h = case.geometry.chord, case.layup.thickness
-    phys = flutter.to_physical(fl.lam_fl, fl.omega_bar, case.aero.mach, a, model.D_R,
-                               case.material.rho, h, is_kappa=False)
-    q_cr = float(aero.dynamic_pressure(cr.lam_cr, case.aero.mach, a, model.D_R))
-    lam = kap = None
-    if with_locus:
-        lam = np.linspace(0.0, 1.25 * max(fl.lam_fl, cr.lam_cr), n_locus)
-        kap = flutter.root_locus(sys_, lam)
-    return FlutterSummary(
-        lambda_cr=cr.lam_cr, kappa_cr=cr.kappa_cr, kind_cr=cr.kind,
-        lambda_fl=fl.lam_fl, kappa_fl=float(np.real(fl.kappa_fl)),
-        kappa_fl_imag=float(np.imag(fl.kappa_fl)), omega_bar_fl=fl.omega_bar,
-        q_flutter_pa=phys.q, flutter_frequency_hz=phys.frequency, q_critical_pa=q_cr,
-        mu_over_mach=case.aero.mu_over_mach, n_modes=sys_.n,
-        locus_lambda=lam, locus_kappa=kap)

@@ -9,8 +9,9 @@ over elements or plies):
   state ``xi_basis``, mass normalised (Φᵀ M̄ Φ = I). A damaged K̄_S(ξ) is projected on it;
   the paper notes that "differences in the mode shapes due to damage are not remarkable",
   but they are large enough to move λ̄_FL by percents, so the evolution re-bases
-  (:func:`rebase`) on the current damage state whenever ξ has moved by more than a
-  tolerance (``tests/test_evolution.py`` checks the result against fresh bases).
+  (:func:`rebase`, :func:`current_plant`) on the current damage state whenever ξ has moved
+  by more than ``REBASE_DXI`` (``tests/test_evolution.py`` checks the result against fresh
+  bases).
 * the projection tensor G[e, c] = Φ_eᵀ k_c Φ_e (n_elem, n_c, n, n) of the element stiffness
   for a unit bending-stiffness component c, so that
   K_r(ξ) = Φᵀ K̄_S(ξ) Φ = Σ_e Σ_c D̄_c(ξ_e) G[e, c] is one tensor contraction (Eq. 20 -> 3).
@@ -19,18 +20,19 @@ over elements or plies):
   Gauss points, and the damaged stress operators built from them (``stress_operators``).
 
 Modal coordinates η have units of metres (the w dofs of the nondimensional model are
-displacements in metres, see ``model.py``).
+displacements in metres, see ``assembly.py``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..case.loader import Case
-from ..kernels import beam, flutter, plate
+from ..kernels import beam, dynamics, modal, plate
 from ..kernels.laminate import ply_stresses, stress_transform
 from .assembly import (
     Model,
@@ -52,7 +54,7 @@ class Plant:
 
     Attributes (n = number of modes, n_sig = n_elem · n_gp · n_ply):
     model : the assembled ``model.Model``.
-    basis : the undamaged in-vacuo ``flutter.ModalBasis`` on the free dofs.
+    basis : the undamaged in-vacuo ``modal.ModalBasis`` on the free dofs.
     phi_full : (n_dof, n) the basis on all dofs (zeros on constrained dofs).
     G : (n_elem, n_c, n, n) stiffness projection tensor (n_c = 6 plate, 1 panel).
     KAr : (n, n) reduced K̄_A.
@@ -66,7 +68,7 @@ class Plant:
     """
 
     model: Model
-    basis: flutter.ModalBasis
+    basis: modal.ModalBasis
     phi_full: FloatArray
     G: FloatArray
     KAr: FloatArray
@@ -105,7 +107,7 @@ def _unit_element_stiffness(model: Model) -> FloatArray:
     that size gives them (through the public FE assembly, in element-dof order).
     """
     mesh = model.mesh
-    if model.is_plate:
+    if isinstance(mesh, plate.PlateMesh):
         one = plate.rectangular_mesh(mesh.hx, mesh.hy, 1, 1)
         order = one.dof_map[0]
         mats = []
@@ -115,10 +117,10 @@ def _unit_element_stiffness(model: Model) -> FloatArray:
             k = plate.stiffness(one, d).toarray()
             mats.append(k[np.ix_(order, order)])
         return np.stack(mats)
-    one = beam.beam_mesh(mesh.h, 1)
-    order = one.dof_map[0]
-    k = beam.stiffness(one, 1.0).toarray()
-    return k[np.ix_(order, order)][None]
+    one_beam = beam.beam_mesh(mesh.h, 1)
+    order = one_beam.dof_map[0]
+    k = beam.stiffness(one_beam, 1.0).toarray()
+    return np.asarray(k[np.ix_(order, order)][None])
 
 
 def build_plant(case: Case, n_modes: int | None = None,
@@ -131,15 +133,27 @@ def build_plant(case: Case, n_modes: int | None = None,
     return _on_basis(model, _unit_element_stiffness(model), xi_b, n)
 
 
+#: the modal basis is re-computed when any ξ has moved this much from the basis' state
+REBASE_DXI = 0.02
+
+
 def rebase(plant: Plant, xi: FloatArray) -> Plant:
     """The same plant on the modal basis of the damage state ξ.
 
-    Damage changes the mode shapes enough to matter for flutter (a uniform ξ = 0.3 moves
-    λ̄_FL by 3.5 % between the fixed undamaged 12-mode basis and the converged answer, while
-    12 modes of the damaged plate are converged to 0.01 %): the evolution re-bases whenever
-    the damage has changed by more than a tolerance (``evolution.REBASE_DXI``).
+    Damage changes the mode shapes enough to matter for flutter (λ̄_FL on the fixed
+    undamaged basis drifts from the answer on the damaged plate's own modes in proportion to
+    ξ), so the evolution re-bases whenever the damage has changed by more than
+    ``REBASE_DXI`` (:func:`current_plant`).
     """
     return _on_basis(plant.model, plant.ke, np.asarray(xi, float), plant.n)
+
+
+def current_plant(plant: Plant, xi: FloatArray) -> Plant:
+    """``plant`` itself, or re-based on ξ when the damage has moved more than REBASE_DXI
+    from the state of its basis (:func:`rebase`)."""
+    if float(np.max(np.abs(xi - plant.xi_basis))) > REBASE_DXI:
+        return rebase(plant, xi)
+    return plant
 
 
 def transfer(old: Plant, new: Plant) -> FloatArray:
@@ -150,12 +164,12 @@ def transfer(old: Plant, new: Plant) -> FloatArray:
 
 def _on_basis(model: Model, ke: FloatArray, xi_b: FloatArray, n: int) -> Plant:
     case = model.case
-    basis = flutter.modal_basis(structural_stiffness(model, xi_b), model.M, n)
+    basis = modal.modal_basis(structural_stiffness(model, xi_b), model.M, n)
     fe = model.fe
     mesh = model.mesh
     phi_full = plate.expand_vector(mesh, model.free, basis.Phi)
     phi_e = phi_full[mesh.dof_map]  # (n_elem, n_e_dof, n)
-    # G[e, c] = Φ_eᵀ k_c Φ_e as batched matrix products (einsum's own path choice is ~100x
+    # G[e, c] = Φ_eᵀ k_c Φ_e as batched matrix products (einsum's own path choice is much
     # slower here for some basis sizes)
     G = np.swapaxes(phi_e, 1, 2)[:, None] @ (ke[None] @ phi_e[:, None])
     KAr = basis.Phi.T @ (model.KA @ basis.Phi)
@@ -164,29 +178,44 @@ def _on_basis(model: Model, ke: FloatArray, xi_b: FloatArray, n: int) -> Plant:
     load = basis.Phi.T @ f_unit
     psi = fe.curvatures(mesh, phi_full) / a**2  # (n_elem, n_gp, 3, n)
     gauss_xy = fe.point_coordinates(mesh, "gauss")
-    if model.is_plate:
-        aspect = case.geometry.aspect
-        tip_te = np.asarray(plate.deflection_at(mesh, phi_full, 1.0, aspect))
-        tip_le = np.asarray(plate.deflection_at(mesh, phi_full, 0.0, aspect))
-        xm, ym = 0.5, 0.5 * aspect
-        i = min(int(xm / mesh.hx), mesh.nx - 1)
-        j = min(int(ym / mesh.hy), mesh.ny - 1)
-        mid_elem = j * mesh.nx + i
-        loc = np.array([[2 * (xm - i * mesh.hx) / mesh.hx - 1,
-                         2 * (ym - j * mesh.hy) / mesh.hy - 1]])
-        mid_psi = plate.curvatures(mesh, phi_full, loc)[mid_elem, 0] / a**2
+    if isinstance(mesh, plate.PlateMesh):
+        tip_te, tip_le, mid_elem, mid_psi = _plate_points(mesh, phi_full, case.geometry.aspect)
     else:
-        tip_te = np.asarray(beam.deflection_at(mesh, phi_full, 1.0))
-        tip_le = tip_te.copy()
-        mid_elem = min(int(0.5 / mesh.h), mesh.n_elem - 1)
-        loc = np.array([2 * (0.5 - mid_elem * mesh.h) / mesh.h - 1])
-        mid_psi = beam.curvatures(mesh, phi_full, loc)[mid_elem, 0] / a**2
+        tip_te, tip_le, mid_elem, mid_psi = _beam_points(mesh, phi_full)
+    mid_psi = mid_psi / a**2
     xi_b = xi_b.copy()
     for arr in (phi_full, G, KAr, load, psi, tip_te, tip_le, mid_psi, gauss_xy, xi_b):
         arr.setflags(write=False)
     return Plant(model=model, basis=basis, phi_full=phi_full, G=G, KAr=KAr, load=load,
                  psi=psi, tip_te=tip_te, tip_le=tip_le, mid_psi=mid_psi,
                  mid_elem=int(mid_elem), gauss_xy=gauss_xy, ke=ke, xi_basis=xi_b)
+
+
+def _plate_points(mesh: plate.PlateMesh, phi_full: FloatArray, aspect: float
+                  ) -> tuple[FloatArray, FloatArray, int, FloatArray]:
+    """Deflection per unit η at the trailing- and leading-edge tip corners (x̄ = 1, 0 at
+    ȳ = b/a), and the element and FE curvature per unit η at the plate mid-point."""
+    tip_te = np.asarray(plate.deflection_at(mesh, phi_full, 1.0, aspect))
+    tip_le = np.asarray(plate.deflection_at(mesh, phi_full, 0.0, aspect))
+    xm, ym = 0.5, 0.5 * aspect
+    i = min(int(xm / mesh.hx), mesh.nx - 1)
+    j = min(int(ym / mesh.hy), mesh.ny - 1)
+    mid_elem = j * mesh.nx + i
+    loc = np.array([[2 * (xm - i * mesh.hx) / mesh.hx - 1,
+                     2 * (ym - j * mesh.hy) / mesh.hy - 1]])
+    mid_psi = np.asarray(plate.curvatures(mesh, phi_full, loc)[mid_elem, 0])
+    return tip_te, tip_le, int(mid_elem), mid_psi
+
+
+def _beam_points(mesh: beam.BeamMesh, phi_full: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, int, FloatArray]:
+    """As :func:`_plate_points` for the 2-D panel: both "tips" are the end x̄ = 1."""
+    tip_te = np.asarray(beam.deflection_at(mesh, phi_full, 1.0))
+    tip_le = tip_te.copy()
+    mid_elem = min(int(0.5 / mesh.h), mesh.n_elem - 1)
+    loc = np.array([2 * (0.5 - mid_elem * mesh.h) / mesh.h - 1])
+    mid_psi = np.asarray(beam.curvatures(mesh, phi_full, loc)[mid_elem, 0])
+    return tip_te, tip_le, int(mid_elem), mid_psi
 
 
 def stiffness_components(plant: Plant, xi: FloatArray) -> FloatArray:
@@ -203,10 +232,24 @@ def reduced_stiffness(plant: Plant, xi: FloatArray) -> FloatArray:
     return 0.5 * (k + k.T)
 
 
-def reduced_system(plant: Plant, xi: FloatArray) -> flutter.ReducedSystem:
+def reduced_system(plant: Plant, xi: FloatArray) -> modal.ReducedSystem:
     """The Eq. 7 system of the damage state ξ on the plant's fixed basis (M_r = I)."""
     n = plant.n
-    return flutter.ReducedSystem(reduced_stiffness(plant, xi), plant.KAr, np.eye(n))
+    return modal.ReducedSystem(reduced_stiffness(plant, xi), plant.KAr, np.eye(n))
+
+
+def grows(disc: dynamics.Discretisation) -> bool:
+    """Whether a discretised operating system has a growing root (Re s > 0 beyond round-off;
+    an undamped system at q = 0 is neutrally stable, not failed)."""
+    return bool(np.max(disc.s.real) > 1e-9 * max(float(np.max(np.abs(disc.s))), 1.0))
+
+
+def operating_system(plant: Plant, kr: FloatArray, lam: float) -> dynamics.ModalSystem:
+    """η'' + ḡ η' + (K_r + λ̄ K_Ar) η = f in t̄ = ω0 t (Eq. 3 on the modal basis), for the
+    reduced structural stiffness K_r = ``reduced_stiffness(plant, ξ)`` (n, n) and ḡ of
+    Eq. 6 at λ̄ = ``lam``."""
+    g = math.sqrt(max(lam, 0.0) * plant.damping_per_lambda)
+    return dynamics.ModalSystem(kr + lam * plant.KAr, g * np.eye(plant.n))
 
 
 @dataclass(frozen=True)
@@ -245,13 +288,17 @@ def stress_operators(plant: Plant, xi: FloatArray) -> StressOperators:
 
 
 __all__ = [
+    "REBASE_DXI",
     "Plant",
-    "rebase",
-    "transfer",
     "StressOperators",
     "build_plant",
+    "current_plant",
+    "grows",
+    "operating_system",
+    "rebase",
     "reduced_stiffness",
     "reduced_system",
     "stiffness_components",
     "stress_operators",
+    "transfer",
 ]

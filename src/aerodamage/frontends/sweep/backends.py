@@ -24,8 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from ...analysis.evolution import evolve
+from ...analysis.stability import flutter_summary
 from ...case.loader import Case
-from ...model.assembly import build_model, flutter_summary
+from ...model.assembly import build_model
 from ...model.plant import build_plant
 from .points import FmuOptions, SweepPoint, base_row, file_sha256
 
