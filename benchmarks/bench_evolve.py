@@ -2,7 +2,7 @@
 paper-cantilever with cycle-jump in under 60 s on this 2-core machine; direct vs cycle-jump
 speed-up reported").
 
-Run:  .venv/bin/python benchmarks/bench_evolve.py        (prints markdown tables, ~45 s)
+Run:  .venv/bin/python benchmarks/bench_evolve.py        (prints markdown tables)
 
 What it measures (wall time, one run each, single-threaded BLAS):
 

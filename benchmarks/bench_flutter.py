@@ -24,14 +24,10 @@ from dataclasses import replace
 
 from benchlib import fit_power, report_peak_rss, result
 
+from aerodamage.analysis.stability import flutter_summary
 from aerodamage.case.loader import load_case
 from aerodamage.kernels import flutter
-from aerodamage.model.assembly import (
-    build_model,
-    damping_per_lambda,
-    flutter_summary,
-    reduced_system,
-)
+from aerodamage.model.assembly import build_model, damping_per_lambda, reduced_system
 
 
 def best_of(fn, n: int = 7) -> float:

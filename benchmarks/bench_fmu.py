@@ -2,7 +2,7 @@
 pythonfmu FMU in the same FMPy loop (target <= 3x the empty FMU's cost per step); memory over
 1000 instantiate/free cycles (target: under 20 MB growth)").
 
-Run:  .venv/bin/python benchmarks/bench_fmu.py            (prints markdown tables, ~2 min)
+Run:  .venv/bin/python benchmarks/bench_fmu.py            (prints markdown tables)
       .venv/bin/python benchmarks/bench_fmu.py --cycles 200 --no-breakdown   (quicker)
 
 What it does:
@@ -27,8 +27,17 @@ What it does:
    then the small parameter set ``SMALL`` (reported in the output).
 
 Targets: plate step cost <= 3x the empty FMU's (mean per step, same loop);
-RSS growth over 1000 cycles < 20 MB. Ends with ``RESULT key=value`` lines for
-``run_all.py``.
+RSS growth over 1000 cycles < 20 MB.
+
+5. times one refresh of the flutter boundary outside the FMU (library calls, default case,
+   best of 7): the Simulator's estimate carried over from the previous damage state
+   (``stability.flutter_estimate`` with a previous estimate, what the FMU does every
+   ``flutter_update_interval`` once the damage has moved), a fresh flutter analysis of the
+   same state (``flutter_estimate`` without one: new modes, the CLI's ``flutter_summary``
+   λ̄_FL), and the λ̄_FL on the 16-mode dynamics basis (``evolution.flutter_boundary``, the
+   FMU's boundary before issue 8; no target).
+
+Ends with ``RESULT key=value`` lines for ``run_all.py``.
 """
 
 from __future__ import annotations
@@ -191,20 +200,21 @@ def q_ramp(q18: float) -> Callable[[int], float]:
 
 # ------------------------------------------------------------------------- breakdown
 #: (label, where, attribute): timing wrappers around methods of the running FMU's objects;
-#: where = slave class, simulator class, or a module of the FMU's bundled aerodamage
+#: where = slave class, simulator class, the simulator's module (the names it imported) or a
+#: module of the FMU's bundled aerodamage
 PARTS = (
     ("fmi2DoStep: GuardedSlave.do_step (whole step inside the FMU)", "slave", "do_step"),
     ("  DamagedCompositePlate.built_in_gust_pressure", "slave", "built_in_gust_pressure"),
     ("  Simulator.advance", "sim", "advance"),
     ("    Simulator._step_operator (new q or damage: re-discretise)", "sim", "_step_operator"),
-    ("      evolution._operating_system (K_r(xi) + lambda K_A)", "evolution",
-     "_operating_system"),
+    ("      plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
     ("      dynamics.discretise (expm, eig, cond)", "dynamics", "discretise"),
     ("    Simulator._update_damage (every 0.05 s)", "sim", "_update_damage"),
     ("      damage.block_damage_sum (rainflow of every point)", "damage", "block_damage_sum"),
-    ("      evolution.flutter_boundary (lambda_FL)", "evolution", "flutter_boundary"),
-    ("    evolution.stress_operators (after a damage change)", "evolution",
-     "stress_operators"),
+    ("      Simulator._refresh_operators (after a damage change)", "sim",
+     "_refresh_operators"),
+    ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
+    ("    plant.stress_operators (after a damage change)", "simulator", "stress_operators"),
     ("  DamagedCompositePlate._copy_outputs (Simulator.outputs)", "slave", "_copy_outputs"),
     ("aero.lambda_bar + dynamic_pressure + gust_pressure (all callers)", "aero",
      "lambda_bar dynamic_pressure gust_pressure"),
@@ -240,9 +250,9 @@ def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
     try:
         slave = _live_slave("DamagedCompositePlate")
         sim = slave._sim
-        evo = sys.modules[type(sim).__module__]
-        owners = {"slave": type(slave), "sim": type(sim), "evolution": evo,
-                  "dynamics": evo.dynamics, "damage": evo.damage, "aero": evo.aero}
+        mod = sys.modules[type(sim).__module__]
+        owners = {"slave": type(slave), "sim": type(sim), "simulator": mod,
+                  "dynamics": mod.dynamics, "damage": mod.damage, "aero": mod.aero}
         for label, where, names in PARTS:
             owner = owners[where]
             for name in names.split():
@@ -363,6 +373,50 @@ def run_memory(fmu_path: Path, n_cycles: int) -> dict[str, Any]:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+# ------------------------------------------------------------------ flutter refresh cost
+def flutter_refresh_cost(n: int = 7) -> dict[str, float]:
+    """ms per λ̄_FL refresh (best of ``n``) at a grown damage state of the default case."""
+    import numpy as np
+
+    from aerodamage.analysis.evolution import flutter_boundary
+    from aerodamage.analysis.stability import flutter_estimate
+    from aerodamage.case.loader import load_case
+    from aerodamage.model.plant import build_plant
+
+    case = load_case("paper-cantilever")
+    plant = build_plant(case, case.mesh.n_modes_dynamics)
+    model = plant.model
+    rng = np.random.default_rng(1)
+    xi_prev = rng.uniform(0.0, 0.01, (model.n_elem, model.n_ply))
+    xi = xi_prev + 2e-4  # one refresh later (OPERATOR_DXI = 1e-4)
+    previous = flutter_estimate(model, xi_prev)
+
+    def best(fn: Callable[[], Any]) -> float:
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return 1e3 * min(times)
+
+    return {"carried": best(lambda: flutter_estimate(model, xi, previous)),
+            "fresh": best(lambda: flutter_estimate(model, xi)),
+            "dynamics_basis": best(lambda: flutter_boundary(plant, xi))}
+
+
+def print_flutter_refresh(cost: dict[str, float]) -> None:
+    print()
+    print("One refresh of lambda_FL (library calls, paper-cantilever, best of 7):")
+    print()
+    print("| lambda_FL refresh | ms |")
+    print("|---|---|")
+    print(f"| carried-over flutter basis, mesh.n_modes modes (the FMU) | {cost['carried']:.1f} |")
+    print(f"| fresh flutter analysis, mesh.n_modes modes (the CLI's) | {cost['fresh']:.1f} |")
+    print(f"| fixed dynamics basis, mesh.n_modes_dynamics modes (before issue 8) | "
+          f"{cost['dynamics_basis']:.1f} |")
+    sys.stdout.flush()
+
+
 # ------------------------------------------------------------------------------ main
 def verdict(ok: bool) -> str:
     return "met" if ok else "**missed**"
@@ -383,6 +437,8 @@ def main() -> None:
         print(json.dumps(memory_child(args.memory_child, args.cycles)))
         return
 
+    # before any FMU is loaded: its bundled aerodamage would shadow the installed one
+    cost = flutter_refresh_cost()
     plate_path = ensure_plate_fmu(rebuild=args.rebuild)
     with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp_s:
         tmp = Path(tmp_s)
@@ -432,6 +488,9 @@ def main() -> None:
                            mem_growth_trim_mb=p_mem["growth_after_trim_mb"],
                            mem_growth_empty_mb=e_mem["growth_mb"],
                            mem_small_mesh=int(p_mem["params"] is not None))
+    print_flutter_refresh(cost)
+    results.update(flutter_refresh_ms=cost["carried"], flutter_fresh_ms=cost["fresh"],
+                   flutter_dynamics_basis_ms=cost["dynamics_basis"])
     print()
     result(**results)
     report_peak_rss()

@@ -69,7 +69,7 @@ def _as_history(sigma: ArrayLike, name: str = "sigma") -> NDArray[np.float64]:
 # with a NaN sentinel after each signal, plus ``sg`` (signal id of every entry, sentinels
 # included). Ranges next to a sentinel are NaN and every comparison with NaN is False, so no
 # vectorised test ever pairs points of two different signals. Compaction uses
-# flatnonzero + take (several times faster than boolean indexing at ~50 % density).
+# flatnonzero + take (faster than boolean indexing on these dense masks).
 
 
 def _compact(
