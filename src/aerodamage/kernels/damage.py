@@ -11,8 +11,8 @@ cracking cycle by cycle, driven by the transverse ply stress sigma_2::
     d alpha22 / dN = (d alpha22 / dS) k G^n                 (Eq. 23)
                    = C_m^(n+1) k V_L^n sigma_bar^(2n+1)     (Eq. 25)
 
-Only tension opens a matrix crack, so sigma_bar is the tensile part of sigma_2 (see
-"driving stress" below). This module adds the three things the paper leaves out:
+Only tension opens a matrix crack, so sigma_bar is the tensile part of sigma_2 (see "Driving
+stress of a cycle" in :mod:`.rainflow`). This module adds the three things the paper leaves out:
 
 * **The xi-alpha map**, taken linear: ``xi = alpha22 / alpha_ref``. Both variables measure
   the same thing for a fixed ply. Allen-Harris-Groves' ISV is
@@ -256,7 +256,7 @@ class DamageLaw:
 
 def check_saturation(law: DamageLaw, xi_limit: float) -> None:
     """Raise ValueError unless ``0 < law.xi_sat < xi_limit``, where xi_limit is the lamina's
-    physical damage limit (``aerodamage.materials.xi_limit(lamina)``, 0.783 for AS4/3502)."""
+    physical damage limit (``kernels.materials.xi_limit(lamina)``, 0.783 for AS4/3502)."""
     if isinstance(xi_limit, (int, float, np.integer, np.floating)) and xi_limit == math.inf:
         lim = math.inf
     else:

@@ -14,8 +14,8 @@ qualifying pair, so all disjoint qualifying pairs can go in the same sweep. Ties
 overlapping qualifying pairs) are taken alternately. The array shrinks each sweep. What is
 left (the residue, with unimodal ranges) is counted as half cycles. On a unimodal residue
 this is exactly what the three-point ASTM procedure does, so the two give the same cycles.
-The tests check this against :func:`rainflow_cycles` on random histories, including
-heavily tied integer ones.
+The tests (tests/test_rainflow.py) check this against :func:`rainflow_cycles` on random
+histories, including heavily tied integer ones.
 
 Driving stress of a cycle
 -------------------------
