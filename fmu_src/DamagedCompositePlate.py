@@ -1,6 +1,6 @@
 """FMI 2.0 co-simulation slave: a composite plate in supersonic flow with damage growth.
 
-A thin adapter over :class:`aerodamage.analysis.evolution.Simulator` (Strganac & Kim: Kirchhoff
+A thin adapter over :class:`aerodamage.analysis.simulator.Simulator` (Strganac & Kim: Kirchhoff
 laminated plate, piston-theory aerodynamics, ply-level matrix-cracking damage, flutter
 boundary re-evaluated as the damage grows).
 
