@@ -149,12 +149,12 @@ class Simulator:
         omega = case.omega0 * math.sqrt(max(kappa[min(5, kappa.size - 1)], 1e-12))
         self.max_substep = (self.settings.max_substep if self.settings.max_substep is not None
                             else 2.0 * math.pi / omega / 32.0)
-        mach = case.aero.mach
-        self._rho_inf = case.aero.mu_over_mach * mach * case.mass_per_area / case.geometry.chord
-        # λ̄ = q · lam_per_q (Eq. 5) and the gust pressure (2q/β)(M²-2)/(M²-1) w_g/U∞ per
-        # unit q w_g/U∞: fixed for the case, so the time step does plain float arithmetic
+        # ρ∞ (Eq. 6), λ̄ = q · lam_per_q (Eq. 5) and the gust pressure (2q/β)(M²-2)/(M²-1)
+        # w_g/U∞ per unit q w_g/U∞: fixed for the case, so the time step does plain float
+        # arithmetic
+        self._rho_inf = case.air_density
         self._lam_per_q = case.lambda_of_q(1.0)
-        self._gust_per_q = float(aero.gust_pressure(1.0, mach, 1.0, 1.0))
+        self._gust_per_q = float(aero.gust_pressure(1.0, case.aero.mach, 1.0, 1.0))
         self._xi0 = damage_field(self._plant0.model, case.xi_uniform)
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache: dict[tuple[Any, ...], Any] = {}
@@ -218,7 +218,7 @@ class Simulator:
     def _pressure(self) -> float:
         s = self._s
         p = s.gust_pressure
-        if s.gust_velocity != 0.0 and s.q > 0.0:
+        if s.gust_velocity != 0.0 and s.q > 0.0 and self._rho_inf > 0.0:  # else U∞ = inf
             u = math.sqrt(2.0 * s.q / self._rho_inf)
             p += self._gust_per_q * s.q * s.gust_velocity / u
         return p
