@@ -176,3 +176,16 @@ def test_fmu_lambda_fl_after_initialisation_is_the_cli_answer(
         assert inst.get("lambda_fl") == pytest.approx(cli["lambda_fl"], rel=1e-9)
         assert inst.get("q_flutter") == pytest.approx(cli["q_flutter_pa"], rel=1e-9)
     assert abs(cli12["lambda_fl"] / cli40["lambda_fl"] - 1) > 1e-5
+
+
+def test_gust_velocity_without_air_density_adds_no_load() -> None:
+    """μ/M = 0: ρ∞ = 0 and U∞ = inf, so a gust velocity gives no pressure (no division by 0);
+    λ̄_FL is then λ̄_CR (no aerodynamic damping)."""
+    case = load_case("paper-cantilever")
+    case = replace(case, aero=replace(case.aero, mu_over_mach=0.0))
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(10.0), gust_velocity=3.0)
+    assert sim.advance(0.01)
+    assert sim.outputs["tip_displacement"] == 0.0
+    assert sim.outputs["lambda_fl"] == pytest.approx(
+        flutter_summary(build_model(case)).lambda_cr, rel=1e-3)
