@@ -6,8 +6,7 @@ Growth" (J. Aircraft): Kirchhoff laminated plates with ply-level matrix-cracking
 
 The package works on small dense matrices (tens to hundreds of rows), for which a
 multi-threaded BLAS only adds overhead and, on a loaded machine, oversubscribes the cores
-(measured here: a 484-dof modal solve took 3 s with OpenBLAS threads competing with other
-processes, 0.06 s single-threaded). Importing aerodamage before numpy therefore defaults
+(measurements in benchmarks/RESULTS.md). Importing aerodamage before numpy therefore defaults
 the BLAS libraries to one thread; set OPENBLAS_NUM_THREADS / OMP_NUM_THREADS yourself to
 override.
 """

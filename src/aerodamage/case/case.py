@@ -107,7 +107,7 @@ class Case:
     aero: Aero
     mesh: MeshSpec
     xi_uniform: float = 0.0
-    damage_law: DamageLaw = field(default_factory=lambda: DamageLaw.from_rate(1e-5, 20e6))
+    damage_law: DamageLaw = field(default_factory=DamageLaw)
     gust: Gust = field(default_factory=Gust)
     source: str = field(default="", compare=False)
 

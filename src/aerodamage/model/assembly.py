@@ -172,6 +172,5 @@ def reduced_system(model: Model, xi: ArrayLike | None = None,
 
 def damping_per_lambda(case: Case) -> float:
     """ḡ²/λ̄ of the case: μ/M (Eq. 13, "high-mach") or the full Eq. 6 factor ("exact")."""
-    mach = case.aero.mach
-    mu = case.aero.mu_over_mach * mach
-    return float(aero.damping_factor(mu, mach, approx=case.aero.damping_form == "high-mach"))
+    return float(aero.damping_factor(case.mass_ratio, case.aero.mach,
+                                     approx=case.aero.damping_form == "high-mach"))

@@ -25,6 +25,7 @@ from typing import Any
 
 from ...analysis.evolution import evolve
 from ...analysis.stability import flutter_summary
+from ...case import schema
 from ...case.loader import Case
 from ...model.assembly import build_model
 from ...model.plant import build_plant
@@ -132,41 +133,13 @@ def _unpacked(opts: FmuOptions) -> tuple[str, Any]:
 
 
 def fmu_start_values(case: Case, opts: FmuOptions) -> dict[str, Any]:
-    """Start values of DamagedCompositePlate.fmu that describe ``case`` (its parameters are
-    named as in the TOML case file) and the simulator settings of ``opts``.
+    """Start values of DamagedCompositePlate.fmu that describe ``case``
+    (:func:`aerodamage.case.schema.fmu_start_values`) and the simulator settings of ``opts``.
 
-    The lamina is passed as ``orthotropic`` (all nine constants), the damage law by its k.
-    ValueError for what the FMU cannot take (per-ply thicknesses, a sampled gust history).
+    InvalidValueError for what the FMU cannot take (per-ply thicknesses, a gust history).
     """
-    thick = set(case.layup.ply_thickness)
-    if len(thick) != 1:
-        raise ValueError("fmu: the FMU takes one ply thickness for all plies")
-    if case.gust.history is not None:
-        raise ValueError("fmu: the FMU's built-in gust is harmonic (no sampled history)")
-    lam, law, g = case.material, case.damage_law, case.gust
-    values: dict[str, Any] = {
-        "geometry.model": case.geometry.model, "geometry.chord": case.geometry.chord,
-        "geometry.span": case.geometry.span,
-        "layup.angles_deg": "/".join(repr(float(a)) for a in case.layup.angles_deg),
-        "layup.ply_thickness": thick.pop(),
-        "material.type": "orthotropic", "material.name": lam.name,
-        "aero.mach": case.aero.mach, "aero.mu_over_mach": case.aero.mu_over_mach,
-        "aero.flow_angle_deg": case.aero.flow_angle_deg,
-        "aero.damping_form": case.aero.damping_form,
-        "mesh.nx": case.mesh.nx, "mesh.ny": case.mesh.ny, "mesh.n_modes": case.mesh.n_modes,
-        "mesh.n_modes_dynamics": case.mesh.n_modes_dynamics,
-        "damage.xi_uniform": case.xi_uniform, "damage.use_k": True, "damage.k": law.k,
-        "damage.n": law.n, "damage.xi_sat": law.xi_sat, "damage.threshold": law.sigma_ref,
-        "damage.C_m": law.C_m, "damage.V_L": law.V_L, "damage.alpha_ref": law.alpha_ref,
-        "gust.kind": g.kind, "gust.amplitude": g.amplitude, "gust.omega": g.omega,
-        "time_scale": opts.time_scale, "flutter_update_interval": opts.flutter_update_interval,
-        "max_substep": 0.0,
-    }
-    for key in ("E1", "E2", "nu12", "G12", "rho", "C3", "C8", "C13", "C16"):
-        values[f"material.{key}"] = float(getattr(lam, key))
-    for key, kind in case.edges:
-        values[f"edges.{key}"] = kind
-    return values
+    return {**schema.fmu_start_values(case), "time_scale": opts.time_scale,
+            "flutter_update_interval": opts.flutter_update_interval, "max_substep": 0.0}
 
 
 # --------------------------------------------------------------- the co-simulation master
