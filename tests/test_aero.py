@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import aero
 
 # an illustrative plate and flow (SI): AS4/3502-like laminate, 0.3 m chord, Mach 3 at altitude
@@ -69,27 +70,29 @@ def test_gust_pressure_sign_and_value():
 
 
 @pytest.mark.parametrize(
-    ("call", "name"),
+    ("call", "message"),
     [
-        (lambda: aero.beta(0.8), "mach"),
-        (lambda: aero.beta(np.array([1.5, 0.9])), "mach"),
-        (lambda: aero.lambda_bar(-1.0, 2.0, A, D_R), "q"),
-        (lambda: aero.lambda_bar(1.0, 2.0, 0.0, D_R), "a"),
-        (lambda: aero.lambda_bar(1.0, 2.0, A, -D_R), "D_R"),
-        (lambda: aero.dynamic_pressure(-5.0, 2.0, A, D_R), "lam"),
-        (lambda: aero.damping_factor(0.1, 1.3), "mach"),
-        (lambda: aero.damping_factor(-0.1, 2.0), "mu"),
-        (lambda: aero.damping_factor(0.1, 1.0), "mach"),
-        (lambda: aero.gust_pressure(1.0, 2.0, 0.0, 1.0), "U"),
-        (lambda: aero.gust_pressure(1.0, 2.0, 10.0, float("nan")), "w_g"),
+        (lambda: aero.beta(0.8), r"mach: a number > 1 \(.*\), got 0\.8"),
+        (lambda: aero.beta(np.array([1.5, 0.9])), r"mach: a number > 1 \(.*\), got 0\.9"),
+        (lambda: aero.lambda_bar(-1.0, 2.0, A, D_R), r"q: a number >= 0 Pa, got -1"),
+        (lambda: aero.lambda_bar(1.0, 2.0, 0.0, D_R), r"a: a number > 0 m, got 0"),
+        (lambda: aero.lambda_bar(1.0, 2.0, A, -D_R), r"D_R: a number > 0 N m, got -.*"),
+        (lambda: aero.dynamic_pressure(-5.0, 2.0, A, D_R), r"lam: a number >= 0, got -5"),
+        (lambda: aero.damping_factor(0.1, 1.3), r"mach: a number > 1\.41421 \(.*\), got 1\.3"),
+        (lambda: aero.damping_factor(-0.1, 2.0), r"mu: a number >= 0, got -0\.1"),
+        (lambda: aero.damping_factor(0.1, 1.0), r"mach: a number > 1 \(.*\), got 1"),
+        (lambda: aero.gust_pressure(1.0, 2.0, 0.0, 1.0), r"U: a number > 0 m/s, got 0"),
+        (lambda: aero.gust_pressure(1.0, 2.0, 10.0, float("nan")),
+         r"w_g: a finite number, got nan"),
+        (lambda: aero.beta("fast"), r"mach: a real number or an array of them, got 'fast'"),
     ],
 )
-def test_invalid_inputs_raise_with_parameter_name(call, name):
-    with pytest.raises(ValueError, match=rf"^{name} = .* out of range"):
+def test_invalid_inputs_raise_with_parameter_name(call, message):
+    with pytest.raises(InvalidValueError, match=rf"^{message}$"):
         call()
 
 
 def test_subsonic_message_names_the_requirement():
-    msg = r"mach = 0\.8 is out of range: piston theory needs mach > 1"
+    msg = r"^mach: a number > 1 \(piston theory is supersonic\), got 0\.8$"
     with pytest.raises(ValueError, match=msg):
         aero.beta(0.8)

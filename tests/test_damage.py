@@ -13,6 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from aerodamage.case.loader import case_from_dict, preset_path
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels.damage import (
     DEFAULT_N,
     DEFAULT_REFERENCE_RATE,
@@ -77,7 +78,8 @@ def test_from_rate_and_scaled():
     assert float(grow(law, 0.0, d)) == pytest.approx(2e-6, rel=1e-5)
     assert law.scaled(3.0).rate_coefficient == pytest.approx(3 * law.rate_coefficient)
     assert law.scaled(0.0).rate_coefficient == 0.0
-    with pytest.raises(ValueError, match="sigma"):
+    with pytest.raises(InvalidValueError,
+                       match=r"^sigma: a number > 5e\+06 Pa \(above sigma_ref\), got 4e\+06$"):
         DamageLaw.from_rate(1e-6, 4e6, sigma_ref=5e6)
 
 
@@ -184,46 +186,60 @@ def test_threshold_stress():
 
 
 @pytest.mark.parametrize(
-    "kwargs, name",
+    "kwargs, message",
     [
-        ({"k": -1.0}, "DamageLaw.k"),
-        ({"k": math.nan}, "DamageLaw.k"),
-        ({"n": 0.0}, "DamageLaw.n"),
-        ({"n": 11.0}, "DamageLaw.n"),
-        ({"C_m": 0.0}, "DamageLaw.C_m"),
-        ({"V_L": -2.0}, "DamageLaw.V_L"),
-        ({"alpha_ref": 0.0}, "DamageLaw.alpha_ref"),
-        ({"xi_sat": 0.0}, "DamageLaw.xi_sat"),
-        ({"xi_sat": math.inf}, "DamageLaw.xi_sat"),
-        ({"sigma_ref": -1.0}, "DamageLaw.sigma_ref"),
-        ({"n": "3"}, "DamageLaw.n"),
-        ({"k": True}, "DamageLaw.k"),
+        ({"k": -1.0}, "DamageLaw.k: a number >= 0, got -1"),
+        ({"k": math.nan}, "DamageLaw.k: a number >= 0, got nan"),
+        ({"n": 0.0}, "DamageLaw.n: a number in (0, 10], got 0"),
+        ({"n": 11.0}, "DamageLaw.n: a number in (0, 10], got 11"),
+        ({"C_m": 0.0}, "DamageLaw.C_m: a number > 0 1/(Pa m^2), got 0"),
+        ({"V_L": -2.0}, "DamageLaw.V_L: a number > 0 m^3, got -2"),
+        ({"alpha_ref": 0.0}, "DamageLaw.alpha_ref: a number > 0, got 0"),
+        ({"xi_sat": 0.0}, "DamageLaw.xi_sat: a number > 0, got 0"),
+        ({"xi_sat": math.inf}, "DamageLaw.xi_sat: a number > 0, got inf"),
+        ({"sigma_ref": -1.0}, "DamageLaw.sigma_ref: a number >= 0 Pa, got -1"),
+        ({"n": "3"}, "DamageLaw.n: a number in (0, 10], got '3'"),
+        ({"k": True}, "DamageLaw.k: a number >= 0, got True"),
     ],
 )
-def test_law_validation_names_the_parameter(kwargs, name):
-    with pytest.raises(ValueError, match=name.replace(".", r"\.")) as err:
+def test_law_validation_names_the_parameter(kwargs, message):
+    with pytest.raises(InvalidValueError) as err:
         DamageLaw(**kwargs)
-    assert "allowed" in str(err.value)
+    assert str(err.value) == message
+
+
+def test_law_rejects_parameters_whose_rate_coefficient_overflows():
+    with pytest.raises(InvalidValueError,
+                       match=r"^DamageLaw\.k: .* nor underflows float64, got 1e\+300$"):
+        DamageLaw(k=1e300, C_m=1e30, n=10.0)  # C_m^(n+1) overflows
+    with pytest.raises(InvalidValueError,
+                       match=r"^rate_at_sigma: .* nor underflows float64, got 1e-05$"):
+        DamageLaw.from_rate(1e-5, 1e300, 10.0)  # sigma^(2n+1) overflows
+    with pytest.raises(InvalidValueError, match=r"^rate_at_sigma: "):
+        DamageLaw.from_rate(1e-5, 1e8, 10.0, C_m=1e-30)  # C_m^(n+1) underflows to 0
 
 
 def test_saturation_must_stay_below_the_lamina_limit():
     lim = xi_limit(AS4_3502)
     assert lim == pytest.approx(0.78319, abs=1e-5)
     check_saturation(DamageLaw(xi_sat=0.78), lim)
-    with pytest.raises(ValueError, match=r"DamageLaw\.xi_sat.*0\.78"):
+    with pytest.raises(InvalidValueError,
+                       match=r"^DamageLaw\.xi_sat: a number in \(0, 0\.783\d*\) .*, got 0\.79$"):
         check_saturation(DamageLaw(xi_sat=0.79), lim)
-    with pytest.raises(ValueError, match="xi_limit"):
+    with pytest.raises(InvalidValueError, match=r"^xi_limit: a number > 0, got -1$"):
         check_saturation(DamageLaw(), -1.0)
     check_saturation(DamageLaw(xi_sat=5.0), math.inf)
 
 
 def test_growth_validation():
     law = DamageLaw()
-    with pytest.raises(ValueError, match="xi"):
+    with pytest.raises(InvalidValueError, match=r"^xi: finite values >= 0, got -0\.1$"):
         grow(law, -0.1, 1.0)
-    with pytest.raises(ValueError, match="damage_sum"):
+    with pytest.raises(InvalidValueError, match=r"^damage_sum: values >= 0 .*, got -1$"):
         grow(law, 0.1, -1.0)
-    with pytest.raises(ValueError, match="cycles"):
+    with pytest.raises(InvalidValueError, match=r"^cycles: values >= 0 .*, got -5$"):
         grow(law, 0.1, 1.0, -5.0)
-    with pytest.raises(ValueError, match="xi"):
+    with pytest.raises(InvalidValueError, match=r"^xi: finite values >= 0, got nan$"):
         rate(law, np.nan, 1.0)
+    with pytest.raises(InvalidValueError, match=r"^xi: finite values >= 0, got inf$"):
+        grow(law, [0.1, np.inf], 1.0)

@@ -14,6 +14,7 @@ import pytest
 
 from aerodamage.analysis import evolution
 from aerodamage.case.loader import load_case
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import dynamics, flutter
 from aerodamage.kernels.gust import Gust
 from aerodamage.model.assembly import build_model, modes, reduced_system, structural_stiffness
@@ -122,12 +123,15 @@ def test_time_to_failure_shrinks_towards_flutter(plant) -> None:
 
 
 def test_evolve_rejects_bad_input(plant) -> None:
-    with pytest.raises(ValueError, match="lambda"):
+    with pytest.raises(InvalidValueError, match=r"^lam: a number >= 0, got nan$"):
         evolution.evolve(plant, float("nan"))
-    with pytest.raises(ValueError, match="method"):
-        evolution.evolve(plant, 10.0, method="magic")
-    with pytest.raises(ValueError, match="max_cycles"):
+    with pytest.raises(InvalidValueError,
+                       match=r"^method: one of 'cycle-jump', 'direct', got 'magic'$"):
+        evolution.evolve(plant, 10.0, method="magic")  # type: ignore[arg-type]
+    with pytest.raises(InvalidValueError, match=r"^max_cycles: a number >= 1, got 0$"):
         evolution.evolve(plant, 10.0, max_cycles=0)
+    with pytest.raises(InvalidValueError, match=r"^stop_xi_mean: None for method='direct' "):
+        evolution.evolve(plant, 10.0, method="direct", stop_xi_mean=0.1)
 
 
 def test_sampled_gust_history_equals_harmonic_and_handles_non_harmonic(plant) -> None:

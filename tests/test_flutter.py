@@ -33,6 +33,7 @@ from panel_models import (
 )
 from scipy.optimize import brentq
 
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import aero, modal
 from aerodamage.kernels import flutter as fl
 
@@ -231,7 +232,7 @@ def test_lam_start_hint(panel12):
         assert res.lam_cr == pytest.approx(ref.lam_cr, rel=2e-6)
         f = fl.flutter_lambda(panel12, 0.1, lam_start=start)
         assert f.lam_fl == pytest.approx(fl.flutter_lambda(panel12, 0.1).lam_fl, rel=1e-7)
-    with pytest.raises(ValueError, match="lam_start"):
+    with pytest.raises(InvalidValueError, match=r"^lam_start: a number in \(0, 100000\), got -1$"):
         fl.critical_lambda(panel12, lam_start=-1.0)
 
 
@@ -351,7 +352,7 @@ def test_state_space_with_proportional_damping():
     assert f_auto.method == "state-space"
     ref = fl.flutter_lambda(base, 0.2)
     assert f_auto.lam_fl == pytest.approx(ref.lam_fl, rel=1e-6)
-    with pytest.raises(ValueError, match="C = M"):
+    with pytest.raises(InvalidValueError, match=r"^method: .*C = M.*, got 'kappa'$"):
         fl.flutter_lambda(damped, 0.05, method="kappa")
 
 
@@ -371,13 +372,31 @@ def test_exact_eq6_damping_via_damping_factor(panel12):
 
 
 def test_invalid_inputs_raise(panel12):
-    with pytest.raises(ValueError, match="lam_max"):
+    with pytest.raises(InvalidValueError, match=r"^lam_max: a number > 0, got -1$"):
         fl.critical_lambda(panel12, lam_max=-1.0)
-    with pytest.raises(ValueError, match="rtol"):
+    with pytest.raises(InvalidValueError, match=r"^rtol: a number in \(0, 1\), got 0$"):
         fl.critical_lambda(panel12, rtol=0.0)
-    with pytest.raises(ValueError, match="mu_over_mach"):
+    with pytest.raises(InvalidValueError, match=r"^mu_over_mach: a number >= 0, got -0\.1$"):
         fl.flutter_lambda(panel12, -0.1)
-    with pytest.raises(ValueError, match="n_low"):
+    with pytest.raises(InvalidValueError, match=r"^g_of_lambda: a number >= 0, got -0\.1$"):
+        fl.flutter_quadratic(panel12, -0.1)
+    with pytest.raises(InvalidValueError, match=r"^n_low: an integer >= 1, got 0$"):
         fl.critical_lambda(panel12, n_low=0)
-    with pytest.raises(ValueError, match="positive definite"):
+    with pytest.raises(InvalidValueError, match=r"^imag_tol: a number > 0, got 0$"):
+        fl.critical_lambda(panel12, imag_tol=0.0)
+    with pytest.raises(InvalidValueError, match=r"^method: one of 'auto', .*, got 'magic'$"):
+        fl.flutter_lambda(panel12, 0.1, method="magic")  # type: ignore[arg-type]
+    with pytest.raises(InvalidValueError, match=r"^rel_step: a number in \(0, 1\), got 1$"):
+        fl.flutter_quadratic(panel12, 0.1, rel_step=1.0)
+    with pytest.raises(InvalidValueError, match=r"^lam_min: a number in \(0, 100000\), got 0$"):
+        fl.flutter_quadratic(panel12, 0.1, lam_min=0.0)
+    with pytest.raises(InvalidValueError, match=r"^lam: a finite number, got nan$"):
+        fl.eigenvalues(panel12, math.nan)
+    with pytest.raises(InvalidValueError, match=r"^lambdas: an array of finite numbers"):
+        fl.root_locus(panel12, [0.0, math.inf])
+    with pytest.raises(InvalidValueError, match=r"^lambdas: at least one finite number"):
+        fl.root_locus(panel12, [])
+    with pytest.raises(InvalidValueError,
+                       match=r"^sys: a lowest in-vacuo kappa > 0 \(K positive definite .*, "
+                             r"got -1$"):
         fl.critical_lambda(modal.full_system(np.diag([-1.0, 2.0]), np.zeros((2, 2)), np.eye(2)))

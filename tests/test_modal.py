@@ -7,6 +7,7 @@ import pytest
 import scipy.sparse as sp
 from panel_models import LAM_CR_PUBLISHED, hermite_beam, transformed_panel
 
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import flutter as fl
 from aerodamage.kernels import modal
 
@@ -107,13 +108,26 @@ def test_standard_form_of_a_full_mass_matrix():
 
 
 def test_invalid_inputs_raise():
-    with pytest.raises(ValueError, match="Mr"):
+    with pytest.raises(InvalidValueError, match=r"^Mr: a symmetric positive definite matrix"):
         modal.full_system(np.eye(2), np.zeros((2, 2)), np.diag([1.0, -1.0]))
-    with pytest.raises(ValueError, match="n_modes"):
+    with pytest.raises(InvalidValueError, match=r"^n_modes: an integer in \[1, 3\] .*, got 4$"):
         modal.modal_basis(np.eye(3), np.eye(3), 4)
-    with pytest.raises(ValueError, match="KAr"):
+    with pytest.raises(InvalidValueError, match=r"^M: a symmetric positive definite matrix"):
+        modal.modal_basis(np.eye(3), -np.eye(3), 2)
+    with pytest.raises(InvalidValueError,
+                       match=r"^KAr: a square matrix of shape \(2, 2\), got an array of shape "
+                             r"\(3, 3\)$"):
         modal.full_system(np.eye(2), np.zeros((3, 3)), np.eye(2))
-    with pytest.raises(ValueError, match="Kr must be symmetric"):
+    with pytest.raises(InvalidValueError, match=r"^Kr: a symmetric matrix, got "):
         modal.full_system(np.array([[1.0, 2.0], [0.0, 1.0]]), np.zeros((2, 2)), np.eye(2))
-    with pytest.raises(ValueError, match="K has shape"):
+    with pytest.raises(InvalidValueError, match=r"^Mr: a matrix of finite numbers, got "):
+        modal.full_system(np.eye(2), np.zeros((2, 2)), np.diag([1.0, np.nan]))
+    with pytest.raises(InvalidValueError,
+                       match=r"^K: a square matrix of shape \(3, 3\), got an array of shape "
+                             r"\(4, 4\)$"):
         modal.refine_basis(modal.modal_basis(np.eye(3), np.eye(3), 2), np.eye(4), np.eye(4))
+    with pytest.raises(InvalidValueError,
+                       match=r"^K: a square matrix, got an array of shape \(2, 3\)$"):
+        modal.modal_basis(sp.csr_array(np.ones((2, 3))), np.eye(2), 1)
+    with pytest.raises(InvalidValueError, match=r"^kappa0: an array of 2 numbers, got "):
+        modal.ReducedSystem(np.eye(2), np.zeros((2, 2)), np.eye(2), kappa0=[1.0, 2.0, 3.0])

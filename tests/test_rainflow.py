@@ -9,6 +9,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels.rainflow import rainflow_cycles, rainflow_damage_sum
 
 # ASTM E1049-85, Fig. 6 / X1 rainflow example history and its cycle table
@@ -229,9 +230,11 @@ def test_rainflow_validation():
         rainflow_damage_sum(np.zeros((5, 2)), 3.0, driving="mean")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="min_range"):
         rainflow_damage_sum(np.zeros((5, 2)), 3.0, min_range=-0.1)
-    with pytest.raises(ValueError, match="non-finite"):
+    with pytest.raises(InvalidValueError, match=r"^sigma: an array of finite numbers, got "):
         rainflow_damage_sum(np.array([0.0, np.nan, 1.0]), 3.0)
-    with pytest.raises(ValueError, match="time axis"):
+    with pytest.raises(InvalidValueError, match=r"^sigma: an array with the time axis first"):
         rainflow_damage_sum(1.0, 3.0)
-    with pytest.raises(ValueError, match="one-dimensional"):
+    with pytest.raises(InvalidValueError,
+                       match=r"^signal_1d: an array with 1 dimension.*, got an array of shape "
+                             r"\(4, 2\)$"):
         rainflow_cycles(np.zeros((4, 2)))

@@ -103,7 +103,7 @@ def test_simulator_settings_rows_are_simulator_settings() -> None:
     for name in ("time_scale", "flutter_update_interval", "max_substep"):
         row = rows[name]
         assert row.lo == 0.0
-        with pytest.raises(ValueError):
+        with pytest.raises(InvalidValueError, match=rf"^{name}: a number > 0"):
             SimulatorSettings(**{name: 0.0 if row.lo_open else -1.0})
         with pytest.raises(InvalidValueError, match=rf"^{name}: "):
             row.check(0.0 if row.lo_open else -1.0)

@@ -21,6 +21,7 @@ from aerodamage.analysis.evolution import gust_pressure_per_unit, periodic_respo
 from aerodamage.analysis.simulator import Simulator, SimulatorSettings
 from aerodamage.analysis.stability import flutter_summary
 from aerodamage.case.loader import load_case, preset_path
+from aerodamage.checks import InvalidValueError
 from aerodamage.frontends.cli import main
 from aerodamage.model.assembly import build_model
 
@@ -86,10 +87,14 @@ def test_simulator_rejects_bad_inputs_without_losing_state() -> None:
     sim.set_inputs(q_pa=5000.0)
     sim.advance(0.01)
     before = sim.get_state()
-    for kw in ({"q_pa": -1.0}, {"q_pa": float("nan")}, {"gust_velocity": float("inf")}):
-        with pytest.raises(ValueError, match=next(iter(kw)).replace("q_pa", "q_inf")):
+    for kw, message in (({"q_pa": -1.0}, r"q_inf: a number >= 0 Pa, got -1"),
+                        ({"q_pa": float("nan")}, r"q_inf: a number >= 0 Pa, got nan"),
+                        ({"gust_velocity": float("inf")},
+                         r"gust_velocity: a finite number, got inf"),
+                        ({"gust_pressure": "1"}, r"gust_pressure: a finite number, got '1'")):
+        with pytest.raises(InvalidValueError, match=rf"^{message}$"):
             sim.set_inputs(**kw)
-    with pytest.raises(ValueError, match="dt"):
+    with pytest.raises(InvalidValueError, match=r"^dt: a number > 0 s, got 0$"):
         sim.advance(0.0)
     assert sim.get_state()["state"].q == before["state"].q
 

@@ -11,6 +11,7 @@ import pytest
 
 from aerodamage.analysis.stability import flutter_estimate, flutter_summary, to_physical
 from aerodamage.case.loader import load_case
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import flutter, modal
 from aerodamage.model.assembly import build_model, damping_per_lambda, reduced_system
 
@@ -34,8 +35,21 @@ def test_to_physical_uses_eqs_4_5_and_10(model) -> None:
     assert p.omega == pytest.approx(2 * math.pi * p.frequency)
     p2 = to_physical(case, f.lam_fl, f.omega_bar)
     assert p2.frequency == pytest.approx(p.frequency, rel=1e-12)
-    with pytest.raises(ValueError, match="omega_bar"):
+    with pytest.raises(InvalidValueError, match=r"^omega_bar: a number >= 0, got -1$"):
         to_physical(case, f.lam_fl, -1.0)
+
+
+def test_damage_field_names_xi_and_its_range(model) -> None:
+    with pytest.raises(InvalidValueError,
+                       match=r"^xi: a number in \[0, 0\.783\d*\) \(below the xi limit of "
+                             r"AS4/3502\), got 0\.9$"):
+        reduced_system(model, 0.9)
+    with pytest.raises(InvalidValueError, match=r"^xi: a number in \[0, .*, got nan$"):
+        reduced_system(model, np.full(model.n_ply, np.nan))
+    with pytest.raises(InvalidValueError,
+                       match=rf"^xi: a number, an array of shape \({model.n_ply},\) \(per ply\) "
+                             r"or .*, got an array of shape \(1, 2, 3\)$"):
+        reduced_system(model, np.zeros((1, 2, 3)))
 
 
 def test_flutter_summary_is_the_flutter_analysis_of_the_damaged_modes(model) -> None:

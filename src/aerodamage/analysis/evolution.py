@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..case.loader import Case
+from ..checks import check_choice, check_number, fail
 from ..kernels import damage, dynamics, flutter
 from ..kernels.damage import DamageLaw
 from ..kernels.gust import Gust
@@ -159,12 +160,6 @@ class EvolutionResult:
         }
 
 
-def _check_lambda(lam: float) -> float:
-    if not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam >= 0):
-        raise ValueError(f"lambda = {lam!r} is out of range: need a finite λ̄ >= 0")
-    return float(lam)
-
-
 def evolve(plant: Plant, lam: float, *, law: DamageLaw | None = None, gust: Gust | None = None,
            method: Literal["cycle-jump", "direct"] = "cycle-jump", max_cycles: float = 1e8,
            max_dxi: float = 0.01, rtol: float = 0.02,
@@ -181,17 +176,16 @@ def evolve(plant: Plant, lam: float, *, law: DamageLaw | None = None, gust: Gust
     stop_xi_mean : cycle-jump only: stop (without failure) when the mean ξ over all
         elements and plies reaches this value, located by bisection of the last jump.
     """
-    lam = _check_lambda(lam)
+    lam = check_number("lam", lam, 0.0)
     law = plant.case.damage_law if law is None else law
     gust = plant.case.gust if gust is None else gust
     damage.check_saturation(law, xi_limit(plant.case.material))
-    if method not in ("cycle-jump", "direct"):
-        raise ValueError(f"method = {method!r}: must be 'cycle-jump' or 'direct'")
-    if not (max_cycles >= 1 and math.isfinite(max_cycles)):
-        raise ValueError(f"max_cycles = {max_cycles!r}: must be a finite number >= 1")
+    check_choice("method", method, ("cycle-jump", "direct"))
+    check_number("max_cycles", max_cycles, 1.0)
     xi = damage_field(plant.model, plant.case.xi_uniform)
     if method == "direct" and stop_xi_mean is not None:
-        raise ValueError("stop_xi_mean: only supported by method='cycle-jump'")
+        fail("stop_xi_mean", "None for method='direct' (only method='cycle-jump' stops at a "
+             "mean xi)", stop_xi_mean)
     lam_fl = flutter_boundary(plant, xi)
     hist = _History([(0.0, lam_fl)], [(0.0, float(xi.max()), float(xi.mean()))],
                     [(0.0, xi.copy())])

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..case.loader import Case
+from ..checks import check_number
 from ..kernels import aero, damage, dynamics, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
@@ -77,14 +78,11 @@ class SimulatorSettings:
     n_modes: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("time_scale", "flutter_update_interval"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} is out of range: must be a finite number > 0")
-        if self.max_substep is not None and not (
-                math.isfinite(self.max_substep) and self.max_substep > 0):
-            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0 s")
+        check_number("time_scale", self.time_scale, 0.0, lo_open=True)
+        check_number("flutter_update_interval", self.flutter_update_interval, 0.0,
+                     lo_open=True, unit="s")
+        if self.max_substep is not None:
+            check_number("max_substep", self.max_substep, 0.0, lo_open=True, unit="s")
 
 
 @dataclass
@@ -192,16 +190,14 @@ class Simulator:
     # ------------------------------------------------------------------------ inputs
     def set_inputs(self, q_pa: float | None = None, gust_velocity: float | None = None,
                    gust_pressure: float | None = None) -> None:
-        """Set the inputs held over the next steps (ValueError for NaN, inf, q < 0)."""
-        checks = (("q_inf", q_pa, 0.0), ("gust_velocity", gust_velocity, None),
-                  ("gust_pressure", gust_pressure, None))
-        for name, v, lo in checks:
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{name} = {v!r} is out of range: must be a finite number")
-            if lo is not None and v < lo:
-                raise ValueError(f"{name} = {v!r} is out of range: must be >= {lo:g}")
+        """Set the inputs held over the next steps (InvalidValueError for NaN, inf, q < 0;
+        ``q_pa`` is named ``q_inf`` as the FMU input)."""
+        if q_pa is not None:
+            check_number("q_inf", q_pa, 0.0, unit="Pa")
+        if gust_velocity is not None:
+            check_number("gust_velocity", gust_velocity)
+        if gust_pressure is not None:
+            check_number("gust_pressure", gust_pressure)
         if q_pa is not None:
             self._s.q = float(q_pa)
         if gust_velocity is not None:
@@ -264,9 +260,7 @@ class Simulator:
         """Advance the simulated time by ``dt`` [s]. Returns False when the plate has failed
         (flutter: λ̄ >= λ̄_FL of the current damage state); the state then stays frozen
         at the failure point and the outputs stay finite."""
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (
-                math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt = {dt!r} is out of range: must be a finite step > 0 s")
+        check_number("dt", dt, 0.0, lo_open=True, unit="s")
         s = self._s
         if s.failed:
             return False

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..case.loader import Case
+from ..checks import check_number
 from ..kernels import flutter, modal
 from ..model.assembly import (
     Model,
@@ -63,9 +64,7 @@ def to_physical(case: Case, lam: float, omega_bar: float) -> PhysicalFlutterPoin
     ω0 = sqrt(D_R/(ρ h a⁴)) (Eq. 4, :attr:`Case.omega0`). For a neutral root of Eq. 7,
     ω̄ = sqrt(κ_R) (Eq. 10).
     """
-    omega_bar = float(omega_bar)
-    if not (math.isfinite(omega_bar) and omega_bar >= 0):
-        raise ValueError(f"omega_bar = {omega_bar} is out of range: omega_bar >= 0")
+    omega_bar = check_number("omega_bar", omega_bar, 0.0)
     w0 = case.omega0
     omega = w0 * omega_bar
     return PhysicalFlutterPoint(q=case.q_of_lambda(lam), frequency=omega / (2 * math.pi),

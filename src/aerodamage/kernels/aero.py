@@ -61,6 +61,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..checks import allowed_range, fail
+
 __all__ = [
     "beta",
     "damping_factor",
@@ -72,39 +74,26 @@ __all__ = [
 _SQRT2 = float(np.sqrt(2.0))
 
 
-def _as_array(name: str, value: ArrayLike) -> np.ndarray:
+def _values(key: str, value: ArrayLike, lo: float | None = None, *, lo_open: bool = False,
+            note: str = "") -> np.ndarray:
+    """``value`` (a number or an array of them) as a float array of finite entries, each
+    ``> lo`` (``lo_open``) or ``>= lo``; else :class:`~aerodamage.checks.InvalidValueError`
+    (``<key>: <allowed> <note>, got <the first bad entry>``; ``note`` a unit or a reason)."""
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} = {value!r} is not a real number (or array of them)") from exc
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {value!r} is out of range: {name} must be finite")
-    return arr
-
-
-def _check(name: str, value: ArrayLike, ok: np.ndarray | bool, requirement: str) -> None:
-    if not np.all(ok):
-        arr = np.asarray(value, dtype=float)
-        bad = arr if arr.ndim == 0 else arr[~np.asarray(ok, dtype=bool)].flat[0]
-        raise ValueError(f"{name} = {float(bad):g} is out of range: {requirement}")
-
-
-def _positive(name: str, value: ArrayLike, what: str = "") -> np.ndarray:
-    arr = _as_array(name, value)
-    _check(name, arr, arr > 0, f"{what or name} must be > 0")
-    return arr
-
-
-def _nonnegative(name: str, value: ArrayLike, what: str = "") -> np.ndarray:
-    arr = _as_array(name, value)
-    _check(name, arr, arr >= 0, f"{what or name} must be >= 0")
+    except (TypeError, ValueError):
+        fail(key, "a real number or an array of them", value)
+    bad = ~np.isfinite(arr)
+    if lo is not None:
+        bad |= arr <= lo if lo_open else arr < lo
+    if np.any(bad):
+        allowed = allowed_range(lo, lo_open=lo_open)
+        fail(key, f"{allowed} {note}" if note else allowed, float(arr[bad].flat[0]))
     return arr
 
 
 def _supersonic(mach: ArrayLike) -> np.ndarray:
-    arr = _as_array("mach", mach)
-    _check("mach", arr, arr > 1, "piston theory needs mach > 1")
-    return arr
+    return _values("mach", mach, 1.0, lo_open=True, note="(piston theory is supersonic)")
 
 
 def _out(x: np.ndarray) -> float | np.ndarray:
@@ -128,10 +117,10 @@ def lambda_bar(q: ArrayLike, mach: ArrayLike, a: ArrayLike, D_R: ArrayLike) -> f
     Parameters: ``q`` dynamic pressure [Pa] (>= 0), ``mach`` (> 1), ``a`` chord along the flow
     [m] (> 0), ``D_R`` reference bending stiffness E2 h³ [N m] (> 0).
     """
-    q_ = _nonnegative("q", q, "the dynamic pressure q")
+    q_ = _values("q", q, 0.0, note="Pa")
     b = np.asarray(beta(mach))
-    a_ = _positive("a", a, "the chord a")
-    d_ = _positive("D_R", D_R, "the reference stiffness D_R")
+    a_ = _values("a", a, 0.0, lo_open=True, note="m")
+    d_ = _values("D_R", D_R, 0.0, lo_open=True, note="N m")
     return _out(2.0 * q_ * a_**3 / (b * d_))
 
 
@@ -139,10 +128,10 @@ def dynamic_pressure(
     lam: ArrayLike, mach: ArrayLike, a: ArrayLike, D_R: ArrayLike
 ) -> float | np.ndarray:
     """Dynamic pressure q = λ̄ β D_R / (2 a³) [Pa], the inverse of :func:`lambda_bar`."""
-    lam_ = _nonnegative("lam", lam, "the nondimensional dynamic pressure lam")
+    lam_ = _values("lam", lam, 0.0)
     b = np.asarray(beta(mach))
-    a_ = _positive("a", a, "the chord a")
-    d_ = _positive("D_R", D_R, "the reference stiffness D_R")
+    a_ = _values("a", a, 0.0, lo_open=True, note="m")
+    d_ = _values("D_R", D_R, 0.0, lo_open=True, note="N m")
     return _out(lam_ * b * d_ / (2.0 * a_**3))
 
 
@@ -154,11 +143,12 @@ def damping_factor(mu: ArrayLike, mach: ArrayLike, approx: bool = False) -> floa
     mach > √2 (below it piston theory's damping is negative).  μ = ρ∞ a/(ρ h) is the mass
     ratio (paper, after Eq. 6).
     """
-    mu_ = _nonnegative("mu", mu, "the mass ratio mu")
+    mu_ = _values("mu", mu, 0.0)
     m = _supersonic(mach)
     if approx:
         return _out(mu_ / m)
-    _check("mach", m, m > _SQRT2, "the exact Eq. 6 damping is negative unless mach > sqrt(2)")
+    _values("mach", m, _SQRT2, lo_open=True,
+            note="(the exact Eq. 6 damping is negative below sqrt(2))")
     return _out(mu_ / np.sqrt(m * m - 1.0) * _mach_factor(m) ** 2)
 
 
@@ -171,8 +161,8 @@ def gust_pressure(
     is the load on the plate positive along +z (the negative of the piston-theory overpressure
     on the upper surface): an upward gust pushes the plate up when mach > √2.
     """
-    q_ = _nonnegative("q", q, "the dynamic pressure q")
+    q_ = _values("q", q, 0.0, note="Pa")
     m = _supersonic(mach)
-    u_ = _positive("U", U, "the flow speed U")
-    wg = _as_array("w_g", w_g)
+    u_ = _values("U", U, 0.0, lo_open=True, note="m/s")
+    wg = _values("w_g", w_g)
     return _out(2.0 * q_ / np.sqrt(m * m - 1.0) * _mach_factor(m) * wg / u_)

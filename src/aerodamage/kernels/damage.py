@@ -77,6 +77,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import allowed_range, check_number, fail
 from .rainflow import Driving, rainflow_damage_sum
 
 __all__ = [
@@ -113,32 +114,6 @@ DEFAULT_XI_SAT: float = 0.4
 _N_MAX: float = 10.0
 
 _DEFAULT_K: float = DEFAULT_REFERENCE_RATE / DEFAULT_REFERENCE_STRESS ** (2.0 * DEFAULT_N + 1.0)
-
-
-def _check_real(
-    name: str,
-    value: object,
-    *,
-    low: float,
-    low_open: bool,
-    high: float = math.inf,
-    high_open: bool = True,
-    what: str,
-) -> float:
-    """Return ``value`` as float or raise ValueError naming ``name`` and its allowed range."""
-    lo = "(" if low_open else "["
-    hi = ")" if high_open or math.isinf(high) else "]"
-    allowed = f"{lo}{low:g}, {high:g}{hi}"
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(
-            f"{name} = {value!r} is not a real number; allowed range {allowed} ({what})"
-        )
-    v = float(value)
-    ok = math.isfinite(v) and (v > low if low_open else v >= low)
-    ok = ok and (v < high if high_open else v <= high)
-    if not ok:
-        raise ValueError(f"{name} = {value!r} is out of range: allowed {allowed} ({what})")
-    return v
 
 
 @dataclass(frozen=True)
@@ -181,29 +156,27 @@ class DamageLaw:
     sigma_ref: float = 0.0
 
     def __post_init__(self) -> None:
-        # (field, lower bound, lower bound open, upper bound, what it is)
-        fields = (
-            ("k", 0.0, False, math.inf, "growth coefficient of Eq. 23"),
-            ("n", 0.0, True, _N_MAX, "exponent of G in Eq. 23"),
-            ("C_m", 0.0, True, math.inf, "Eq. 24 coefficient, 1/(Pa m^2)"),
-            ("V_L", 0.0, True, math.inf, "local volume, m^3"),
-            ("alpha_ref", 0.0, True, math.inf, "xi = alpha22/alpha_ref"),
-            ("xi_sat", 0.0, True, math.inf,
-             "saturation damage; must also be < the lamina's xi_limit"),
-            ("sigma_ref", 0.0, False, math.inf, "threshold stress, Pa"),
+        # (field, lower bound, lower bound open, upper bound, unit); keys DamageLaw.<field>
+        fields: tuple[tuple[str, float, bool, float | None, str], ...] = (
+            ("k", 0.0, False, None, ""),
+            ("n", 0.0, True, _N_MAX, ""),
+            ("C_m", 0.0, True, None, "1/(Pa m^2)"),
+            ("V_L", 0.0, True, None, "m^3"),
+            ("alpha_ref", 0.0, True, None, ""),
+            ("xi_sat", 0.0, True, None, ""),
+            ("sigma_ref", 0.0, False, None, "Pa"),
         )
-        for name, low, low_open, high, what in fields:
-            v = _check_real(f"DamageLaw.{name}", getattr(self, name), low=low,
-                            low_open=low_open, high=high, high_open=math.isinf(high),
-                            what=what)
+        for name, lo, lo_open, hi, unit in fields:
+            v = check_number(f"DamageLaw.{name}", getattr(self, name), lo, hi,
+                             lo_open=lo_open, unit=unit)
             object.__setattr__(self, name, v)
-        c = self.rate_coefficient
+        try:
+            c = self.rate_coefficient
+        except OverflowError:  # float ** raises instead of returning inf
+            c = math.inf
         if not (math.isfinite(c) and (c > 0.0 or self.k == 0.0)):
-            raise ValueError(
-                f"DamageLaw.k = {self.k!r}: rate_coefficient = C_m^(n+1) k V_L^n / alpha_ref"
-                f" = {c!r} over- or underflows float64; choose parameters in a representable"
-                " range"
-            )
+            fail("DamageLaw.k", "a value for which rate_coefficient = C_m^(n+1) k V_L^n / "
+                 "alpha_ref neither over- nor underflows float64", self.k)
 
     @property
     def exponent(self) -> float:
@@ -232,41 +205,42 @@ class DamageLaw:
         peak transverse stress ``sigma`` (Pa, > sigma_ref). That is,
         ``rate_coefficient * (sigma - sigma_ref)^(2n+1) = rate_at_sigma``. k is solved for
         and the other factors are kept as given."""
-        r = _check_real("rate_at_sigma", rate_at_sigma, low=0.0, low_open=False,
-                        what="xi per cycle at the reference stress")
-        s = _check_real("sigma_ref", sigma_ref, low=0.0, low_open=False,
-                        what="threshold stress, Pa")
-        sig = _check_real("sigma", sigma, low=s, low_open=True,
-                          what="reference peak stress in Pa, above sigma_ref")
-        nn = _check_real("n", n, low=0.0, low_open=True, high=_N_MAX, high_open=False,
-                         what="exponent of G in Eq. 23")
-        cm = _check_real("C_m", C_m, low=0.0, low_open=True, what="Eq. 24 coefficient")
-        vl = _check_real("V_L", V_L, low=0.0, low_open=True, what="local volume, m^3")
-        ar = _check_real("alpha_ref", alpha_ref, low=0.0, low_open=True,
-                         what="xi = alpha22/alpha_ref")
+        r = check_number("rate_at_sigma", rate_at_sigma, 0.0)
+        s = check_number("sigma_ref", sigma_ref, 0.0, unit="Pa")
+        sig = check_number("sigma", sigma)
+        if not sig > s:
+            fail("sigma", f"{allowed_range(s, lo_open=True)} Pa (above sigma_ref)", sig)
+        nn = check_number("n", n, 0.0, _N_MAX, lo_open=True)
+        cm = check_number("C_m", C_m, 0.0, lo_open=True, unit="1/(Pa m^2)")
+        vl = check_number("V_L", V_L, 0.0, lo_open=True, unit="m^3")
+        ar = check_number("alpha_ref", alpha_ref, 0.0, lo_open=True)
         m = 2.0 * nn + 1.0
-        k = r * ar / (cm ** (nn + 1.0) * vl**nn * (sig - s) ** m)
+        try:
+            k = r * ar / (cm ** (nn + 1.0) * vl**nn * (sig - s) ** m)
+        except (OverflowError, ZeroDivisionError):  # float ** raises instead of inf; 1/0
+            k = math.nan
+        if not (math.isfinite(k) and (k > 0.0 or r == 0.0)):
+            fail("rate_at_sigma", "a value for which k = rate_at_sigma alpha_ref / (C_m^(n+1) "
+                 "V_L^n (sigma - sigma_ref)^(2n+1)) neither over- nor underflows float64", r)
         return cls(k=k, n=nn, C_m=cm, V_L=vl, alpha_ref=ar, xi_sat=xi_sat, sigma_ref=s)
 
     def scaled(self, factor: float) -> DamageLaw:
         """Copy with the rate coefficient multiplied by ``factor`` (>= 0), e.g. for calibration."""
-        f = _check_real("factor", factor, low=0.0, low_open=False, what="rate multiplier")
+        f = check_number("factor", factor, 0.0)
         return replace(self, k=self.k * f)
 
 
 def check_saturation(law: DamageLaw, xi_limit: float) -> None:
-    """Raise ValueError unless ``0 < law.xi_sat < xi_limit``, where xi_limit is the lamina's
-    physical damage limit (``kernels.materials.xi_limit(lamina)``, 0.783 for AS4/3502)."""
+    """Raise InvalidValueError unless ``0 < law.xi_sat < xi_limit``, where xi_limit is the
+    lamina's physical damage limit (``kernels.materials.xi_limit(lamina)``, 0.783 for
+    AS4/3502)."""
     if isinstance(xi_limit, (int, float, np.integer, np.floating)) and xi_limit == math.inf:
         lim = math.inf
     else:
-        lim = _check_real("xi_limit", xi_limit, low=0.0, low_open=True,
-                          what="lamina damage limit; math.inf if unbounded")
+        lim = check_number("xi_limit", xi_limit, 0.0, lo_open=True)
     if not law.xi_sat < lim:
-        raise ValueError(
-            f"DamageLaw.xi_sat = {law.xi_sat!r} is out of range: allowed (0, {lim:g}) "
-            "(saturation damage must stay below the lamina's xi_limit)"
-        )
+        fail("DamageLaw.xi_sat", f"{allowed_range(0.0, lim, lo_open=True, hi_open=True)} "
+             "(below the lamina's xi_limit)", law.xi_sat)
 
 
 def block_damage_sum(
@@ -289,10 +263,15 @@ def block_damage_sum(
 # --------------------------------------------------------------------------------------
 
 
-def _nonneg(name: str, a: ArrayLike) -> NDArray[np.float64]:
+def _nonneg(key: str, a: ArrayLike, *, finite: bool = False) -> NDArray[np.float64]:
+    """``a`` as a float64 array of values >= 0 (inf allowed unless ``finite``)."""
     arr = np.asarray(a, dtype=np.float64)
-    if np.isnan(arr).any() or (arr < 0.0).any():
-        raise ValueError(f"{name} must be >= 0 (and not NaN)")
+    bad = np.isnan(arr) | (arr < 0.0)
+    if finite:
+        bad |= np.isinf(arr)
+    if bad.any():
+        fail(key, "finite values >= 0" if finite else "values >= 0 (inf allowed)",
+             float(arr[bad].flat[0]))
     return arr
 
 
@@ -302,10 +281,8 @@ def rate(law: DamageLaw, xi: ArrayLike, damage_sum: ArrayLike) -> NDArray[np.flo
     xi and damage_sum (sum of w sigma_bar^m over one block, :func:`block_damage_sum`)
     broadcast against each other.
     """
-    x = _nonneg("xi", xi)
+    x = _nonneg("xi", xi, finite=True)
     d = _nonneg("damage_sum", damage_sum)
-    if np.isinf(x).any():
-        raise ValueError("xi must be finite")
     sat = np.maximum(1.0 - x / law.xi_sat, 0.0)
     return np.asarray(law.rate_coefficient * d * sat, dtype=np.float64)
 
@@ -323,11 +300,9 @@ def grow(
     xi in [0, xi_sat] the result stays in [xi, xi_sat] for any cycles >= 0 (inf allowed).
     An input xi > xi_sat (set from outside) is returned unchanged: no growth, no healing.
     """
-    x = _nonneg("xi", xi)
+    x = _nonneg("xi", xi, finite=True)
     d = _nonneg("damage_sum", damage_sum)
     n = _nonneg("cycles", cycles)
-    if np.isinf(x).any():
-        raise ValueError("xi must be finite")
     with np.errstate(invalid="ignore", over="ignore"):
         expo = (law.rate_coefficient / law.xi_sat) * d * n
     expo = np.where((d == 0.0) | (n == 0.0), 0.0, expo)  # 0 * inf -> no growth

@@ -69,6 +69,7 @@ import scipy.linalg as sla
 from numpy.typing import ArrayLike
 from scipy.optimize import brentq, linear_sum_assignment
 
+from ..checks import check_array, check_choice, check_integer, check_number, fail
 from .modal import ReducedSystem
 
 __all__ = [
@@ -108,13 +109,6 @@ class NoInstabilityError(RuntimeError):
 # ----------------------------------------------------------------------------------------------
 
 
-def _check_lam(lam: float, name: str = "lam") -> float:
-    lam = float(lam)
-    if not math.isfinite(lam):
-        raise ValueError(f"{name} = {lam} is out of range: it must be finite")
-    return lam
-
-
 def _sort_kappa(k: np.ndarray) -> np.ndarray:
     return k[np.lexsort((k.imag, k.real))]
 
@@ -129,7 +123,7 @@ def eigenvalues(sys: ReducedSystem, lam: float) -> np.ndarray:
 
     Returns shape (n,); conjugate pairs are ordered by imaginary part (negative first).
     """
-    return _sort_kappa(_eigvals_std(sys, _check_lam(lam)))
+    return _sort_kappa(_eigvals_std(sys, check_number("lam", lam)))
 
 
 def _eig_normalised(sys: ReducedSystem, lam: float) -> tuple[np.ndarray, np.ndarray]:
@@ -149,11 +143,9 @@ def root_locus(sys: ReducedSystem, lambdas: ArrayLike) -> np.ndarray:
     can therefore cross (modes that do not interact) and keep their identity through a
     coalescence (after which the pair is complex conjugate).  Use small steps near coalescence.
     """
-    lams = np.asarray(lambdas, dtype=float).ravel()
+    lams = check_array("lambdas", lambdas).ravel()
     if lams.size == 0:
-        raise ValueError("lambdas must contain at least one value")
-    if not np.all(np.isfinite(lams)):
-        raise ValueError("lambdas must be finite")
+        fail("lambdas", "at least one finite number", lams)
     n = sys.n
     out = np.empty((lams.size, n), dtype=complex)
     k, V = _eig_normalised(sys, lams[0])
@@ -191,9 +183,7 @@ def root_locus(sys: ReducedSystem, lambdas: ArrayLike) -> np.ndarray:
 
 
 def _low_threshold(sys: ReducedSystem, n_low: int) -> float:
-    n_low = int(n_low)
-    if n_low < 1:
-        raise ValueError(f"n_low = {n_low} is out of range: n_low >= 1")
+    n_low = check_integer("n_low", n_low, 1)
     if sys.n <= n_low:
         return math.inf
     return float(sys.kappa0[n_low - 1])
@@ -201,10 +191,8 @@ def _low_threshold(sys: ReducedSystem, n_low: int) -> float:
 
 def _check_positive_definite(sys: ReducedSystem) -> None:
     if not sys.kappa0[0] > 0:
-        raise ValueError(
-            f"K is not positive definite on the free dofs (lowest in-vacuo kappa = "
-            f"{sys.kappa0[0]:g}); apply the boundary conditions first"
-        )
+        fail("sys", "a lowest in-vacuo kappa > 0 (K positive definite on the free dofs: apply "
+             "the boundary conditions first)", float(sys.kappa0[0]))
 
 
 def _lambda_scale(sys: ReducedSystem, n_low: int) -> float:
@@ -237,11 +225,10 @@ class _Search:
 
     def __init__(self, sys: ReducedSystem, n_low: int, imag_tol: float) -> None:
         _check_positive_definite(sys)
-        if not imag_tol > 0:
-            raise ValueError(f"imag_tol = {imag_tol} is out of range: imag_tol > 0")
+        check_number("imag_tol", imag_tol, 0.0, lo_open=True)
         self.sys = sys
-        self.n_low = int(n_low)
         self.thr = _low_threshold(sys, n_low)
+        self.n_low = int(n_low)
         self.imag_tol = float(imag_tol)
         self.cache: dict[float, np.ndarray] = {}
         self.n_eval = 0
@@ -308,18 +295,15 @@ def _first_event_bracket(
 ) -> tuple[float, float]:
     """(lo, hi): no event at lo, an event (coalescence or divergence) at hi."""
     if s.event(0.0):
-        raise ValueError("the system is already unstable at lam = 0 (check K)")
+        raise ValueError("sys: already unstable at lam = 0 (check K)")
     lam_est = _lambda_scale(s.sys, s.n_low)
     h0 = min(0.5 * lam_est, 0.1 * lam_max) if math.isfinite(lam_est) else 0.01 * lam_max
     xs: list[float] = [0.0]
     fs: list[np.ndarray] = [s.event_functions(0.0)]
     lo = 0.0
     if lam_start is not None:
-        lam_start = _check_lam(lam_start, "lam_start")
-        if not 0.0 < lam_start < lam_max:
-            raise ValueError(
-                f"lam_start = {lam_start:g} is out of range: 0 < lam_start < lam_max = {lam_max:g}"
-            )
+        lam_start = check_number("lam_start", lam_start, 0.0, lam_max, lo_open=True,
+                                 hi_open=True)
         if s.event(lam_start):
             return 0.0, float(lam_start)
         lo = float(lam_start)
@@ -348,17 +332,13 @@ def _first_event_bracket(
 
 
 def _check_lam_max(lam_max: float) -> float:
-    lam_max = _check_lam(lam_max, "lam_max")
-    if lam_max <= 0:
-        raise ValueError(f"lam_max = {lam_max} is out of range: lam_max > 0")
-    return lam_max
+    return check_number("lam_max", lam_max, 0.0, lo_open=True)
 
 
 def _check_search(lam_max: float, rtol: float) -> float:
     """Validated ``lam_max`` of a search with relative tolerance ``rtol``."""
     lam_max = _check_lam_max(lam_max)
-    if not 0 < rtol < 1:
-        raise ValueError(f"rtol = {rtol} is out of range: 0 < rtol < 1")
+    check_number("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     return lam_max
 
 
@@ -497,13 +477,6 @@ def _margins(k: np.ndarray, g2: float) -> np.ndarray:
     return k.imag**2 - g2 * k.real
 
 
-def _check_mu(mu_over_mach: float) -> float:
-    mu = float(mu_over_mach)
-    if not (math.isfinite(mu) and mu >= 0):
-        raise ValueError(f"mu_over_mach = {mu_over_mach} is out of range: mu_over_mach >= 0")
-    return mu
-
-
 def flutter_lambda(
     sys: ReducedSystem,
     mu_over_mach: float,
@@ -542,13 +515,13 @@ def flutter_lambda(
 
     Raises :class:`NoInstabilityError` when nothing is found up to ``lam_max``.
     """
-    mu = _check_mu(mu_over_mach)
-    if method not in ("auto", "kappa", "state-space"):
-        raise ValueError(f"method = {method!r} is not one of 'auto', 'kappa', 'state-space'")
+    mu = check_number("mu_over_mach", mu_over_mach, 0.0)
+    check_choice("method", method, ("auto", "kappa", "state-space"))
     if method == "state-space" or (method == "auto" and not sys.damping_is_mass):
         return flutter_quadratic(sys, mu, lam_max=lam_max, rtol=rtol, n_low=n_low)
     if not sys.damping_is_mass:
-        raise ValueError("method='kappa' needs C = M; use flutter_quadratic for C != M")
+        fail("method", "'auto' or 'state-space' for a system with C != M (the kappa method "
+             "needs C = M)", method)
     lam_max = _check_search(lam_max, rtol)
     if mu == 0.0:
         return _undamped_flutter(sys, lam_max, rtol, n_low, imag_tol, lam_start, max_growth)
@@ -773,7 +746,7 @@ def _damping_function(
     """(ḡ(λ), μ/M or None): a callable as given, a number μ/M as ḡ = sqrt(λ μ/M)."""
     if callable(g_of_lambda):
         return g_of_lambda, None
-    mu = _check_mu(float(g_of_lambda))
+    mu = check_number("g_of_lambda", g_of_lambda, 0.0)
     return functools.partial(_sqrt_mu_lambda, mu), mu
 
 
@@ -781,9 +754,7 @@ def _scan_to_instability(q: _StateSpaceSearch, lam_min: float, lam_max: float,
                          rel_step: float) -> tuple[float, float]:
     """(prev, lam): consecutive points of the geometric scan from ``lam_min`` with the system
     stable at prev and unstable at lam."""
-    lam = float(lam_min)
-    if not 0 < lam < lam_max:
-        raise ValueError(f"lam_min = {lam_min} is out of range: 0 < lam_min < lam_max")
+    lam = check_number("lam_min", lam_min, 0.0, lam_max, lo_open=True, hi_open=True)
     prev: float | None = None
     while not q.growth(lam) >= 0:  # (a NaN growth rate keeps scanning)
         if lam >= lam_max:
@@ -791,7 +762,8 @@ def _scan_to_instability(q: _StateSpaceSearch, lam_min: float, lam_max: float,
         prev = lam
         lam = min(lam * (1.0 + rel_step), lam_max)
     if prev is None:
-        raise ValueError(f"the system is already unstable at lam_min = {lam_min:g}")
+        fail("lam_min", "a number below the first instability (the system is already "
+             "unstable there)", lam)
     return prev, lam
 
 
@@ -841,8 +813,7 @@ def flutter_quadratic(
     g_fun, mu = _damping_function(g_of_lambda)
     _check_positive_definite(sys)
     lam_max = _check_lam_max(lam_max)
-    if not 0 < rel_step < 1:
-        raise ValueError(f"rel_step = {rel_step} is out of range: 0 < rel_step < 1")
+    check_number("rel_step", rel_step, 0.0, 1.0, lo_open=True, hi_open=True)
     q = _StateSpaceSearch(sys, g_fun, n_low)
     if lam_min is None:
         est = _lambda_scale(sys, n_low)

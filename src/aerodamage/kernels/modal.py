@@ -26,6 +26,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
+from ..checks import InvalidValueError, allowed_range, check_integer, fail
+
 __all__ = [
     "Matrix",
     "ModalBasis",
@@ -67,12 +69,21 @@ class ModalBasis:
         return np.sqrt(np.maximum(self.kappa0, 0.0))
 
 
-def _check_square(name: str, A: Matrix, n: int | None = None) -> int:
+def _shown(A: object) -> object:
+    """What a message shows of a matrix: a dense or sparse one as ``an array of shape
+    (m, n)`` (a zero-stride stand-in of its shape, never its entries), anything else as is."""
+    shape = getattr(A, "shape", None)
+    if isinstance(A, np.ndarray) or not isinstance(shape, tuple):
+        return A
+    return np.broadcast_to(np.float64(0.0), shape)
+
+
+def _check_square(key: str, A: Matrix, n: int | None = None) -> int:
     shape = getattr(A, "shape", None)
     if shape is None or len(shape) != 2 or shape[0] != shape[1]:
-        raise ValueError(f"{name} must be a square matrix, got shape {shape}")
+        fail(key, "a square matrix", _shown(A))
     if n is not None and shape[0] != n:
-        raise ValueError(f"{name} has shape {shape}, expected ({n}, {n})")
+        fail(key, f"a square matrix of shape ({n}, {n})", _shown(A))
     return int(shape[0])
 
 
@@ -116,9 +127,10 @@ def modal_basis(
     """
     n = _check_square("K", K)
     _check_square("M", M, n)
-    n_modes = int(n_modes)
+    n_modes = check_integer("n_modes", n_modes)
     if not 1 <= n_modes <= n:
-        raise ValueError(f"n_modes = {n_modes} is out of range: 1 <= n_modes <= n_dof = {n}")
+        fail("n_modes", f"{allowed_range(1, n, what='an integer')} (at most the {n} dofs of K)",
+             n_modes)
     use_sparse = sp.issparse(K) and n > dense_max and n_modes < n - 1
     if use_sparse:
         v0 = np.random.default_rng(12345).standard_normal(n)
@@ -134,7 +146,8 @@ def modal_basis(
         try:
             L = sla.cholesky(Md, lower=True)
         except np.linalg.LinAlgError as exc:
-            raise ValueError("M must be symmetric positive definite") from exc
+            raise InvalidValueError("M", "a symmetric positive definite matrix",
+                                    _shown(M)) from exc
         A = sla.solve_triangular(L, sla.solve_triangular(L, Kd, lower=True).T, lower=True)
         w, Y = sla.eigh(0.5 * (A + A.T), subset_by_index=[0, n_modes - 1], driver="evr")
         V = sla.solve_triangular(L.T, Y, lower=False)
@@ -205,13 +218,13 @@ class ReducedSystem:
         _check_square("Mr", Md, n)
         for name, A in (("Kr", Kd), ("KAr", KAd), ("Mr", Md)):
             if not np.all(np.isfinite(A)):
-                raise ValueError(f"{name} contains non-finite entries")
+                fail(name, "a matrix of finite numbers", A)
         scale_k = max(float(np.max(np.abs(Kd))), 1e-300)
         scale_m = max(float(np.max(np.abs(Md))), 1e-300)
         if np.max(np.abs(Kd - Kd.T)) > 1e-8 * scale_k:
-            raise ValueError("Kr must be symmetric")
+            fail("Kr", "a symmetric matrix", Kd)
         if np.max(np.abs(Md - Md.T)) > 1e-8 * scale_m:
-            raise ValueError("Mr must be symmetric positive definite (it is not symmetric)")
+            fail("Mr", "a symmetric positive definite matrix", Md)
         Kd = 0.5 * (Kd + Kd.T)
         Md = 0.5 * (Md + Md.T)
         if Cr is None:
@@ -231,7 +244,7 @@ class ReducedSystem:
         else:
             k0 = np.sort(np.asarray(kappa0, dtype=float).ravel())
             if k0.shape != (n,):
-                raise ValueError(f"kappa0 must have shape ({n},), got {k0.shape}")
+                fail("kappa0", f"an array of {n} numbers", k0)
         for name, A in (("Kr", Kd), ("KAr", KAd), ("Mr", Md), ("Cr", Cd), ("kappa0", k0),
                         ("Ks", Ks), ("KAs", KAs), ("Cs", Cs), ("Vs", V)):
             A = np.asfortranarray(A) if A.ndim == 2 else A
@@ -260,7 +273,7 @@ def _standard_form(K: np.ndarray, KA: np.ndarray, M: np.ndarray, C: np.ndarray,
     try:
         L = sla.cholesky(M, lower=True)
     except np.linalg.LinAlgError as exc:
-        raise ValueError("Mr must be symmetric positive definite") from exc
+        raise InvalidValueError("Mr", "a symmetric positive definite matrix", M) from exc
     Linv = sla.solve_triangular(L, eye, lower=True)
     Cs = eye.copy() if is_mass else Linv @ C @ Linv.T
     return Linv @ K @ Linv.T, Linv @ KA @ Linv.T, Cs

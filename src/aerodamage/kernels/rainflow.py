@@ -44,7 +44,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..checks import check_choice, check_number
+from ..checks import check_array, check_choice, check_number, fail
 
 __all__ = [
     "Driving",
@@ -56,12 +56,10 @@ __all__ = [
 Driving = Literal["peak", "range"]
 
 
-def _as_history(sigma: ArrayLike, name: str = "sigma") -> NDArray[np.float64]:
-    x = np.asarray(sigma, dtype=np.float64)
+def _as_history(sigma: ArrayLike) -> NDArray[np.float64]:
+    x = check_array("sigma", sigma)
     if x.ndim == 0:
-        raise ValueError(f"{name} must have a time axis first: shape (n_t, ...), got a scalar")
-    if not np.isfinite(x).all():
-        raise ValueError(f"{name} contains non-finite values (NaN/inf)")
+        fail("sigma", "an array with the time axis first, shape (n_t, ...)", float(x))
     return x
 
 
@@ -338,9 +336,7 @@ def rainflow_cycles(
     (reversals rotated to start and end at the highest peak). The peak of a cycle is
     ``means + ranges / 2``. A constant history has no cycles.
     """
-    x = _as_history(signal_1d, "signal_1d")
-    if x.ndim != 1:
-        raise ValueError(f"signal_1d must be one-dimensional, got shape {x.shape}")
+    x = check_array("signal_1d", signal_1d, ndim=1)
     empty = np.zeros(0, dtype=np.float64)
     if x.size < 2:
         return empty, empty.copy(), empty.copy()

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from ..case.loader import Case
+from ..checks import InvalidValueError, allowed_range, fail
 from ..kernels import aero, beam, modal, plate
 from ..kernels.laminate import abd, reduced_bending_stiffness
 from ..kernels.materials import xi_limit
@@ -104,7 +105,7 @@ def damage_field(model: Model, xi: ArrayLike | None = None) -> FloatArray:
 
     ``xi`` may be None (the case's uniform ξ), a scalar (uniform), an (n_ply,) array (per ply,
     uniform over the plate) or an (n_elem, n_ply) array. Values are checked against the
-    lamina model's valid range [0, xi_limit) (ValueError naming ``xi``).
+    lamina model's valid range [0, xi_limit) (InvalidValueError naming ``xi``).
     """
     shape = (model.n_elem, model.n_ply)
     if xi is None:
@@ -113,13 +114,13 @@ def damage_field(model: Model, xi: ArrayLike | None = None) -> FloatArray:
     try:
         out = np.broadcast_to(arr, shape).copy()
     except ValueError:
-        raise ValueError(f"xi: expected a scalar, ({model.n_ply},) or {shape} array, "
-                         f"got shape {arr.shape}") from None
+        raise InvalidValueError("xi", f"a number, an array of shape ({model.n_ply},) (per ply) "
+                                f"or {shape} (per element and ply)", arr) from None
     limit = xi_limit(model.case.material)
     if not np.all(np.isfinite(out)) or out.min() < 0.0 or out.max() >= limit:
         bad = out[~np.isfinite(out) | (out < 0) | (out >= limit)].flat[0]
-        raise ValueError(f"xi = {bad:g} is out of range: need xi in [0, {limit:.6g}) for "
-                         f"{model.case.material.name}")
+        fail("xi", f"{allowed_range(0.0, limit, hi_open=True)} (below the xi limit of "
+             f"{model.case.material.name})", float(bad))
     return out
 
 
