@@ -20,10 +20,14 @@ For each FMU this
    (fmu-manipulation-toolbox), and exits with status 1 listing every problem found.
 
 When both FMUs are built it also writes the co-simulation system "gust generator -> plate"
-as an SSP archive, ``AerodamageGustPlate.ssp`` (SystemStructure.ssd + both FMUs, runs
-under ``fmpy.ssp`` and libcosim), and copies ``models/OspSystemStructure.xml`` (the same
-system for libcosim/OSP, FMUs referenced by file name) next to the FMUs when building
-elsewhere.
+as an SSP archive, ``AerodamageGustPlate.ssp`` (SystemStructure.ssd + both FMUs), and copies
+``models/OspSystemStructure.xml`` (the same system for libcosim/OSP, FMUs referenced by file
+name) next to the FMUs when building elsewhere. The SSP's FMUs are start-value variants
+(``build_one(..., start_values=..., variant="AerodamageGustPlate")``: the same models, their
+own GUIDs, built and validated like the others) whose start values are the system's values,
+so the SSP runs the same system under importers that apply the SSD's parameter bindings
+(libcosim) and under those that ignore them (fmpy.ssp, Ecos); the bindings carry the same
+values.
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ import sys
 import tempfile
 import uuid
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree as ET
 
 ROOT = Path(__file__).resolve().parent
@@ -134,17 +139,32 @@ def _write_zip(dest: Path, entries: dict[str, bytes]) -> None:
     os.replace(tmp, dest)
 
 
-def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS) -> Path:
-    """Build ``out_dir/<name>.fmu`` from ``src/<name>.py``; return its path."""
+def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS, *,
+              start_values: Mapping[str, float | int] | None = None,
+              variant: str | None = None) -> Path:
+    """Build ``out_dir/<name>.fmu`` from ``src/<name>.py``; return its path.
+
+    With ``start_values`` (and the ``variant`` tag naming them), build instead the variant
+    ``out_dir/<name>-<variant>.fmu``: the same model (same model identifier, its own GUID)
+    whose start values of the named variables are ``start_values`` -- in
+    modelDescription.xml and in the running slave, so a host that sets nothing runs with
+    them. A name that is not a variable fails the build; the built model description is
+    checked against the values.
+    """
     from pythonfmu import FmuBuilder
 
     script = src / f"{name}.py"
     if not script.is_file():
         raise BuildError(f"{script}: no such slave script")
+    if (start_values is None) != (variant is None):
+        raise BuildError("start_values and variant go together")
     out_dir.mkdir(parents=True, exist_ok=True)
-    dest = out_dir / f"{name}.fmu"
+    dest = out_dir / (f"{name}.fmu" if variant is None else f"{name}-{variant}.fmu")
     with tempfile.TemporaryDirectory(prefix=f"stage_{name}_") as tmp:
         files = stage(name, src, presets, Path(tmp))
+        if start_values is not None and variant is not None:
+            files.append(script)
+            script = _variant_script(name, variant, start_values, Path(tmp) / "script")
         if str(src) not in sys.path:
             sys.path.insert(0, str(src))
         built = FmuBuilder.build_FMU(script, dest=dest, project_files=files,
@@ -153,7 +173,62 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     if built != dest:
         shutil.move(built, dest)
     make_reproducible(dest)
+    if start_values is not None:
+        _check_start_values(dest, start_values)
     return dest
+
+
+def _variant_script(name: str, variant: str, start_values: Mapping[str, float | int],
+                    folder: Path) -> Path:
+    """Write the slave script of a start-value variant of FMU ``name`` into ``folder``.
+
+    The script subclasses the slave of ``<name>.py`` (bundled next to it) under the same
+    class name, so the model identifier stays; pythonfmu's loader finds the class by the
+    pattern ``class X(Fmi2Slave):``, hence the alias. Its module has its own name, so a
+    process running both FMUs imports both.
+    """
+    for key, value in start_values.items():
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise BuildError(f"{key}: a start value must be an int or a float, got {value!r}")
+    module = f"{name}_{variant}"
+    if not module.isidentifier():
+        raise BuildError(f"variant: letters, digits and _ only, got {variant!r}")
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{module}.py"
+    path.write_text(
+        f'"""{name} with the start values of {variant} (written by build_fmu.py).\n\n'
+        f"The model of {name}.py, unchanged; only the start values in START_VALUES\n"
+        f"differ, in the model description and in the running slave, so that a host\n"
+        f"which sets nothing (e.g. an SSP importer that ignores parameter bindings)\n"
+        f'runs with them.\n"""\n\n'
+        f"from {name} import {name} as Fmi2Slave\n\n"
+        f"START_VALUES = {dict(start_values)!r}\n\n\n"
+        f"class {name}(Fmi2Slave):\n"
+        f'    """{name} with the start values START_VALUES."""\n\n'
+        f"    description = ((Fmi2Slave.description or \"{name}\")\n"
+        f'                   + " (start values of {variant}: " + ", ".join(\n'
+        f'                       f"{{k}} = {{v!r}}" for k, v in START_VALUES.items()) + ")")\n\n'
+        f"    def __init__(self, **kwargs):\n"
+        f"        super().__init__(**kwargs)\n"
+        f"        for key, value in START_VALUES.items():\n"
+        f"            if key not in self.values:\n"
+        f'                raise KeyError(f"{{key}}: not a variable of {name}")\n'
+        f"            self.values[key] = type(self.values[key])(value)\n",
+        encoding="utf-8")
+    return path
+
+
+def _check_start_values(fmu: Path, start_values: Mapping[str, float | int]) -> None:
+    """BuildError unless ``fmu``'s model description declares ``start_values``."""
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    declared = {sv.get("name"): typed.get("start") for sv in root.iter("ScalarVariable")
+                for typed in sv}
+    wrong = {k: declared.get(k) for k, v in start_values.items()
+             if declared.get(k) is None or float(str(declared[k])) != float(v)}
+    if wrong:
+        raise BuildError(f"{fmu.name}: start values {wrong} declared instead of "
+                         f"{dict(start_values)}")
 
 
 def fmpy_problems(fmu: Path) -> list[str]:
@@ -200,6 +275,11 @@ def validate(fmu: Path, *, use_fmutool: bool = True) -> list[str]:
 #: w_g = 0.004 U sin(120 t) with U = 498.4886 m/s, the flow speed of the preset at
 #: lambda_bar = 18 (``Case.flow_speed``; tests/test_fmu_build.py checks these numbers), plus
 #: light Dryden turbulence at the same airspeed.
+#:
+#: The SSP does not rely on an importer applying its parameter bindings (fmpy.ssp and Ecos
+#: do not; libcosim does): its FMUs are start-value variants (:func:`build_one` with
+#: ``start_values``, file ``<FMU>-AerodamageGustPlate.fmu``, own GUID) whose own start values
+#: are these values, and the bindings carry the same values for importers that apply them.
 SYSTEM_NAME = "AerodamageGustPlate"
 SYSTEM_STEP = 0.005
 SYSTEM_STOP = 1.0
@@ -238,7 +318,7 @@ def system_description() -> bytes:
     for comp, fmu, params in SYSTEM_COMPONENTS:
         c = ET.SubElement(elements, q(_SSD, "Component"),
                           {"name": comp, "type": "application/x-fmu-sharedlibrary",
-                           "source": f"resources/{fmu}.fmu"})
+                           "source": f"resources/{system_fmu_name(fmu)}"})
         conns = ET.SubElement(c, q(_SSD, "Connectors"))
         for name, kind in kinds[comp]:
             con = ET.SubElement(conns, q(_SSD, "Connector"), {"name": name, "kind": kind})
@@ -266,12 +346,25 @@ def system_description() -> bytes:
     return _serialise(root)
 
 
-def build_ssp(out_dir: Path) -> Path:
-    """Write ``out_dir/AerodamageGustPlate.ssp`` from the FMUs in ``out_dir``."""
+def system_fmu_name(fmu: str) -> str:
+    """File name, inside the SSP, of the start-value variant of FMU ``fmu``."""
+    return f"{fmu}-{SYSTEM_NAME}.fmu"
+
+
+def build_system_fmus(out_dir: Path, src: Path = SRC, presets: Path = PRESETS) -> list[Path]:
+    """Build the SSP's FMUs into ``out_dir``: each FMU of :data:`SYSTEM_COMPONENTS` with
+    the system's values as its start values (:func:`build_one`); return their paths."""
+    return [build_one(fmu, out_dir, src, presets, start_values=params, variant=SYSTEM_NAME)
+            for _, fmu, params in SYSTEM_COMPONENTS]
+
+
+def build_ssp(out_dir: Path, fmus: Sequence[Path]) -> Path:
+    """Write ``out_dir/AerodamageGustPlate.ssp`` from the system's FMUs ``fmus``
+    (:func:`build_system_fmus`, in the order of :data:`SYSTEM_COMPONENTS`)."""
     dest = out_dir / f"{SYSTEM_NAME}.ssp"
     entries = {"SystemStructure.ssd": system_description()}
-    for _, fmu, _ in SYSTEM_COMPONENTS:
-        entries[f"resources/{fmu}.fmu"] = (out_dir / f"{fmu}.fmu").read_bytes()
+    for (_, fmu, _), path in zip(SYSTEM_COMPONENTS, fmus, strict=True):
+        entries[f"resources/{system_fmu_name(fmu)}"] = path.read_bytes()
     _write_zip(dest, entries)
     return dest
 
@@ -290,32 +383,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-fmutool", action="store_true",
                         help="skip the fmutool check even when it is installed")
     args = parser.parse_args(argv)
-    failed = False
-    for name in args.only or FMUS:
-        try:
-            fmu = build_one(name, args.out.resolve(), args.src.resolve(), args.presets.resolve())
-        except Exception as exc:  # report and go on with the next FMU
-            print(f"{name}: build failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-            failed = True
-            continue
-        problems = validate(fmu, use_fmutool=not args.no_fmutool)
-        if problems:
-            failed = True
-            print(f"{fmu}: {len(problems)} problem(s):", file=sys.stderr)
-            for p in problems:
-                print(f"  - {p}", file=sys.stderr)
-        else:
-            with zipfile.ZipFile(fmu) as z:
-                guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
-            print(f"{fmu}: built and validated, guid {guid}")
-    out = args.out.resolve()
-    if not failed and all((out / f"{n}.fmu").is_file() for n in FMUS):
-        print(f"{build_ssp(out)}: written")
+    out, src, presets = args.out.resolve(), args.src.resolve(), args.presets.resolve()
+    names = args.only or list(FMUS)
+    built = [_build_and_validate(name, out, src, presets, not args.no_fmutool)
+             for name in names]
+    failed = None in built
+    if not failed and set(names) == set(FMUS):
+        with tempfile.TemporaryDirectory(prefix="system_fmus_") as tmp:
+            system = [_build_and_validate(fmu, Path(tmp), src, presets, not args.no_fmutool,
+                                          start_values=params, variant=SYSTEM_NAME)
+                      for _, fmu, params in SYSTEM_COMPONENTS]
+            paths = [p for p in system if p is not None]
+            if len(paths) == len(system):
+                print(f"{build_ssp(out, paths)}: written")
+            else:
+                failed = True
         osp = MODELS / "OspSystemStructure.xml"
         if osp.is_file() and out != MODELS.resolve():
             shutil.copyfile(osp, out / osp.name)
     return 1 if failed else 0
 
+
+def _build_and_validate(name: str, out: Path, src: Path, presets: Path, use_fmutool: bool,
+                        **variant: Any) -> Path | None:
+    """Build and validate one FMU (:func:`build_one` with ``variant``), printing the
+    outcome; its path, or None if the build failed or a validator found a problem."""
+    try:
+        fmu = build_one(name, out, src, presets, **variant)
+    except Exception as exc:  # report and go on with the next FMU
+        print(f"{name}: build failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return None
+    problems = validate(fmu, use_fmutool=use_fmutool)
+    if problems:
+        print(f"{fmu}: {len(problems)} problem(s):", file=sys.stderr)
+        for p in problems:
+            print(f"  - {p}", file=sys.stderr)
+        return None
+    with zipfile.ZipFile(fmu) as z:
+        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
+    print(f"{fmu}: built and validated, guid {guid}")
+    return fmu
 
 if __name__ == "__main__":
     sys.exit(main())
