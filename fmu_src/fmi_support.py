@@ -11,19 +11,45 @@ from :class:`GuardedSlave`. It adds
   after ``CoSimulation``), unit/min/max/nominal attributes, ``DefaultExperiment``,
   ``ModelStructure`` with ``Outputs`` and the ``InitialUnknowns`` FMI 2.0 requires, and no
   generation time stamp, so that an unchanged model gives a byte-identical file.
-* **FMU state** (get/set/serialize): a deep copy of the *whole* Python state, pickled.
+* **the FMI 2.0 state machine** of co-simulation (FMI 2.0.4, section 4.2.4): the slave is
+  ``instantiated``, in ``initializationMode``, ``stepComplete`` (step mode), ``terminated``
+  or in ``error``. An illegal call (a second fmi2ExitInitializationMode,
+  fmi2EnterInitializationMode or fmi2SetupExperiment after initialisation, fmi2DoStep before
+  initialisation or after fmi2Terminate, a fixed parameter set after initialisation, an
+  unknown value reference, a ``currentCommunicationPoint`` that is not the FMU's time, a step
+  size that is not > 0, an invalid FMU state) is never executed: it is logged at error level
+  naming the call and the states it is allowed in, nothing else changes, and the slave goes
+  to ``error``, where every fmi2DoStep returns fmi2Discard (naming the illegal call) until
+  fmi2Reset or fmi2SetFMUstate (the FMU's time is restored with a state, so a master that
+  restores a state and continues from its time is legal). pythonfmu 0.7.0 can return a
+  status only from fmi2DoStep (True -> fmi2OK, False -> fmi2Discard); every other function
+  returns fmi2OK, so an illegal call there can only be logged and remembered.
+* **transactional steps**: a step that does not return fmi2OK because of an error (a bad
+  input, an exception in the model) leaves ``self.values`` and the time as they were before
+  the call; the subclass keeps its model state likewise (see :meth:`GuardedSlave.step`).
+* **FMU state** (get/set/serialize): a deep copy of the *whole* Python state (values, state
+  machine, time, model), pickled.
 * **an error guard**: no exception ever leaves a method the C++ wrapper calls. pythonfmu 0.7.0
   turns any exception into ``fmi2Fatal`` and then frees the Python object; a later call
   (libcosim calls ``fmi2Terminate``) touches freed memory. Instead every failure is logged at
   error level with the variable's name and allowed range, and surfaces as a status the wrapper
-  can express: a step that cannot be taken returns ``False`` (``fmi2Discard``).
-
-  pythonfmu 0.7.0 has no way for Python code to return ``fmi2Error`` from any function (only
-  an exception, i.e. ``fmi2Fatal``). So an invalid parameter is reported by an error-level log
-  message in ``fmi2ExitInitializationMode`` and the FMU then refuses every step
-  (``fmi2Discard``) until it is reset; the outputs keep their finite initial values.
-* log messages with '%' escaped (hosts format the message printf-style; a stray "%s"
-  crashes FMPy's logger proxy);
+  can express: a step that cannot be taken returns ``False`` (``fmi2Discard``). An invalid
+  parameter is reported by an error-level message in ``fmi2ExitInitializationMode`` and the
+  FMU then refuses every step (``fmi2Discard``) until it is reset; the outputs keep their
+  finite initial values.
+* **messages that reach the host with logging off**: pythonfmu 0.7.0 hands every queued
+  message to the host only when ``loggingOn`` is true (its ``log(debug=...)`` argument has no
+  effect), so an error would vanish under FMPy's default ``debug_logging=False``. Error,
+  warning and discard messages are therefore passed straight to the host's
+  ``fmi2CallbackLogger`` when logging is off (:class:`_HostLogger`, which finds it through
+  the logger object pythonfmu 0.7.0 gives the slave and checks that object's layout before
+  using it; where it cannot, messages go through the queue as before). Debug and info
+  messages (status OK) obey ``loggingOn``. '%' is escaped in every message (hosts format the
+  message printf-style; a stray "%s" crashes FMPy's logger proxy).
+* **its own BLAS threads** (:data:`BLAS`): the BLAS libraries (OpenBLAS of numpy and scipy)
+  run single-threaded during initialisation, fmi2DoStep and the FMU-state calls
+  (threadpoolctl), and the host's setting is restored after each call, so that the results
+  do not depend on the host's threading or on what ran before in the process.
 * sub-stepping helpers that use ``round(dt / h)`` (masters pass steps such as
   0.010000000000000009, for which ``ceil`` would take an extra tiny step).
 
@@ -34,8 +60,12 @@ folder after a run while the module stays cached).
 from __future__ import annotations
 
 import copy
+import ctypes
 import math
+import os
 import pickle
+import platform
+import sys
 import traceback
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -46,6 +76,12 @@ from pythonfmu import Boolean, Fmi2Slave, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 __all__ = [
+    "BLAS",
+    "ERROR",
+    "INITIALIZATION_MODE",
+    "INSTANTIATED",
+    "STEP_COMPLETE",
+    "TERMINATED",
     "UNITS",
     "GuardedSlave",
     "InputError",
@@ -218,6 +254,177 @@ def _kinds(name: str, start: Any, causality: str, type_: str | None,
     return type_, variability, initial
 
 
+# ============================================================== the host's logger, directly
+class _DlInfo(ctypes.Structure):
+    _fields_ = [("dli_fname", ctypes.c_char_p), ("dli_fbase", ctypes.c_void_p),
+                ("dli_sname", ctypes.c_char_p), ("dli_saddr", ctypes.c_void_p)]
+
+
+#: fmi2CallbackLogger(componentEnvironment, instanceName, status, category, message, ...)
+_LOGGER_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int,
+                                ctypes.c_char_p, ctypes.c_char_p)
+#: Layout of pythonfmu 0.7.0's ``Fmi2Logger`` (linux64, libstdc++), read from its binary
+#: (``PyLogger::log`` and ``Fmi2Logger::debugLog``): vtable, ``bool debugLogging_`` at 8,
+#: ``std::string instanceName_`` at 16 (data pointer, size, then the 16-byte local buffer
+#: at 32), ``std::vector categories_`` at 48, ``const fmi2CallbackFunctions* f_`` at 72;
+#: fmi2CallbackFunctions holds ``logger`` at 0 and ``componentEnvironment`` at 32.
+_FLAG, _NAME_PTR, _NAME_LEN, _NAME_BUF, _CALLBACKS, _ENV = 8, 16, 24, 32, 72, 32
+
+
+def _address_in(address: int, library: str) -> bool:
+    """True if ``address`` lies in a loaded shared object whose file is named ``library``."""
+    for name in (None, "libdl.so.2"):
+        try:
+            dladdr = ctypes.CDLL(name).dladdr
+        except (OSError, AttributeError):
+            continue
+        dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(_DlInfo)]
+        dladdr.restype = ctypes.c_int
+        info = _DlInfo()
+        if not dladdr(ctypes.c_void_p(address), ctypes.byref(info)) or not info.dli_fname:
+            return False
+        return os.path.basename(info.dli_fname.decode("utf-8", "replace")) == library
+    return False
+
+
+class _HostLogger:
+    """The host's ``fmi2CallbackLogger``, called directly when the host's logging is off.
+
+    pythonfmu 0.7.0 passes the address of its C++ logger object to the slave's constructor
+    (keyword ``logger``) and forwards queued messages only while ``loggingOn`` is true.
+    :meth:`attach` accepts that object only on linux x86_64 with pythonfmu 0.7.0, if its
+    vtable lies in the FMU's own binary and it holds this instance's name where the layout
+    puts it; otherwise it returns None and messages go through pythonfmu's queue.
+    """
+
+    def __init__(self, address: int, logger: Any, env: int | None, name: bytes) -> None:
+        self._flag = ctypes.c_uint8.from_address(address + _FLAG)
+        self._logger = logger
+        self._env = env
+        self._name = name
+
+    @classmethod
+    def attach(cls, address: Any, instance_name: str, model_identifier: str) -> _HostLogger | None:
+        """The host logger behind pythonfmu's logger object at ``address``, or None."""
+        try:
+            from pythonfmu import __version__
+
+            if (__version__ != "0.7.0" or not sys.platform.startswith("linux")
+                    or platform.machine() != "x86_64" or not isinstance(address, int)
+                    or address <= 0):
+                return None
+            vtable = ctypes.c_void_p.from_address(address).value
+            if not vtable or not _address_in(vtable, f"{model_identifier}.so"):
+                return None
+            name = instance_name.encode("utf-8")
+            if ctypes.c_uint8.from_address(address + _FLAG).value not in (0, 1):
+                return None
+            ptr = ctypes.c_void_p.from_address(address + _NAME_PTR).value
+            size = ctypes.c_size_t.from_address(address + _NAME_LEN).value
+            local = size < 16
+            if (size != len(name) or not ptr or (local and ptr != address + _NAME_BUF)
+                    or (not local and ctypes.c_size_t.from_address(address + _NAME_BUF).value
+                        < size)
+                    or ctypes.string_at(ptr, size) != name):
+                return None
+            callbacks = ctypes.c_void_p.from_address(address + _CALLBACKS).value
+            if not callbacks:
+                return None
+            function = ctypes.c_void_p.from_address(callbacks).value
+            if not function:
+                return None
+            env = ctypes.c_void_p.from_address(callbacks + _ENV).value
+            return cls(address, _LOGGER_TYPE(function), env, name)
+        except BaseException:  # never let the probe fail the instantiation
+            return None
+
+    def logging_on(self) -> bool:
+        """The host's current ``loggingOn`` (fmi2Instantiate / fmi2SetDebugLogging)."""
+        return bool(self._flag.value)
+
+    def send(self, status: int, category: str, message: str) -> None:
+        """Call the host's logger now (``message`` already has '%' escaped)."""
+        self._logger(self._env, self._name, int(status), category.encode("utf-8"),
+                     message.encode("utf-8", "replace"))
+
+
+# ================================================================= the FMU's BLAS threads
+class _BlasThreads:
+    """Single-threaded BLAS during the FMU's calls; the host's setting restored after.
+
+    ``with BLAS:`` around a call sets every loaded BLAS library (threadpoolctl) that runs
+    more than one thread to one, and sets it back on leaving; nested and interleaved calls
+    (several instances in one process) restore only when the outermost call ends. The
+    libraries are found once (:meth:`refresh`, ~0.2 ms, at each initialisation); a call then
+    costs a get_num_threads per library (plus two set_num_threads in a threaded host).
+    Without threadpoolctl nothing is limited and :attr:`missing` says why.
+    """
+
+    def __init__(self) -> None:
+        self._libs: list[Any] | None = None
+        self._depth = 0
+        self._saved: list[tuple[Any, int]] = []
+        self.missing: str | None = None
+
+    def refresh(self) -> None:
+        """Find the BLAS libraries loaded now (numpy's and scipy's are loaded first)."""
+        try:
+            import numpy  # noqa: F401  (loads numpy's BLAS)
+            import scipy.linalg  # noqa: F401  (loads scipy's BLAS)
+        except ImportError:
+            pass
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            self._libs = []
+            self.missing = ("threadpoolctl is not installed where the FMU runs: BLAS runs "
+                            "with the host's threads and results may differ in the last "
+                            "digits between hosts (pip install threadpoolctl)")
+            return
+        try:
+            libs = ThreadpoolController().lib_controllers
+            self._libs = [lib for lib in libs if lib.user_api == "blas"]
+        except BaseException as exc:
+            self._libs = []
+            self.missing = f"threadpoolctl could not inspect the BLAS libraries: {exc}"
+
+    def __enter__(self) -> _BlasThreads:
+        self._depth += 1
+        if self._depth == 1:
+            try:
+                if self._libs is None:
+                    self.refresh()
+                for lib in self._libs or ():
+                    n = lib.get_num_threads()
+                    if n is not None and n != 1:
+                        lib.set_num_threads(1)
+                        self._saved.append((lib, n))
+            except BaseException:
+                pass
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            saved, self._saved = self._saved, []
+            for lib, n in saved:
+                try:
+                    lib.set_num_threads(n)
+                except BaseException:
+                    pass
+
+
+#: the process-wide BLAS thread control shared by every instance
+BLAS = _BlasThreads()
+
+#: states of the FMI 2.0 co-simulation state machine (FMI 2.0.4 section 4.2.4)
+INSTANTIATED = "instantiated"
+INITIALIZATION_MODE = "initializationMode"
+STEP_COMPLETE = "stepComplete"
+TERMINATED = "terminated"
+ERROR = "error"
+
+
 class GuardedSlave(Fmi2Slave):
     """Base class of the project's FMUs (see the module docstring).
 
@@ -228,7 +435,9 @@ class GuardedSlave(Fmi2Slave):
       (raise :class:`ParameterError`/``ValueError`` with a message naming the parameter) and
       build the model;
     * :meth:`step` -- advance from ``t`` by ``dt``; return ``False`` for a step that could not
-      be completed (fmi2Discard); raise :class:`InputError` for a bad input;
+      be completed (fmi2Discard); raise :class:`InputError` for a bad input. A step that
+      raises must leave the model state as it was (``self.values`` and the time are restored
+      here); a step that returns False may change the outputs (e.g. ``failed``);
     * :meth:`get_model_state` / :meth:`set_model_state` -- the Python state beyond
       ``self.values`` (both optional; the default keeps nothing else).
 
@@ -247,12 +456,15 @@ class GuardedSlave(Fmi2Slave):
         self.values: dict[str, Any] = {}
         self.var_info: dict[str, VariableInfo] = {}
         self._info_by_vr: dict[int, VariableInfo] = {}
-        self.initialized = False
-        self.init_error: str | None = None
+        #: the state of the FMI state machine (INSTANTIATED ... ERROR)
+        self.state = INSTANTIATED
+        #: why the slave is in ERROR (the illegal call or the invalid parameter)
+        self.error: str | None = None
         self.stopped: str | None = None  # set once the model cannot continue (e.g. failed)
-        self._init_values: dict[str, Any] = {}
         self.start_time = 0.0
         self.current_time = 0.0
+        self._host = _HostLogger.attach(kwargs.get("logger"), self.instance_name,
+                                        type(self).__name__)
 
     # ------------------------------------------------------------------ declarations
     def declare(
@@ -365,27 +577,42 @@ class GuardedSlave(Fmi2Slave):
     # ------------------------------------------------------------------ logging
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,
             debug: Any = None) -> None:
-        """Queue a log message for the host, with every '%' doubled.
+        """Send a message to the host, with every '%' doubled (hosts format it printf-style).
 
-        FMI hosts treat the message as a printf format (FMPy's logger proxy does): a stray
-        "%s" in a message would read a missing argument and crash the host.
+        ``debug`` (default: True for status OK, False otherwise) messages obey the host's
+        ``loggingOn``; the others reach the host's logger even when logging is off.
         """
         try:
-            super().log(str(msg).replace("%", "%%"), status, category)
+            text = str(msg).replace("%", "%%")
+            if category is None:
+                category = f"logStatus{status.name.capitalize()}"
+                if category not in self.log_categories:
+                    category = "logAll"
+            if debug is None:
+                debug = status == Fmi2Status.ok
+            host = self._host
+            if not debug and host is not None and not host.logging_on():
+                host.send(int(status), category, text)
+            else:
+                super().log(text, status, category)
         except BaseException:  # logging must never raise
             pass
 
     def log_error(self, message: str) -> None:
-        """Log ``message`` at error level (category logStatusError)."""
+        """Log ``message`` at error level (category logStatusError; reaches the host always)."""
         self.log(message, Fmi2Status.error)
 
     def log_warning(self, message: str) -> None:
-        """Log ``message`` at warning level (category logStatusWarning)."""
+        """Log ``message`` at warning level (logStatusWarning; reaches the host always)."""
         self.log(message, Fmi2Status.warning)
 
     def log_discard(self, message: str) -> None:
-        """Log ``message`` with status discard (category logStatusDiscard)."""
+        """Log ``message`` with status discard (logStatusDiscard; reaches the host always)."""
         self.log(message, Fmi2Status.discard)
+
+    def log_debug(self, message: str) -> None:
+        """Log ``message`` with status OK as a debug message (only while loggingOn)."""
+        self.log(message, Fmi2Status.ok, debug=True)
 
     def _log_exception(self, where: str, exc: BaseException) -> None:
         if isinstance(exc, ValueError):  # our own checks: the message says it all
@@ -393,6 +620,37 @@ class GuardedSlave(Fmi2Slave):
         else:
             tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
             self.log_error(f"{where}: unexpected {type(exc).__name__}: {exc}\n{tb}")
+
+    # ------------------------------------------------------------------ state machine
+    def illegal(self, call: str, allowed: Sequence[str], detail: str = "") -> None:
+        """Refuse an illegal call: log it at error level, naming the call, the current state
+        and the states it is allowed in, and go to ERROR (every step is then discarded until
+        fmi2Reset or fmi2SetFMUstate). Nothing else changes. After fmi2Terminate the slave
+        stays terminated."""
+        what = (f"{call}: illegal in state {self.state} (allowed in {' or '.join(allowed)})"
+                + (f": {detail}" if detail else ""))
+        if self.state == TERMINATED:
+            self.log_error(f"{what}; ignored (the FMU is terminated: call fmi2Reset to start "
+                           f"again)")
+            return
+        if self.state != ERROR:
+            self.error = what
+        self.state = ERROR
+        self.log_error(f"{what}; ignored, nothing changed. The FMU is now in the error state: "
+                       f"every fmi2DoStep returns fmi2Discard until fmi2Reset (or "
+                       f"fmi2SetFMUstate)")
+
+    def enter_error(self, why: str) -> None:
+        """Go to ERROR for a reason that is not an illegal call (e.g. an internal failure
+        that left the model state unknown); log ``why`` at error level."""
+        if self.state not in (ERROR, TERMINATED):
+            self.error = why
+            self.state = ERROR
+        self.log_error(why)
+
+    def _time_matches(self, t: float) -> bool:
+        """``t`` is the FMU's time to a few ulps (relative 1e-9, absolute near 0)."""
+        return abs(t - self.current_time) <= 1e-9 * max(1.0, abs(self.current_time))
 
     # ------------------------------------------------------------------ hooks for subclasses
     def initialize(self) -> None:
@@ -412,15 +670,29 @@ class GuardedSlave(Fmi2Slave):
     # ------------------------------------------------------------------ FMI entry points
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
                          tolerance: float | None = None) -> None:
-        """fmi2SetupExperiment: remember the start time."""
+        """fmi2SetupExperiment: remember the start time (only when instantiated)."""
         try:
-            self.start_time = float(start_time)
-            self.current_time = self.start_time
+            if self.state != INSTANTIATED:
+                self.illegal("fmi2SetupExperiment", (INSTANTIATED,))
+                return
+            t0 = float(start_time)
+            if not math.isfinite(t0):
+                self.illegal("fmi2SetupExperiment", (INSTANTIATED,),
+                             f"startTime: a finite number, got {t0!r}")
+                return
+            self.start_time = self.current_time = t0
         except BaseException as exc:  # the guard must catch everything
             self._log_exception("fmi2SetupExperiment", exc)
 
     def enter_initialization_mode(self) -> None:
-        """fmi2EnterInitializationMode: nothing to do."""
+        """fmi2EnterInitializationMode: instantiated -> initializationMode."""
+        try:
+            if self.state != INSTANTIATED:
+                self.illegal("fmi2EnterInitializationMode", (INSTANTIATED,))
+                return
+            self.state = INITIALIZATION_MODE
+        except BaseException as exc:
+            self._log_exception("fmi2EnterInitializationMode", exc)
 
     def exit_initialization_mode(self) -> None:
         """fmi2ExitInitializationMode: validate parameters and build the model.
@@ -429,55 +701,82 @@ class GuardedSlave(Fmi2Slave):
         then discards every step (pythonfmu 0.7.0 cannot return fmi2Error here).
         """
         try:
-            self.init_error = None
-            self.stopped = None
-            self.initialize()
-            self.initialized = True
-            self._init_values = {k: v for k, v in self.values.items()
-                                 if self.var_info[k].causality == "parameter"}
+            if self.state != INITIALIZATION_MODE:
+                self.illegal("fmi2ExitInitializationMode", (INITIALIZATION_MODE,),
+                             "the FMU is not re-initialised")
+                return
+            BLAS.refresh()
+            if BLAS.missing:
+                self.log_warning(f"fmi2ExitInitializationMode: {BLAS.missing}")
+            with BLAS:
+                self.stopped = None
+                self.initialize()
+            self.state = STEP_COMPLETE
         except BaseException as exc:
-            self.initialized = False
-            self.init_error = f"{exc}"
+            self.state = ERROR
+            self.error = (f"the FMU is not initialised ({exc}); fix the parameter and reset "
+                          f"the FMU")
             self._log_exception("fmi2ExitInitializationMode: invalid parameter", exc)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """fmi2DoStep: guarded call of :meth:`step`; False means fmi2Discard."""
+        """fmi2DoStep: guarded, transactional call of :meth:`step`; False = fmi2Discard."""
+        with BLAS:
+            try:
+                return self._do_step(float(current_time), float(step_size))
+            except BaseException as exc:
+                self._log_exception(f"fmi2DoStep at t={current_time!r}", exc)
+                return False
+
+    def _do_step(self, t: float, dt: float) -> bool:
+        where = f"fmi2DoStep at t={t!r}"
+        if self.state != STEP_COMPLETE:
+            if self.state == ERROR:
+                self.log_error(f"{where}: no step taken, the FMU is in the error state: "
+                               f"{self.error}")
+            else:
+                self.illegal("fmi2DoStep", (STEP_COMPLETE,),
+                             "call fmi2ExitInitializationMode first" if self.state in
+                             (INSTANTIATED, INITIALIZATION_MODE) else "")
+            return False
+        if not (math.isfinite(dt) and dt > 0.0):
+            self.illegal("fmi2DoStep", (STEP_COMPLETE,),
+                         f"communicationStepSize: a finite number > 0 s, got {dt!r}")
+            return False
+        if not self._time_matches(t):
+            self.illegal("fmi2DoStep", (STEP_COMPLETE,),
+                         f"currentCommunicationPoint: the FMU's time {self.current_time!r} s "
+                         f"(or the time of an FMU state restored with fmi2SetFMUstate), "
+                         f"got {t!r}")
+            return False
+        if self.stopped is not None:
+            self.log_discard(f"{where}: {self.stopped}")
+            return False
+        saved = dict(self.values)
         try:
-            if not self.initialized:
-                why = self.init_error or "fmi2ExitInitializationMode was not called"
-                self.log_error(f"fmi2DoStep at t={current_time:g}: the FMU is not initialised "
-                               f"({why}); fix the parameter and reset the FMU")
-                return False
-            changed = [k for k, v in self._init_values.items()
-                       if self.var_info[k].variability == "fixed" and self.values[k] != v]
-            if changed:
-                self.log_error(
-                    f"fmi2DoStep at t={current_time:g}: fixed parameter(s) "
-                    f"{', '.join(changed)} changed after initialisation; reset the FMU to "
-                    f"change them")
-                return False
-            if self.stopped is not None:
-                self.log_discard(f"fmi2DoStep at t={current_time:g}: {self.stopped}")
-                return False
-            if not (math.isfinite(step_size) and step_size > 0.0):
-                self.log_error(f"fmi2DoStep at t={current_time:g}: communication step size "
-                               f"must be a finite number > 0, got {step_size!r}")
-                return False
-            ok = bool(self.step(float(current_time), float(step_size)))
-            if ok:
-                self.current_time = current_time + step_size
-            return ok
+            ok = bool(self.step(t, dt))
         except InputError as exc:
-            self.log_error(f"fmi2DoStep at t={current_time:g}: invalid input: {exc}")
+            self.values = saved
+            self.log_error(f"{where}: invalid input, step not taken (state unchanged): {exc}")
             return False
         except BaseException as exc:
-            self._log_exception(f"fmi2DoStep at t={current_time:g}", exc)
+            self.values = saved
+            self._log_exception(f"{where}: step not taken (state unchanged)", exc)
             return False
+        if ok:
+            self.current_time = t + dt
+        return ok
 
     def terminate(self) -> None:
-        """fmi2Terminate: nothing to release (the model is garbage collected)."""
+        """fmi2Terminate: stepComplete (or error) -> terminated."""
+        try:
+            if self.state not in (STEP_COMPLETE, ERROR):
+                self.illegal("fmi2Terminate", (STEP_COMPLETE, ERROR))
+                return
+            self.state = TERMINATED
+        except BaseException as exc:
+            self._log_exception("fmi2Terminate", exc)
 
-    # getters/setters: never raise (a bad reference is logged and ignored)
+    # getters/setters: never raise (a bad reference is an illegal call)
     def _get(self, vrs: Sequence[int], type_: str, default: Any) -> list[Any]:
         out: list[Any] = []
         for vr in vrs:
@@ -485,8 +784,8 @@ class GuardedSlave(Fmi2Slave):
                 info = self._info_by_vr.get(vr)
                 if info is None or info.type != type_:
                     what = "unknown" if info is None else f"{info.type} variable {info.name!r}"
-                    self.log_error(f"fmi2Get{type_}: value reference {vr} is {what}, "
-                                   f"not a {type_} variable")
+                    self.illegal(f"fmi2Get{type_}", (f"every state, for a {type_} variable",),
+                                 f"value reference {vr} is {what}")
                     out.append(default)
                 else:
                     out.append(self._coerce(type_, self.values[info.name]))
@@ -495,32 +794,46 @@ class GuardedSlave(Fmi2Slave):
                 out.append(default)
         return out
 
+    def _settable(self, call: str, info: VariableInfo, value: Any) -> bool:
+        """Whether ``info`` may be set to ``value`` now; an illegal set is refused here."""
+        before_init = self.state in (INSTANTIATED, INITIALIZATION_MODE)
+        if info.causality not in ("parameter", "input"):
+            self.illegal(call, ("no state: it is not settable",),
+                         f"{info.name} has causality {info.causality}")
+            return False
+        if self.state == TERMINATED or (self.state == ERROR and info.causality != "input"):
+            self.illegal(call, (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE),
+                         f"{info.name} not set")
+            return False
+        if info.causality == "parameter" and info.variability == "fixed" and not before_init:
+            if value == self.values[info.name]:
+                return False  # the value it has: nothing to do
+            self.illegal(call, (INSTANTIATED, INITIALIZATION_MODE),
+                         f"{info.name} is a fixed parameter and cannot change after "
+                         f"initialisation (reset the FMU to change it)")
+            return False
+        return True
+
     def _set(self, vrs: Sequence[int], values: Sequence[Any], type_: str) -> None:
+        call = f"fmi2Set{type_}"
         try:
             pairs = list(zip(vrs, values, strict=False))
         except BaseException as exc:
-            self._log_exception(f"fmi2Set{type_}", exc)
+            self._log_exception(call, exc)
             return
         for vr, value in pairs:
             try:
                 info = self._info_by_vr.get(vr)
                 if info is None or info.type != type_:
                     what = "unknown" if info is None else f"{info.type} variable {info.name!r}"
-                    self.log_error(f"fmi2Set{type_}: value reference {vr} is {what}; ignored")
+                    self.illegal(call, (f"every state before fmi2Terminate, for a {type_} "
+                                        f"variable",), f"value reference {vr} is {what}")
                     continue
-                if info.causality not in ("parameter", "input"):
-                    self.log_error(f"fmi2Set{type_}: {info.name} has causality "
-                                   f"{info.causality} and cannot be set; ignored")
-                    continue
-                if (info.causality == "parameter" and info.variability == "fixed"
-                        and self.initialized):
-                    self.log_error(f"fmi2Set{type_}: {info.name} is a fixed parameter and "
-                                   f"cannot change after initialisation; ignored (reset the "
-                                   f"FMU to change it)")
-                    continue
-                self.values[info.name] = self._coerce(type_, value)
+                coerced = self._coerce(type_, value)
+                if self._settable(call, info, coerced):
+                    self.values[info.name] = coerced
             except BaseException as exc:
-                self._log_exception(f"fmi2Set{type_}", exc)
+                self._log_exception(call, exc)
 
     def get_real(self, vrs: list[int]) -> list[float]:
         """fmi2GetReal."""
@@ -539,7 +852,8 @@ class GuardedSlave(Fmi2Slave):
         return self._get(vrs, "String", "")
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        """fmi2SetReal (NaN/inf are stored and rejected by the next step)."""
+        """fmi2SetReal (NaN, inf and out-of-range inputs are stored and rejected by the next
+        step, naming the input)."""
         self._set(vrs, values, "Real")
 
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
@@ -556,41 +870,48 @@ class GuardedSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
-        """fmi2GetFMUstate: a deep copy of the whole Python state."""
-        try:
-            return copy.deepcopy({
-                "values": self.values,
-                "initialized": self.initialized,
-                "init_error": self.init_error,
-                "stopped": self.stopped,
-                "init_values": self._init_values,
-                "start_time": self.start_time,
-                "current_time": self.current_time,
-                "model": self.get_model_state(),
-            })
-        except BaseException as exc:
-            self._log_exception("fmi2GetFMUstate", exc)
-            return {"invalid": True}
+        """fmi2GetFMUstate: a deep copy of the whole Python state (in every state)."""
+        with BLAS:
+            try:
+                return copy.deepcopy({
+                    "values": self.values,
+                    "state": self.state,
+                    "error": self.error,
+                    "stopped": self.stopped,
+                    "start_time": self.start_time,
+                    "current_time": self.current_time,
+                    "model": self.get_model_state(),
+                })
+            except BaseException as exc:
+                self._log_exception("fmi2GetFMUstate", exc)
+                return {"invalid": True}
 
     def _set_fmu_state(self, state: Mapping[str, Any]) -> None:
-        """fmi2SetFMUstate: restore a state from :meth:`_get_fmu_state` (it stays reusable)."""
-        try:
-            if not isinstance(state, Mapping) or state.get("invalid"):
-                self.log_error("fmi2SetFMUstate: not a valid state of this FMU; ignored")
-                return
-            st = copy.deepcopy(dict(state))
-            self.values = st["values"]
-            self.init_error = st["init_error"]
-            self.stopped = st["stopped"]
-            self._init_values = st["init_values"]
-            self.start_time = st["start_time"]
-            self.current_time = st["current_time"]
-            self.initialized = st["initialized"]
-            self.set_model_state(st["model"])
-        except BaseException as exc:
-            self.initialized = False
-            self.init_error = f"fmi2SetFMUstate failed: {exc}"
-            self._log_exception("fmi2SetFMUstate", exc)
+        """fmi2SetFMUstate: restore a state from :meth:`_get_fmu_state` (it stays reusable),
+        the time and the state machine's state with it. An invalid state is an illegal call;
+        a state that cannot be restored leaves everything as it was."""
+        with BLAS:
+            try:
+                if (not isinstance(state, Mapping) or state.get("invalid")
+                        or "state" not in state):
+                    self.illegal("fmi2SetFMUstate", ("every state, with a state of this FMU",),
+                                 "not a valid state of this FMU")
+                    return
+                st = copy.deepcopy(dict(state))
+                saved = dict(self.values)
+                try:
+                    self.values = st["values"]
+                    self.set_model_state(st["model"])
+                except BaseException:
+                    self.values = saved
+                    raise
+                self.state = st["state"]
+                self.error = st["error"]
+                self.stopped = st["stopped"]
+                self.start_time = st["start_time"]
+                self.current_time = st["current_time"]
+            except BaseException as exc:
+                self._log_exception("fmi2SetFMUstate: the state was not restored", exc)
 
     @staticmethod
     def _fmu_state_to_bytes(state: Any) -> bytes:
