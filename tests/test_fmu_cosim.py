@@ -1,6 +1,9 @@
 """A second master: OSP libcosim (libcosimpy) runs gust generator -> plate and agrees with an
 FMPy step-by-step master to 1e-9; the system files (models/OspSystemStructure.xml and the
-SSP archive written by build_fmu.py) run under libcosim and under fmpy.ssp."""
+SSP archive written by build_fmu.py) run under libcosim and under fmpy.ssp. The SSP's FMUs
+are start-value variants of the two FMUs (same model, own GUID, the system's values as their
+start values), so fmpy.ssp, which ignores the SSD's parameter bindings, runs the same
+system as libcosim, which applies them (Ecos: tests/test_fmu_ecos.py)."""
 
 from __future__ import annotations
 
@@ -184,6 +187,75 @@ def test_ssp_is_valid_and_matches_the_osp_file(fmu_dir: Path) -> None:
     assert _osp_values() == {"gust": GUST, "plate": PLATE}
 
 
+def _ssp_fmus(ssp: Path, dest: Path) -> dict[str, Path]:
+    """The SSP's FMUs, copied to ``dest``: {component: path}."""
+    from fmpy.ssp.ssd import find_components, read_ssd
+
+    out = {}
+    with zipfile.ZipFile(ssp) as z:
+        for comp in find_components(read_ssd(str(ssp)).system):
+            path = dest / Path(comp.source).name
+            path.write_bytes(z.read(comp.source))
+            out[comp.name] = path
+    return out
+
+
+def _variables(fmu: Path) -> tuple[ET.Element, dict[str, ET.Element]]:
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    return root, {str(sv.get("name")): sv for sv in root.iter("ScalarVariable")}
+
+
+@pytest.mark.parametrize(("component", "plain"), [("gust", "AerodamageGustGenerator"),
+                                                  ("plate", "DamagedCompositePlate")])
+def test_ssp_fmus_start_with_the_systems_values(fmu_dir: Path, tmp_path: Path,
+                                                fmu_instance: Any, component: str,
+                                                plain: str) -> None:
+    """Each FMU in the SSP is its plain FMU with the bound values as start values: the same
+    variables, value references, causalities and model identifier, its own GUID, the same
+    bundled files but its generated slave script; an instance that is set nothing reports
+    the system's values."""
+    fmu = _ssp_fmus(fmu_dir / "AerodamageGustPlate.ssp", tmp_path)[component]
+    bound = {"gust": GUST, "plate": PLATE}[component]
+    root, variables = _variables(fmu)
+    plain_root, plain_variables = _variables(fmu_dir / f"{plain}.fmu")
+    assert root.get("guid") != plain_root.get("guid")
+    model = "CoSimulation"
+    assert root.find(model).get("modelIdentifier") == plain  # type: ignore[union-attr]
+    assert variables.keys() == plain_variables.keys()
+    for name, sv in variables.items():
+        other = plain_variables[name]
+        assert sv.attrib == other.attrib, name
+        (typed,), (plain_typed,) = list(sv), list(other)
+        if name in bound:
+            assert float(str(typed.get("start"))) == float(bound[name]), name
+            assert {k: v for k, v in typed.attrib.items() if k != "start"} == \
+                {k: v for k, v in plain_typed.attrib.items() if k != "start"}, name
+        else:
+            assert typed.attrib == plain_typed.attrib, name
+    with zipfile.ZipFile(fmu) as z, zipfile.ZipFile(fmu_dir / f"{plain}.fmu") as zp:
+        files, plain_files = set(z.namelist()), set(zp.namelist())
+        script = f"resources/{plain}_AerodamageGustPlate.py"
+        assert files == plain_files | {script}
+        same = plain_files - {"modelDescription.xml", "resources/slavemodule.txt"}
+        assert all(z.read(n) == zp.read(n) for n in same)
+        assert z.read("resources/slavemodule.txt").decode().strip() == Path(script).stem
+    inst = fmu_instance(fmu)
+    assert inst.initialize() == 0
+    assert {name: inst.get(name) for name in bound} == bound
+
+
+def test_ssp_fmus_keep_their_start_values_after_reset(fmu_dir: Path, tmp_path: Path,
+                                                      fmu_instance: Any) -> None:
+    fmu = _ssp_fmus(fmu_dir / "AerodamageGustPlate.ssp", tmp_path)["plate"]
+    inst = fmu_instance(fmu)
+    assert inst.initialize(**{"gust.amplitude": 0.003}) == 0
+    assert inst.get("gust.amplitude") == 0.003
+    inst.fmu.reset()
+    assert inst.initialize() == 0
+    assert inst.get("gust.amplitude") == PLATE["gust.amplitude"]
+
+
 def test_system_gust_reproduces_the_paper_forcing(plate_fmu: Path, fmu_instance: Any) -> None:
     """velocity_amplitude = 0.004 U at 120 rad/s, U the plate's flow speed at lambda = 18."""
     p = fmu_instance(plate_fmu)
@@ -200,22 +272,21 @@ def test_system_gust_reproduces_the_paper_forcing(plate_fmu: Path, fmu_instance:
 
 def test_ssp_runs_under_fmpy(fmu_dir: Path, gust_fmu: Path, plate_fmu: Path,
                              fmu_instance: Any) -> None:
+    """fmpy.ssp ignores the SSD's parameter bindings: given only the small mesh, it runs the
+    bound system (the plain FMUs with the bound values) -- the SSP's FMUs start with them."""
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import Parameter, ParameterSet
 
     ssp = fmu_dir / "AerodamageGustPlate.ssp"
-    params = _ssp_parameters(ssp)
-    # fmpy.ssp ignores the SSD's ParameterBindings: pass them (and the small mesh) explicitly
+    mesh = {k: v for k, v in SMALL.items() if k not in PLATE}
     pset = ParameterSet(name="test", parameters=[
-        Parameter(name=f"{comp}.{name}", type="Integer" if isinstance(v, int) else "Real",
-                  value=v)
-        for comp, values in (("gust", params["gust"]), ("plate", {**params["plate"], **SMALL}))
-        for name, v in values.items()])
+        Parameter(name=f"plate.{name}", type="Integer" if isinstance(v, int) else "Real",
+                  value=v) for name, v in mesh.items()])
     res = simulate_ssp(str(ssp), stop_time=N * DT - DT / 2, step_size=DT, parameter_set=pset)
     assert len(res) == N
     got = np.array([res[f"plate.{n}"] for n in RECORDED]).T
     # fmpy.ssp starts its connectors at 0: the plate's first step sees no gust
-    ref = fmpy_reference(fmu_instance, gust_fmu, plate_fmu, GUST, SMALL,
+    ref = fmpy_reference(fmu_instance, gust_fmu, plate_fmu, GUST, {**PLATE, **SMALL},
                          zero_first_inputs=True)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=0)
 

@@ -1,0 +1,186 @@
+"""A third importer: Ecos (ecospy, FMUs in process) runs the plate alone like the FMPy
+master, and the SSP system ``AerodamageGustPlate.ssp`` as written by build_fmu.py gives
+libcosim's numbers under Ecos and -- but for the first step, see below -- under fmpy.ssp.
+
+Each importer runs in a subprocess (this file run as a script, see :func:`main`), capped in
+memory and time: a crash or a hang of a host fails one test, and the FMUs' Python modules
+never enter the test process.
+
+fmpy.ssp starts every connector at 0, so the plate's first step sees no gust where
+libcosim and Ecos pass the gust generator's initial output (the Dryden turbulence starts in
+its stationary state, not at 0): from then on the inputs are the same, and
+``tests/test_fmu_cosim.py::test_ssp_runs_under_fmpy`` shows that this one step is the whole
+difference (1e-9 against an FMPy master that zeroes the first inputs). Its effect on ξ_max
+after 5 s is below 2e-3 relative.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ecospy")
+
+THIS = Path(__file__).resolve()
+#: a small, quick version of the paper's cantilever, without the built-in paper gust
+SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
+         "flutter_update_interval": 0.02, "gust.amplitude": 0.0}
+INPUTS = {"gust_pressure": 25.0, "gust_velocity": 0.3}
+RECORDED = ("tip_displacement", "midpoint_stress", "xi_max", "lambda_fl", "cycles")
+DT, N = 0.005, 12
+#: the SSP run of the agreement test: its step, the number of steps (5 s)
+SSP_DT, SSP_N = 0.005, 1000
+#: address-space cap [bytes] and time limit [s] of an importer's process
+MEMORY, TIMEOUT = 4 * 1024**3, 600
+
+
+# ------------------------------------------------------------------ the importers (script)
+def ecos_plate(fmu: str, n: int, dt: float, values: dict[str, Any]) -> list[list[float]]:
+    """The plate FMU alone under Ecos: ``values`` as a parameter set, ``n`` steps of ``dt``;
+    after each step [time, *RECORDED]."""
+    from ecospy import EcosLib, EcosSimulation, EcosSimulationStructure
+
+    EcosLib.set_log_level("warn")
+    structure = EcosSimulationStructure()
+    structure.add_model("plate", fmu)
+    structure.add_parameter_set("values", {f"plate::{k}": v for k, v in values.items()})
+    sim = EcosSimulation(structure=structure, step_size=dt)
+    assert sim.init(parameter_set="values")
+    rows = []
+    for _ in range(n):
+        sim.step(1)
+        rows.append([sim.get_time()] + [sim.get_real(f"plate::{k}") for k in RECORDED])
+    sim.terminate()
+    sim.free()
+    return rows
+
+
+def ecos_ssp(ssp: str, n: int, dt: float) -> dict[str, float]:
+    """The SSP under Ecos, as it is (nothing set): the plate's outputs after ``n`` steps."""
+    from ecospy import EcosLib, EcosSimulation
+
+    EcosLib.set_log_level("warn")
+    sim = EcosSimulation(step_size=dt, ssp_path=ssp)
+    assert sim.init()
+    sim.step(n)
+    out = {k: sim.get_real(f"plate::{k}") for k in RECORDED}
+    out["failed"] = float(sim.get_bool("plate::failed"))
+    sim.terminate()
+    sim.free()
+    return out
+
+
+def libcosim_ssp(ssp: str, n: int, dt: float) -> dict[str, float]:
+    """The SSP under libcosim, as it is: the plate's outputs after ``n`` steps."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)
+    ns = round(dt * 1e9)
+    ex = CosimExecution.from_ssp_file(ssp, step_size=ns)
+    plate = ex.slave_index_from_instance_name("plate")
+    refs = {v.name.decode(): v.reference for v in ex.slave_variables(plate)}
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    assert ex.simulate_until(n * ns), ex.status()
+    out = {k: obs.last_real_values(plate, [refs[k]])[0] for k in RECORDED}
+    out["failed"] = float(obs.last_boolean_values(plate, [refs["failed"]])[0])
+    return out
+
+
+def fmpy_ssp(ssp: str, n: int, dt: float) -> dict[str, float]:
+    """The SSP under fmpy.ssp, as it is: the plate's outputs after ``n`` steps (the SSD
+    exposes the recorded outputs as connectors)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    res = simulate_ssp(ssp, stop_time=(n - 0.5) * dt, step_size=dt)
+    assert len(res) == n, len(res)
+    return {k: float(res[f"plate.{k}"][-1]) for k in RECORDED if f"plate.{k}" in
+            res.dtype.names}
+
+
+def main(argv: list[str]) -> int:
+    """``python test_fmu_ecos.py KIND PATH N DT [JSON values]``: print the result as JSON."""
+    kind, path, n, dt = argv[0], argv[1], int(argv[2]), float(argv[3])
+    runners = {"ecos-ssp": ecos_ssp, "libcosim-ssp": libcosim_ssp, "fmpy-ssp": fmpy_ssp}
+    if kind == "ecos-plate":
+        result: Any = ecos_plate(path, n, dt, json.loads(argv[4]))
+    else:
+        result = runners[kind](path, n, dt)
+    print(json.dumps(result))
+    sys.stdout.flush()
+    return 0
+
+
+# ------------------------------------------------------------------ the tests
+def _cap() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY, MEMORY))
+
+
+def start(kind: str, path: Path, n: int, dt: float, values: dict[str, Any] | None = None
+          ) -> subprocess.Popen[str]:
+    """Start one importer run in a subprocess (single-threaded BLAS, as the README says)."""
+    args = [sys.executable, str(THIS), kind, str(path), str(n), repr(dt)]
+    if values is not None:
+        args.append(json.dumps(values))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, preexec_fn=_cap)
+
+
+def finish(proc: subprocess.Popen[str]) -> Any:
+    """The JSON result of a run started by :func:`start` (fails the test on a crash)."""
+    try:
+        out, err = proc.communicate(timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"{proc.args[2]} did not finish in {TIMEOUT} s:\n{err[-3000:]}")
+    assert proc.returncode == 0, f"{proc.args[2]}: exit {proc.returncode}\n{err[-3000:]}"
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> None:
+    got = np.array(finish(start("ecos-plate", plate_fmu, N, DT, {**SMALL, **INPUTS})))
+    inst = fmu_instance(plate_fmu)
+    assert inst.initialize(**SMALL) == 0
+    inst.set(**INPUTS)
+    ref = []
+    for _ in range(N):
+        assert inst.step(DT) == 0
+        ref.append([inst.time] + [inst.get(k) for k in RECORDED])
+    np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
+    assert np.ptp(got[:, 1]) > 0.0
+
+
+@pytest.mark.slow
+def test_importers_agree_on_the_ssp(fmu_dir: Path) -> None:
+    """libcosim (applies the SSD's bindings), Ecos and fmpy.ssp (ignore them) on the SSP as
+    shipped, 5 s: Ecos gives libcosim's numbers to 1e-9; fmpy.ssp differs by its first step
+    only (module docstring)."""
+    ssp = fmu_dir / "AerodamageGustPlate.ssp"
+    procs = {kind: start(kind, ssp, SSP_N, SSP_DT)
+             for kind in ("libcosim-ssp", "ecos-ssp", "fmpy-ssp")}
+    res = {kind: finish(proc) for kind, proc in procs.items()}
+    ref = res["libcosim-ssp"]
+    assert ref["xi_max"] > 0.0 and not ref["failed"]
+    for key in RECORDED:
+        assert res["ecos-ssp"][key] == pytest.approx(ref[key], rel=1e-9, abs=0), key
+    assert res["ecos-ssp"]["failed"] == ref["failed"]
+    assert res["fmpy-ssp"]["xi_max"] == pytest.approx(ref["xi_max"], rel=2e-3)
+    assert res["fmpy-ssp"]["lambda_fl"] == pytest.approx(ref["lambda_fl"], rel=1e-9)
+
+
+if __name__ == "__main__":
+    # skip interpreter finalisation: pythonfmu 0.7.0's binary can abort a host at exit after
+    # its FMU was freed (README, "Known limitations"); the result is printed and flushed
+    os._exit(main(sys.argv[1:]))
