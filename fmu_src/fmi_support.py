@@ -712,6 +712,8 @@ class GuardedSlave(Fmi2Slave):
                 self.stopped = None
                 self.initialize()
             self.state = STEP_COMPLETE
+            self.log_debug(f"fmi2ExitInitializationMode: initialised at t = "
+                           f"{self.current_time!r} s")
         except BaseException as exc:
             self.state = ERROR
             self.error = (f"the FMU is not initialised ({exc}); fix the parameter and reset "

@@ -1,9 +1,17 @@
 """DamagedCompositePlate.fmu under FMPy: simulate_fmu, a step-by-step master, agreement with
-the physics package, FMU state, error handling, several instances, reset."""
+the physics package, FMU state, error handling (input ranges, failure beyond flutter, messages
+with logging off), several instances, reset, BLAS threads of the host.
+
+The FMI state machine and transactional steps are in tests/test_fmu_state_machine.py."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import resource
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -23,8 +31,9 @@ OUTPUTS = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi
            "failed")
 
 
-def direct_simulator(**overrides: Any) -> Any:
-    """The physics package's Simulator for the FMU's start values plus SMALL."""
+def direct_simulator(gust: bool = False, **overrides: Any) -> Any:
+    """The physics package's Simulator for the FMU's start values plus SMALL (``gust``:
+    with the preset's built-in gust instead of SMALL's gust.amplitude = 0)."""
     from aerodamage.analysis.simulator import Simulator, SimulatorSettings
     from aerodamage.case.loader import case_from_dict
 
@@ -32,6 +41,8 @@ def direct_simulator(**overrides: Any) -> Any:
     data["mesh"] = {"nx": SMALL["mesh.nx"], "ny": SMALL["mesh.ny"],
                     "n_modes": SMALL["mesh.n_modes"],
                     "n_modes_dynamics": SMALL["mesh.n_modes_dynamics"]}
+    if not gust:
+        data.setdefault("gust", {})["amplitude"] = SMALL["gust.amplitude"]
     settings = SimulatorSettings(time_scale=overrides.get("time_scale", 1.0),
                                  flutter_update_interval=SMALL["flutter_update_interval"])
     return Simulator(case_from_dict(data), settings)
@@ -183,12 +194,33 @@ def test_bad_parameter_is_reported_at_initialisation(plate_fmu: Path, fmu_instan
     assert all(np.isfinite(float(out[n])) for n in OUTPUTS)
 
 
-@pytest.mark.parametrize(("name", "value"), [
-    ("q_inf", float("nan")), ("q_inf", -1.0), ("q_inf", float("inf")),
-    ("gust_velocity", float("nan")), ("gust_pressure", float("-inf")),
+#: the declared range of every input: physical bounds (see DamagedCompositePlate.INPUTS)
+INPUT_RANGES = {"q_inf": (0.0, 1e7), "gust_velocity": (-1e3, 1e3),
+                "gust_pressure": (-1e7, 1e7)}
+
+
+def test_every_input_declares_its_range_and_the_zero_order_hold(plate_fmu: Path) -> None:
+    from fmpy import read_model_description
+
+    md = read_model_description(str(plate_fmu))
+    inputs = {v.name: v for v in md.modelVariables if v.causality == "input"}
+    assert set(inputs) == set(INPUT_RANGES)
+    for name, (lo, hi) in INPUT_RANGES.items():
+        v = inputs[name]
+        assert (float(v.min), float(v.max)) == (lo, hi), name
+        assert lo <= float(v.start) <= hi, name
+        assert "zero-order hold" in v.description, name
+
+
+@pytest.mark.parametrize(("name", "value", "shown"), [
+    ("q_inf", float("nan"), "nan"), ("q_inf", -1.0, "-1"), ("q_inf", float("inf"), "inf"),
+    ("q_inf", 1e30, "1e+30"), ("q_inf", 1.0000001e7, "1e+07"),
+    ("gust_velocity", float("nan"), "nan"), ("gust_velocity", 1e30, "1e+30"),
+    ("gust_velocity", -1001.0, "-1001"),
+    ("gust_pressure", float("-inf"), "-inf"), ("gust_pressure", -1e30, "-1e+30"),
 ])
 def test_bad_input_gives_discard_with_message(plate_fmu: Path, fmu_instance: Any, name: str,
-                                             value: float) -> None:
+                                             value: float, shown: str) -> None:
     inst = fmu_instance(plate_fmu)
     assert inst.initialize(**SMALL) == 0
     q18 = q_paper(inst)
@@ -196,7 +228,13 @@ def test_bad_input_gives_discard_with_message(plate_fmu: Path, fmu_instance: Any
     before = inst.outputs()
     inst.set(**{**inputs_at(inst.time, q18), name: value})
     assert inst.step(DT) == 2
-    assert inst.errors() and name in inst.errors()[-1], inst.messages
+    # the message names the input, its range and the value: "q_inf: a number in [0, 1e+07]
+    # Pa, got 1e+30"
+    lo, hi = INPUT_RANGES[name]
+    assert inst.errors(), inst.messages
+    message = inst.errors()[-1]
+    assert f"{name}: a number in [{lo:g}, {hi:g}]" in message and f"got {shown}" in message
+    assert not inst.get("failed")
     assert inst.outputs() == before
     # the state did not change: with a good input the run goes on as if nothing happened
     rest = run_master(inst, 2, q18, t0=inst.time)
@@ -222,7 +260,29 @@ def test_beyond_flutter_discards_with_failed_and_finite_outputs(plate_fmu: Path,
     out = inst.outputs()
     assert out["failed"] is True
     assert all(math.isfinite(float(out[n])) for n in OUTPUTS)
-    assert any("failed" in m for _, m in inst.messages)
+    assert any("failed" in m and "q_inf" in m for m in inst.errors()), inst.messages
+    assert inst.step(DT) == 2  # it stays failed
+
+
+@pytest.mark.parametrize("q", [1e6, 1e7])
+def test_q_far_beyond_flutter_fails_naming_q_inf_and_q_flutter(plate_fmu: Path,
+                                                               fmu_instance: Any,
+                                                               q: float) -> None:
+    """q_inf in range but far beyond flutter: failed = true, discard, finite outputs and a
+    message naming q_inf (its value in Pa) and q_flutter (issue 9, row 7)."""
+    inst = fmu_instance(plate_fmu)
+    assert inst.initialize(**SMALL) == 0
+    q_fl = inst.get("q_flutter")
+    assert q > 10 * q_fl
+    run_master(inst, 2, q_paper(inst))
+    inst.set(q_inf=q, gust_velocity=0.0, gust_pressure=0.0)
+    assert inst.step(DT) == 2
+    out = inst.outputs()
+    assert out["failed"] is True
+    assert all(math.isfinite(float(out[n])) for n in OUTPUTS)
+    message = inst.errors()[-1]
+    assert "q_inf" in message and "q_flutter" in message, message
+    assert f"{q:g}" in message or f"{q:.6g}" in message, message
     assert inst.step(DT) == 2  # it stays failed
 
 
@@ -260,13 +320,20 @@ def test_reset_gives_the_results_of_a_fresh_instance(plate_fmu: Path, fmu_instan
 
 def test_fixed_parameter_change_after_initialisation_is_refused(plate_fmu: Path,
                                                                 fmu_instance: Any) -> None:
+    """An illegal set is not executed, and the step that follows is discarded (issue 9: it
+    used to be logged and the run went on as if nothing had been asked)."""
     inst = fmu_instance(plate_fmu)
     assert inst.initialize(**SMALL) == 0
+    inst.set_value("geometry.chord", 0.1524)  # the value it has: nothing to refuse
+    assert not inst.errors()
+    inst.set(**inputs_at(0.0, q_paper(inst)))
+    assert inst.step(DT) == 0
     inst.set_value("geometry.chord", 0.3)
     assert inst.get("geometry.chord") == pytest.approx(0.1524)
     assert "geometry.chord" in inst.errors()[-1]
-    inst.set(**inputs_at(0.0, q_paper(inst)))
-    assert inst.step(DT) == 0
+    assert "initializationMode" in inst.errors()[-1]  # the states it is allowed in
+    assert inst.step(DT) == 2
+    assert "geometry.chord" in inst.errors()[-1]
 
 
 def test_percent_in_a_string_parameter_does_not_crash_the_host(plate_fmu: Path,
@@ -277,29 +344,26 @@ def test_percent_in_a_string_parameter_does_not_crash_the_host(plate_fmu: Path,
 
 
 # ------------------------------------------------------------------------------ paper gust
-def test_built_in_gust_is_the_papers_forcing(plate_fmu: Path, fmu_instance: Any) -> None:
-    """The case's gust (default 0.004 at 120 rad/s, a downwash angle) = the gust pressure
-    (2q/beta)(M^2-2)/(M^2-1) G_A(t) sampled at mid-step, as computed by the physics."""
-    from aerodamage.analysis.evolution import gust_pressure_per_unit
-
+def test_built_in_gust_is_the_simulators_case_gust(plate_fmu: Path, fmu_instance: Any) -> None:
+    """The case's gust (default 0.004 at 120 rad/s, a downwash angle) is applied by the
+    Simulator inside its steps: the FMU adds nothing, so its outputs are those of the
+    Simulator of the same case, bit for bit."""
     inst = fmu_instance(plate_fmu)
     params = {k: v for k, v in SMALL.items() if k != "gust.amplitude"}
     assert inst.initialize(**params) == 0
     assert inst.get("gust.amplitude") == 0.004
     assert inst.get("gust.omega") == 120.0
     q18 = q_paper(inst)
-    sim = direct_simulator()
-    sim.set_inputs(q_pa=q18)
-    per_unit = gust_pressure_per_unit(sim.case, sim.lambda_bar, "downwash")
+    sim = direct_simulator(gust=True)
+    sim.set_inputs(q_pa=q18, gust_velocity=0.0, gust_pressure=0.0)
     rows, ref = [], []
-    for k in range(20):
+    for _ in range(20):
         assert inst.step(DT) == 0
         rows.append(inst.outputs())
-        sim.set_inputs(gust_pressure=0.004 * math.sin(120.0 * (k + 0.5) * DT) * per_unit)
         assert sim.advance(DT)
         ref.append(dict(sim.outputs))
-    np.testing.assert_allclose(as_array(rows), as_array(ref), rtol=1e-12, atol=1e-300)
-    assert np.ptp([r["tip_displacement"] for r in rows]) > 0.0
+    np.testing.assert_array_equal(as_array(rows), as_array(ref))
+    assert np.ptp([r["tip_displacement"] for r in rows]) > 0.0  # the gust excites the plate
 
 
 def test_default_experiment_is_the_papers_case(plate_fmu: Path) -> None:
@@ -340,3 +404,94 @@ def test_initial_uniform_damage_moves_the_flutter_boundary(plate_fmu: Path) -> N
     ref = flutter_summary(model, 0.167).lambda_fl
     assert res["lambda_fl"][-1] == pytest.approx(ref, rel=2e-3)
     assert res["lambda_fl"][-1] > flutter_summary(model, 0.0).lambda_fl
+
+
+# ------------------------------------------------------------------------------ messages
+@pytest.mark.parametrize("debug_logging", [False, True])
+def test_errors_reach_the_host_with_logging_off(plate_fmu: Path, debug_logging: bool) -> None:
+    """FMPy's simulate_fmu with its default (logging off) and a logger callback: the bad
+    parameter's error arrives, once; debug messages only with logging on (issue 9, row 9).
+    pythonfmu 0.7.0 forwards its message queue only while loggingOn is true, so the FMU
+    hands error-level messages to the host's logger itself then."""
+    from fmpy import simulate_fmu
+
+    messages: list[tuple[int, str]] = []
+
+    def logger(env: Any, name: Any, status: int, category: Any, message: bytes) -> None:
+        messages.append((status, message.decode("utf-8", "replace")))
+
+    res = simulate_fmu(str(plate_fmu), start_values={**SMALL, "geometry.chord": -1.0},
+                       stop_time=0.01, output_interval=DT, logger=logger,
+                       debug_logging=debug_logging)
+    assert len(res) <= 2  # no step was taken
+    errors = [m for s, m in messages if s == 3]
+    init = [m for m in errors if "fmi2ExitInitializationMode" in m]
+    assert len(init) == 1, messages
+    assert "geometry.chord: a number > 0 m, got -1" in init[0]
+    assert any("fmi2DoStep" in m and "geometry.chord" in m for m in errors), messages
+
+    messages.clear()
+    simulate_fmu(str(plate_fmu), start_values=SMALL, stop_time=0.01, output_interval=DT,
+                 logger=logger, debug_logging=debug_logging)
+    assert not [m for s, m in messages if s >= 2], messages
+    debug = [m for s, m in messages if s == 0]
+    assert bool(debug) == debug_logging, messages
+
+
+# ------------------------------------------------------------------------------ BLAS threads
+#: a host script: numpy first, optionally the gust FMU first, then the plate; prints the
+#: plate's outputs (hex) and the BLAS thread counts before and after
+BLAS_HOST = r"""
+import json, os, sys
+import numpy
+from threadpoolctl import threadpool_info
+from fmpy import simulate_fmu
+plate, gust, gust_first = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
+threads = lambda: {i["filepath"]: i["num_threads"] for i in threadpool_info()
+                   if i["user_api"] == "blas"}
+before = threads()
+if gust_first:
+    simulate_fmu(gust, stop_time=0.05, output_interval=0.001, start_values={"sigma_w": 1.0})
+res = simulate_fmu(plate, stop_time=0.3, output_interval=0.002,
+                   start_values={"flutter_update_interval": 0.02},
+                   output=["tip_displacement", "midpoint_stress", "xi_max", "lambda_fl",
+                           "cycles"])
+print(json.dumps({"before": before, "after": threads(),
+                  "out": {n: [float(x).hex() for x in res[n]] for n in res.dtype.names}}))
+sys.stdout.flush()
+os._exit(0)  # pythonfmu 0.7.0 can abort at interpreter exit (README, Known limitations)
+"""
+BLAS_HOST_MEMORY = 4 * 1024**3
+
+
+def _run_blas_host(plate_fmu: Path, gust_fmu: Path, gust_first: bool,
+                   threads: str | None) -> dict[str, Any]:
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    if threads is not None:
+        env["OPENBLAS_NUM_THREADS"] = threads
+
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (BLAS_HOST_MEMORY, BLAS_HOST_MEMORY))
+
+    res = subprocess.run([sys.executable, "-c", BLAS_HOST, str(plate_fmu), str(gust_fmu),
+                          "1" if gust_first else "0"], capture_output=True, text=True,
+                         env=env, timeout=600, preexec_fn=cap, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("host_threads", [None, "2"])
+def test_outputs_do_not_depend_on_the_hosts_blas_threads(plate_fmu: Path, gust_fmu: Path,
+                                                         host_threads: str | None) -> None:
+    """A host with multi-threaded BLAS (OPENBLAS_NUM_THREADS unset or 2, numpy imported
+    first, the gust FMU run first) gets the outputs of a fresh single-threaded process bit
+    for bit, and its own thread setting back (issue 9, row 12)."""
+    threaded = _run_blas_host(plate_fmu, gust_fmu, True, host_threads)
+    fresh = _run_blas_host(plate_fmu, gust_fmu, False, "1")
+    assert set(fresh["after"].values()) == {1}
+    expected = 2 if host_threads == "2" else min(os.cpu_count() or 1, 64)
+    assert set(threaded["after"].values()) == {expected}  # the host's setting, unchanged
+    for path, n in threaded["before"].items():
+        assert threaded["after"][path] == n
+    assert threaded["out"] == fresh["out"]
