@@ -8,7 +8,14 @@ downwash angle) with FMPy's ``simulate_fmu`` at the paper's operating point λ̄
 (q∞ = 12.14 kPa) and at λ̄ = 19.9 (inside the band where damage growth leads to flutter),
 with a damage time-scale factor so that a few seconds of co-simulation stand for a
 service life, and writes ``paper-case-fmu.png`` (tip displacement, damage ξ and the flutter
-boundary λ̄_FL over time) and ``paper-case-fmu.csv``.
+boundary λ̄_FL over time) and ``paper-case-fmu-lambda<λ̄>.csv``.
+
+A run that the FMU cuts short is an error, not a short result: if a step is discarded or
+the result ends before ``--stop-time`` without the plate having failed (``failed``, a
+legitimate end: the flutter boundary was reached), the script prints one line,
+``run_paper_case.py: error: λ̄ = ...: ... FMU log: ...`` with the FMU's error messages, and
+exits with status 1. ``--start NAME=VALUE`` passes extra start values to the FMU (e.g. a
+finer ``mesh.nx``).
 """
 
 from __future__ import annotations
@@ -22,7 +29,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import math
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,30 +48,91 @@ def q_of_lambda(lam: float) -> float:
     return load_case("paper-cantilever").q_of_lambda(lam)
 
 
-def run(lam: float, stop_time: float, time_scale: float, step: float) -> np.ndarray:
+class RunError(RuntimeError):
+    """The FMU did not complete a run (its message is one line, with the FMU's log)."""
+
+
+def log_text(messages: list[tuple[int, str]]) -> str:
+    """The FMU's warning/discard/error messages, one line ("no message" if none)."""
+    names = {1: "warning", 2: "discard", 3: "error", 4: "fatal"}
+    text = [f"[{names.get(status, status)}] {msg.strip().splitlines()[0] if msg.strip() else ''}"
+            for status, msg in messages if status >= 1]
+    return " | ".join(text) if text else "no message"
+
+
+def run(fmu: Path, lam: float, stop_time: float, time_scale: float, step: float,
+        start_values: dict[str, Any] | None = None) -> np.ndarray:
+    """Simulate ``fmu`` with FMPy at λ̄ = ``lam``; the result, which reaches ``stop_time``
+    unless the plate failed. RunError if the FMU stopped the run for any other reason."""
     from fmpy import simulate_fmu
 
     q = q_of_lambda(lam)
     inputs = np.array([(0.0, q, 0.0, 0.0), (stop_time, q, 0.0, 0.0)],
                       dtype=[("time", float), ("q_inf", float), ("gust_velocity", float),
                              ("gust_pressure", float)])
-    return simulate_fmu(
-        str(FMU), stop_time=stop_time, output_interval=step, input=inputs,
-        start_values={"time_scale": time_scale, "flutter_update_interval": 0.05},
-        output=OUTPUTS)
+    messages: list[tuple[int, str]] = []
+
+    def logger(env: Any, instance: Any, status: int, category: Any, message: bytes) -> None:
+        messages.append((int(status), message.decode("utf-8", "replace")))
+
+    where = f"lambda = {lam:g}"
+    try:
+        result = simulate_fmu(
+            str(fmu), stop_time=stop_time, output_interval=step, input=inputs,
+            start_values={"time_scale": time_scale, "flutter_update_interval": 0.05,
+                          **(start_values or {})},
+            output=OUTPUTS, logger=logger)
+    except Exception as exc:  # FMPy raises for fmi2Error/fmi2Fatal and bad start values
+        raise RunError(f"{where}: FMPy: {' '.join(str(exc).split())}; FMU log: "
+                       f"{log_text(messages)}") from None
+    end = float(result["time"][-1]) if len(result) else math.nan
+    if not math.isclose(end, stop_time, rel_tol=0.0, abs_tol=step * 1e-6):
+        if not (len(result) and bool(result["failed"][-1])):
+            raise RunError(f"{where}: the FMU stopped the run at t = {end:g} s of "
+                           f"{stop_time:g} s (a step was discarded, the plate has not "
+                           f"failed); FMU log: {log_text(messages)}")
+    return result
 
 
-def main() -> int:
+def parse_start(items: list[str]) -> dict[str, Any]:
+    """``NAME=VALUE`` strings -> start values (int, float or string)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"run_paper_case.py: error: --start: NAME=VALUE, got {item!r}")
+        value: Any = text
+        for kind in (int, float):
+            try:
+                value = kind(text)
+                break
+            except ValueError:
+                continue
+        out[name] = value
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="out", help="output directory (default out/)")
     parser.add_argument("--stop-time", type=float, default=4.0, help="simulated time [s]")
-    args = parser.parse_args()
-    if not FMU.is_file():
-        raise SystemExit(f"{FMU} not found: run `python build_fmu.py` first")
+    parser.add_argument("--fmu", type=Path, default=FMU,
+                        help="the plate FMU (default models/DamagedCompositePlate.fmu)")
+    parser.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
+                        help="an extra start value of the FMU (repeatable)")
+    args = parser.parse_args(argv)
+    if not args.fmu.is_file():
+        raise SystemExit(f"{args.fmu} not found: run `python build_fmu.py` first")
+    start = parse_start(args.start)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {18.0: 2.0e5, 19.9: 20.0}  # λ̄ -> fatigue cycles per response cycle
-    results = {lam: run(lam, args.stop_time, ts, 0.002) for lam, ts in runs.items()}
+    try:
+        results = {lam: run(args.fmu, lam, args.stop_time, ts, 0.002, start)
+                   for lam, ts in runs.items()}
+    except RunError as exc:
+        print(f"run_paper_case.py: error: {exc}", file=sys.stderr)
+        return 1
 
     import matplotlib
 
@@ -108,12 +178,15 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    code = main()
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse and the checks above: print, then leave below
+        if isinstance(exc.code, str):
+            print(exc.code, file=sys.stderr)
+        code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
     # Skip interpreter finalisation: after FMPy has unloaded the pythonfmu binary, its
     # exit-time clean-up can still abort the process (see the note at the top and the
     # README, "Known limitations"); every result is written and flushed by now.
-    import sys
-
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -260,6 +260,48 @@ def test_fmu_backend_runs_on_the_workers(client: Any, case: Any, plate_fmu: Path
     assert found and all(found.values())
 
 
+#: one FMU point in a fresh process (its FMU never loads into the test process); extra start
+#: values (JSON) patched into the backend's start values stand for a bad parameter
+FMU_POINT = """
+import json, os, sys
+from aerodamage.case.loader import load_case
+from aerodamage.frontends import sweep
+from aerodamage.frontends.sweep import backends
+case_file, fmu, lam, extra = sys.argv[1], sys.argv[2], float(sys.argv[3]), json.loads(sys.argv[4])
+if extra:
+    start = backends.fmu_start_values
+    backends.fmu_start_values = lambda c, o: {**start(c, o), **extra}
+(point,) = sweep.points(load_case(case_file), [lam], backend="fmu",
+                        fmu=sweep.fmu_options(fmu, stop_time=0.1), max_cycles=1e4)
+row = backends.run_point(point)
+print(json.dumps({k: row[k] for k in ("error", "failed", "cycles", "n_evaluations")}))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize(("lam", "extra", "named"), [
+    (20000.0, {}, "q_inf"),  # q = 1.3e7 Pa, beyond the input's declared range
+    (20.15, {"geometry.chord": -2.0}, "geometry.chord"),  # refused at initialisation
+])
+def test_fmu_backend_gives_an_error_row_not_a_short_result(
+        case_file: Path, plate_fmu: Path, lam: float, extra: dict[str, Any],
+        named: str) -> None:
+    """A point the FMU refuses gives a row whose error is the FMU's message (naming the
+    input or parameter), not a row of results cut short."""
+    import json
+
+    res = subprocess.run([sys.executable, "-c", FMU_POINT, str(case_file), str(plate_fmu),
+                          repr(lam), json.dumps(extra)], capture_output=True, text=True,
+                         timeout=100, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+                         check=False)
+    assert res.returncode == 0, res.stderr[-3000:]
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    assert row["error"] and row["error"].startswith("fmu: ") and named in row["error"], row
+    assert "\n" not in row["error"]
+    assert row["failed"] is None and row["cycles"] is None  # no results reported
+
+
 def test_cli_sweep_writes_csv_and_figures(case_file: Path, client: Any, tmp_path: Path,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli" / "s.csv"

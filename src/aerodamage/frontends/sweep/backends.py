@@ -197,30 +197,41 @@ class _FmuInstance:
         return float(self.fmu.getReal([v.valueReference])[0])
 
     def first_error(self) -> str:
-        """The first message the FMU logged with status error or worse ("" if none)."""
-        errs = [m for s, m in self.messages if s >= 3]
-        return errs[0] if errs else ""
+        """The FMU's first message with status error or worse, else its first discard
+        message ("" if none): what the FMU said went wrong."""
+        for worst in (3, 2):
+            errs = [m for s, m in self.messages if s >= worst]
+            if errs:
+                return " ".join(errs[0].split())
+        return ""
+
+    def fail(self, what: str) -> ValueError:
+        """A ValueError ``fmu: <what>: <the FMU's first error>`` (one line)."""
+        return ValueError(f"fmu: {what}: {self.first_error() or 'no message from the FMU'}")
 
     def initialise(self, values: dict[str, Any]) -> None:
         """Set up the experiment at t = 0 with the start values ``values``; ValueError with
-        the FMU's message if it refuses them."""
+        the FMU's message if it refuses them (also when it only logs an error: pythonfmu
+        0.7.0 returns fmi2OK from fmi2ExitInitializationMode)."""
         from fmpy.fmi1 import FMICallException
 
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in values.items():
-            self.set(name, value)
         try:
+            self.fmu.setupExperiment(startTime=0.0)
+            self.fmu.enterInitializationMode()
+            for name, value in values.items():
+                self.set(name, value)
             self.fmu.exitInitializationMode()
-        except FMICallException:
-            raise ValueError(f"fmu: initialisation failed: {self.first_error()}") from None
-        if self.first_error():
-            raise ValueError(f"fmu: {self.first_error()}")
+        except FMICallException as exc:
+            raise self.fail(f"initialisation failed ({exc})") from None
+        if any(s >= 3 for s, _ in self.messages):
+            raise self.fail("initialisation failed")
 
     def step_to_failure(self, opts: FmuOptions, max_cycles: float) -> tuple[int, bool]:
         """Step by ``opts.step_size`` until the FMU fails (the step returns fmi2Discard with
         ``failed`` set), its cycle count reaches ``max_cycles`` or ``opts.stop_time``;
-        returns (steps taken, failed)."""
+        returns (steps taken, failed). A step the FMU does not complete for another reason
+        (a discard without ``failed``, an error) raises ValueError with the FMU's message:
+        the row reports it instead of a result cut short."""
         from fmpy.fmi1 import FMICallException
 
         t, n_steps = 0.0, 0
@@ -228,11 +239,10 @@ class _FmuInstance:
         while n_steps < n_total:
             try:
                 self.fmu.doStep(t, opts.step_size)
-            except FMICallException:
-                if self.get("failed"):
+            except FMICallException as exc:
+                if exc.status == 2 and self.get("failed"):
                     return n_steps + 1, True
-                raise ValueError(f"fmu: step at t = {t:g} s discarded: "
-                                 f"{self.first_error() or 'no message'}") from None
+                raise self.fail(f"step at t = {t:g} s not completed ({exc})") from None
             n_steps += 1
             t = n_steps * opts.step_size
             if self.get("cycles") >= max_cycles:
