@@ -1,4 +1,5 @@
-"""AerodamageGustGenerator.fmu: harmonic and Dryden gusts, determinism, state, and the gust
+"""AerodamageGustGenerator.fmu: harmonic and Dryden gusts, determinism, state, long steps
+(vectorised propagation, a floor for sample_time, transactional steps), and the gust
 generator coupled to the plate FMU."""
 
 from __future__ import annotations
@@ -166,13 +167,14 @@ def test_gust_generator_drives_the_plate(gust_fmu: Path, plate_fmu: Path,
         wg, pg = g.get("gust_velocity"), g.get("gust_pressure")
         gusts.append((wg, pg))
         p.set(gust_velocity=wg, gust_pressure=pg)
-        assert p.step(dt) == 0 and g.step(dt) == 0
+        assert p.step(dt) == 0 and g.step(dt) == 0, (p.messages, g.messages)
         outs.append(p.get("tip_displacement"))
     assert np.ptp([w for w, _ in gusts]) > 0 and np.ptp(outs) > 0
     import tomllib
 
     data = tomllib.loads(preset_path("paper-cantilever").read_text())
     data["mesh"] = {"nx": 4, "ny": 4, "n_modes": 8, "n_modes_dynamics": 8}
+    data.setdefault("gust", {})["amplitude"] = 0.0  # as SMALL_PLATE: no built-in gust
     sim = Simulator(case_from_dict(data), SimulatorSettings(time_scale=1.0,
                                                             flutter_update_interval=0.02))
     q = p.get("q_inf")
@@ -182,3 +184,76 @@ def test_gust_generator_drives_the_plate(gust_fmu: Path, plate_fmu: Path,
         assert sim.advance(dt)
         ref.append(sim.outputs["tip_displacement"])
     np.testing.assert_array_equal(outs, ref)
+
+
+# ------------------------------------------------------------------------------ long steps
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 1024, 1500])
+def test_vectorised_propagation_is_the_recursion(gust_module: ModuleType, n: int) -> None:
+    """x_L = Phi^L x_0 + sum_j Phi^(L-1-j) G xi_j (chunks of CHUNK sub-steps) is the
+    sub-step recursion x_{k+1} = Phi x_k + G xi_k, to rounding."""
+    A, B, _ = gust_module.dryden_filter(1.5, 533.4, 498.0)
+    Phi, G = gust_module.discretize(A, B, 0.001)
+    P = gust_module.filter_powers(Phi, min(n, gust_module.CHUNK))
+    for k in (0, 1, min(n, gust_module.CHUNK)):
+        np.testing.assert_allclose(P[k], np.linalg.matrix_power(Phi, k), rtol=1e-12,
+                                   atol=1e-15)
+    rng = np.random.default_rng(4)
+    noise = rng.standard_normal((n, 2))
+    x0 = np.array([0.3, -0.2])
+    x = x0.copy()
+    for xi in noise:
+        x = Phi @ x + G @ xi
+    y = x0.copy()
+    for start in range(0, n, gust_module.CHUNK):
+        y = gust_module.propagate(y, P, G, noise[start:start + gust_module.CHUNK])
+    np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-12 * np.abs(x).max())
+
+
+def test_one_long_step_equals_many_short_ones(gust_fmu: Path, fmu_instance: Any) -> None:
+    """The same sub-steps and noise draws whatever the communication step: one 2 s step
+    (2000 sub-steps, two chunks) ends where 2000 steps of 1 ms do."""
+    outputs = []
+    for name, dt, n in (("short", 0.001, 2000), ("long", 2.0, 1)):
+        g = fmu_instance(gust_fmu, name)
+        assert g.initialize(seed=9, sigma_w=2.0, velocity_amplitude=0.5) == 0
+        for _ in range(n):
+            assert g.step(dt) == 0
+        outputs.append(g.get("gust_velocity"))
+    assert outputs[1] == pytest.approx(outputs[0], rel=1e-9)
+
+
+def test_sample_time_has_a_floor(gust_fmu: Path, fmu_instance: Any) -> None:
+    """A sample time below 1e-5 s would make a step's cost unbounded: refused by name."""
+    g = fmu_instance(gust_fmu)
+    g.initialize(sample_time=1e-9)
+    assert g.errors() and "sample_time: a number >= 1e-05 s, got 1e-09" in g.errors()[0]
+    assert g.step(0.01) == 2
+
+
+def test_a_gust_step_that_raises_changes_nothing(gust_module: ModuleType,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """The filter state, the noise generator and the outputs change only once a step has
+    been computed (in process, a failure injected in the propagation)."""
+    g = gust_module.AerodamageGustGenerator(instance_name="gust", resources=str(ROOT))
+    g.setup_experiment(0.0)
+    g.enter_initialization_mode()
+    g.exit_initialization_mode()
+    assert g.do_step(0.0, 0.01)
+    before = g._get_fmu_state()
+    calls = []
+
+    def fail(*args: Any) -> Any:
+        if calls:
+            raise MemoryError("injected")
+        calls.append(1)
+        return real(*args)
+
+    real = gust_module.propagate
+    monkeypatch.setattr(gust_module, "propagate", fail)
+    assert not g.do_step(0.01, 3.0)  # three chunks: the second one fails
+    monkeypatch.undo()
+    after = g._get_fmu_state()
+    assert after["values"] == before["values"]
+    np.testing.assert_array_equal(after["model"]["x"], before["model"]["x"])
+    assert after["model"]["rng"] == before["model"]["rng"]
+    assert g.do_step(0.01, 0.01)
