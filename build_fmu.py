@@ -10,7 +10,7 @@ For each FMU this
 1. stages the resources: the slave script, ``fmi_support.py``, a clean copy of the
    ``aerodamage`` package from ``src/`` (plate only: sources and data files, no caches), its
    presets ``src/aerodamage/case/presets/*.toml`` also as ``resources/presets/``, and
-   ``resources/requirements.txt`` (numpy, scipy) for ``pythonfmu deploy``;
+   ``resources/requirements.txt`` (numpy, scipy, threadpoolctl) for ``pythonfmu deploy``;
 2. runs pythonfmu's builder with ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``;
 3. rewrites the archive reproducibly: the GUID is derived from a SHA-256 hash of the
    content (every file, and modelDescription.xml with the GUID left out), the XML is
@@ -54,7 +54,7 @@ MODELS = ROOT / "models"
 FMUS = ("DamagedCompositePlate", "AerodamageGustGenerator")
 #: which staged resources each FMU needs besides its script and fmi_support.py
 NEEDS_PHYSICS = {"DamagedCompositePlate": True, "AerodamageGustGenerator": False}
-REQUIREMENTS = "numpy>=1.24\nscipy>=1.10\n"
+REQUIREMENTS = "numpy>=1.24\nscipy>=1.10\nthreadpoolctl>=3.5\n"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _SKIP_DIRS = {"__pycache__", ".mypy_cache", ".pytest_cache", ".ruff_cache"}
 _SKIP_SUFFIXES = {".pyc", ".pyo", ".so", ".orig", ".rej", ".swp"}
