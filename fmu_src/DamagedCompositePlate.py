@@ -104,6 +104,8 @@ class DamagedCompositePlate(Fmi2Slave):
     #: the paper's cantilever at lambda_bar = 18 under its gust G_A (the start values); 26
     #: communication steps per period of the 120 rad/s gust
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=0.002)
+    #: the packages this FMU bundles in resources/ (checked against modelDescription.xml)
+    bundled_modules = ("fmi_support", "aerodamage")
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)

@@ -27,6 +27,11 @@ from :class:`GuardedSlave`. It adds
 * **transactional steps**: a step that does not return fmi2OK because of an error (a bad
   input, an exception in the model) leaves ``self.values`` and the time as they were before
   the call; the subclass keeps its model state likewise (see :meth:`GuardedSlave.step`).
+* **a check of the model description**: at initialisation the declared variables (names,
+  value references, types) must be those of the FMU's modelDescription.xml; a host that had
+  imported another version of a bundled module (``aerodamage``) before the FMU would
+  otherwise send every value to the wrong variable. A mismatch is an error naming the
+  foreign module.
 * **FMU state** (get/set/serialize): a deep copy of the *whole* Python state (values, state
   machine, time, model), pickled.
 * **an error guard**: no exception ever leaves a method the C++ wrapper calls. pythonfmu 0.7.0
@@ -70,7 +75,7 @@ import traceback
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
-from xml.etree.ElementTree import Element, SubElement
+from xml.etree.ElementTree import Element, SubElement, parse
 
 from pythonfmu import Boolean, Fmi2Slave, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
@@ -424,6 +429,36 @@ STEP_COMPLETE = "stepComplete"
 TERMINATED = "terminated"
 ERROR = "error"
 
+#: (modelDescription.xml path, mtime, size) -> {name: (value reference, type)}
+_DESCRIBED: dict[tuple[str, int, int], dict[str, tuple[int, str]]] = {}
+
+
+def _described_variables(path: str) -> dict[str, tuple[int, str]]:
+    """The variables of the modelDescription.xml at ``path``: name -> (value reference,
+    type), parsed once per file version."""
+    st = os.stat(path)
+    key = (path, st.st_mtime_ns, st.st_size)
+    if key not in _DESCRIBED:
+        out = {}
+        for sv in parse(path).getroot().iter("ScalarVariable"):
+            kind = next((c.tag for c in sv if c.tag in _TYPES), "")
+            out[sv.get("name", "")] = (int(sv.get("valueReference", "-1")), kind)
+        if len(_DESCRIBED) > 64:
+            _DESCRIBED.clear()
+        _DESCRIBED[key] = out
+    return _DESCRIBED[key]
+
+
+def _foreign_modules(resources: str, names: Iterable[str]) -> list[str]:
+    """Modules among ``names`` that are loaded from outside the FMU's ``resources``."""
+    root = os.path.realpath(resources)
+    out = []
+    for name in names:
+        path = getattr(sys.modules.get(name), "__file__", None)
+        if path and not os.path.realpath(path).startswith(root + os.sep):
+            out.append(f"{name} from {path}")
+    return out
+
 
 class GuardedSlave(Fmi2Slave):
     """Base class of the project's FMUs (see the module docstring).
@@ -652,6 +687,36 @@ class GuardedSlave(Fmi2Slave):
         """``t`` is the FMU's time to a few ulps (relative 1e-9, absolute near 0)."""
         return abs(t - self.current_time) <= 1e-9 * max(1.0, abs(self.current_time))
 
+    #: modules the FMU bundles in resources/ (a subclass adds its own packages)
+    bundled_modules: tuple[str, ...] = ("fmi_support",)
+
+    def model_description_mismatch(self) -> str | None:
+        """Why the variables this code declares are not those of the FMU's
+        modelDescription.xml (names, value references, types), or None if they are (or
+        there is no modelDescription.xml next to the resources). A mismatch means the host
+        imported another version of a module the FMU bundles before loading it: every value
+        reference would reach the wrong variable."""
+        if not self.resources:
+            return None
+        path = os.path.join(os.path.dirname(os.path.abspath(self.resources)),
+                            "modelDescription.xml")
+        if not os.path.isfile(path):
+            return None
+        described = _described_variables(path)
+        mine = {n: (i.value_reference, i.type) for n, i in self.var_info.items()}
+        if described == mine:
+            return None
+        diff = sorted(set(described.items()) ^ set(mine.items()))[:4]
+        foreign = _foreign_modules(self.resources, self.bundled_modules)
+        return (
+            f"the FMU's Python code does not declare the variables of its "
+            f"modelDescription.xml (first differences, name and (value reference, type): "
+            f"{diff}); "
+            + (f"the host had already imported {', '.join(foreign)} instead of the FMU's "
+               f"own copy: run the FMU in a process that has not imported them, or rebuild "
+               f"the FMU from that version" if foreign else
+               "rebuild the FMU"))
+
     # ------------------------------------------------------------------ hooks for subclasses
     def initialize(self) -> None:
         """Validate the parameters and build the model (override)."""
@@ -708,6 +773,11 @@ class GuardedSlave(Fmi2Slave):
             BLAS.refresh()
             if BLAS.missing:
                 self.log_warning(f"fmi2ExitInitializationMode: {BLAS.missing}")
+            mismatch = self.model_description_mismatch()
+            if mismatch:
+                self.enter_error(f"fmi2ExitInitializationMode: the FMU is not initialised: "
+                                 f"{mismatch}")
+                return
             with BLAS:
                 self.stopped = None
                 self.initialize()

@@ -402,3 +402,49 @@ def test_an_invalid_fmu_state_is_refused(plate_module: ModuleType) -> None:
     assert slave.state == "stepComplete"
     assert_bit_equal(snapshot(slave), before)
     assert step(slave, 1)
+
+
+def _resources_with(tmp_path: Path, description: str) -> Path:
+    """An FMU folder with the package's presets as resources and ``description`` as its
+    modelDescription.xml."""
+    import shutil
+
+    resources = tmp_path / "resources"
+    shutil.copytree(ROOT / "src" / "aerodamage" / "case" / "presets", resources / "presets")
+    (tmp_path / "modelDescription.xml").write_text(description, encoding="utf-8")
+    return resources
+
+
+def test_code_that_does_not_match_the_model_description_refuses_to_run(
+        plate_module: ModuleType, plate_fmu: Path, tmp_path: Path) -> None:
+    """A host that imported another aerodamage before the FMU runs the FMU's slave with that
+    package's variables: if they are not the modelDescription's, every value reference
+    would reach the wrong variable. The FMU says so and takes no step."""
+    import re
+    import zipfile
+
+    with zipfile.ZipFile(plate_fmu) as z:
+        text = z.read("modelDescription.xml").decode("utf-8")
+    good = make_slave_in(plate_module, _resources_with(tmp_path / "good", text))
+    assert good.state == "stepComplete"
+
+    def swap(m: re.Match[str]) -> str:
+        return {"q_inf": m.group(0).replace(m.group(2), "999999")}.get(m.group(1), m.group(0))
+
+    bad_text = re.sub(r'name="([^"]+)" valueReference="(\d+)"', swap, text)
+    assert bad_text != text
+    bad = make_slave_in(plate_module, _resources_with(tmp_path / "bad", bad_text))
+    assert bad.state == "error"
+    message = errors(bad)[-1]
+    assert "modelDescription.xml" in message and "q_inf" in message, message
+    assert "aerodamage from" in message  # the package came from the host, not resources/
+    assert not bad.do_step(0.0, DT)
+
+
+def make_slave_in(mod: ModuleType, resources: Path) -> Any:
+    slave = mod.DamagedCompositePlate(instance_name="md", resources=str(resources))
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    set_values(slave, SMALL)
+    slave.exit_initialization_mode()
+    return slave
