@@ -448,3 +448,168 @@ def make_slave_in(mod: ModuleType, resources: Path) -> Any:
     set_values(slave, SMALL)
     slave.exit_initialization_mode()
     return slave
+
+
+# ============================================================ a randomised host (subprocess)
+#: A host that makes random legal and illegal calls, step sizes and input values on one
+#: plate instance, and replays on a second instance only what should have happened: each
+#: step the FMU accepts must give the reference's outputs bit for bit, and every step that
+#: should be refused must be discarded. Prints a JSON summary; crashes and hangs show as a
+#: non-zero exit status or a timeout.
+RANDOM_HOST = r"""
+import json, math, os, random, sys
+sys.path.insert(0, sys.argv[1])
+from conftest import FmuInstance
+from fmpy import extract
+
+fmu, seed, n_ops = sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+rng = random.Random(seed)
+unzipped = extract(fmu)
+SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
+         "flutter_update_interval": 0.02}
+fz = FmuInstance(fmu, unzipped, "fuzzed")
+ref = FmuInstance(fmu, unzipped, "reference")
+NAMES = ("q_inf", "gust_velocity", "gust_pressure")
+START = {n: float(fz.vars[n].start) for n in NAMES}
+q18 = START["q_inf"]
+model = {"state": "instantiated", "t": 0.0, "inputs": dict(START), "ok": True}
+saved = []
+summary = {"ops": 0, "ok_steps": 0, "discarded": 0, "illegal": 0, "mismatches": []}
+
+def illegal():
+    summary["illegal"] += 1
+    if model["state"] != "terminated":
+        model["state"] = "error"
+
+def init():
+    for inst in (fz, ref):
+        inst.fmu.setupExperiment(startTime=0.0)
+        inst.fmu.enterInitializationMode()
+        inst.set(**SMALL)
+        inst.fmu.exitInitializationMode()
+    model.update(state="stepComplete", t=0.0)
+
+def random_inputs():
+    legal = rng.random() < 0.85
+    values = {"q_inf": rng.uniform(0.0, q18), "gust_velocity": rng.uniform(-5.0, 5.0),
+              "gust_pressure": rng.uniform(-500.0, 500.0)}
+    if not legal:
+        name = rng.choice(NAMES)
+        values[name] = rng.choice([math.nan, math.inf, -math.inf, 1e30, -1e30,
+                                   -1.0 if name == "q_inf" else 2e7])
+    return values, legal
+
+def do_step():
+    off = rng.random() < 0.07
+    t = model["t"] + rng.choice([0.5, -0.01, -model["t"] - 1.0]) if off else model["t"]
+    dt = (rng.choice([0.0, -0.002, math.nan]) if rng.random() < 0.08 else
+          rng.choice([0.0005, 0.002, 0.01, 0.05, 0.010000000000000009]))
+    expect_ok = (model["state"] == "stepComplete" and not off and dt > 0 and model["ok"])
+    if model["state"] in ("instantiated", "initializationMode") or (
+            model["state"] == "stepComplete" and (off or not dt > 0)):
+        illegal()
+    status = fz._status(fz.fmu.doStep, t, dt)
+    if not expect_ok:
+        summary["discarded"] += 1
+        if status != 2:
+            summary["mismatches"].append(f"op {summary['ops']}: status {status}, expected 2")
+        return
+    ref.set(**model["inputs"])
+    ref_status = ref._status(ref.fmu.doStep, model["t"], dt)
+    if status != 0 or ref_status != 0:
+        summary["mismatches"].append(f"op {summary['ops']}: status {status}/{ref_status}, "
+                                     f"expected 0: {fz.errors()[-1:]}")
+        return
+    summary["ok_steps"] += 1
+    model["t"] = model["t"] + dt
+    if fz.outputs() != ref.outputs():
+        summary["mismatches"].append(f"op {summary['ops']}: outputs differ")
+
+def illegal_call():
+    choice = rng.randrange(6)
+    if choice == 0:
+        fz.fmu.exitInitializationMode()
+    elif choice == 1:
+        fz.fmu.enterInitializationMode()
+    elif choice == 2:
+        fz.fmu.setupExperiment(startTime=1.0)
+    elif choice == 3:
+        fz.set_value("geometry.chord", 0.2)
+    elif choice == 4:
+        fz.set_value("tip_displacement", 1.0)
+    else:
+        fz.fmu.setReal([10**6], [0.0])
+    legal_before_init = model["state"] in ("instantiated", "initializationMode")
+    if choice == 0 and model["state"] == "initializationMode":
+        return  # legal: initialise both
+    if (choice == 1 and model["state"] == "instantiated") or (
+            choice in (2, 3) and legal_before_init):
+        return  # legal here (start time 1.0 / chord 0.2 make no difference below: reset)
+    illegal()
+
+def fresh_start():
+    fz.fmu.reset(); ref.fmu.reset()
+    model.update(state="instantiated", t=0.0, inputs=dict(START), ok=True)
+    init()
+
+for op in range(n_ops):
+    summary["ops"] = op
+    r = rng.random()
+    st = model["state"]
+    if st == "instantiated" and r < 0.7:
+        fresh_start()
+    elif st in ("error", "terminated") and r < 0.35:  # the ways out: restore or reset
+        if saved and r < 0.2:
+            a, b, m = rng.choice(saved)
+            fz.fmu.setFMUstate(a); ref.fmu.setFMUstate(b)
+            model.clear(); model.update(json.loads(m))
+        else:
+            fresh_start()
+    elif r < 0.30:
+        values, legal = random_inputs()
+        fz.set(**values)
+        if st == "terminated":
+            continue
+        model["inputs"], model["ok"] = values, legal
+    elif r < 0.75:
+        do_step()
+    elif r < 0.81:
+        illegal_call()
+    elif r < 0.89:
+        saved.append((fz.fmu.getFMUstate(), ref.fmu.getFMUstate(), json.dumps(model)))
+    elif r < 0.94 and saved:
+        a, b, m = rng.choice(saved)
+        fz.fmu.setFMUstate(a); ref.fmu.setFMUstate(b)
+        model.clear(); model.update(json.loads(m))
+    elif r < 0.97:
+        fz.fmu.terminate()
+        if st in ("stepComplete", "error"):
+            model["state"] = "terminated"
+        elif st != "terminated":
+            illegal()
+    else:
+        fz.fmu.reset(); ref.fmu.reset()
+        model.update(state="instantiated", t=0.0, inputs=dict(START), ok=True)
+print(json.dumps(summary))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_a_randomised_host_gets_no_crash_no_hang_no_silent_wrong_result(
+        plate_fmu: Path, seed: int) -> None:
+    import json
+    import resource
+    import subprocess
+
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 1024**3, 3 * 1024**3))
+
+    res = subprocess.run([sys.executable, "-c", RANDOM_HOST, str(ROOT / "tests"),
+                          str(plate_fmu), str(seed), "300"], capture_output=True, text=True,
+                         timeout=600, preexec_fn=cap, check=False)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    assert not summary["mismatches"], summary
+    assert summary["ok_steps"] > 10 and summary["discarded"] > 5 and summary["illegal"] > 3
