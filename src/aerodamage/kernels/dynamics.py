@@ -97,6 +97,21 @@ Numerical caveats:
 * Unstable systems: the recursion is exact and grows as ``e^{growth_rate · t̄}``; it overflows
   to inf only after ``t̄ ≈ 700 / growth_rate``.
 
+Held and harmonic inputs (:func:`held_harmonic_operator`)
+---------------------------------------------------------
+For a modal force ``f(t̄) = b (u + c(t̄))`` -- a load shape b (n,) times a held value u and a
+harmonic ``c(t̄) = a sin(ω t̄ + φ)`` -- the response is exact at any step, with no hold error
+for the harmonic part and no singularity at resonance: c is the first component of the
+exo-state ``w = [c, s]``, ``w' = ω [[0, -1], [1, 0]] w`` (so ``s = -a cos(ω t̄ + φ)``), and
+the augmented system ``[x; u; w]`` is linear and time invariant. Its step map (Van Loan)
+``E = expm(dt [[A, B b, B b, 0], [0, 0, 0, 0], [0, 0, 0, -ω], [0, 0, ω, 0]])`` propagates
+``x_k`` from ``[x_0; u; c_0; s_0]`` by the top rows of ``E^k``, computed for k = 1..N by
+repeated doubling (one GEMM per doubling): the response at N sub-steps is then one matrix
+product, chunk after chunk, with memory independent of the length of the run. This equals
+``x_k = Ad^k (x_0 - x_p(t̄_0)) + x_p(t̄_k) + Σ_{j<k} Ad^j Bd0 b u`` with the periodic
+particular solution ``x_p(t̄) = Im(X e^{iω t̄})``, ``X = (iω I - A)⁻¹ B b a`` where that
+exists (:func:`harmonic_steady_state`), without forming X.
+
 Bad arguments raise :class:`aerodamage.checks.InvalidValueError` (a ValueError) naming the
 argument: ``dt: a number > 0, got 0``.
 """
@@ -123,6 +138,7 @@ __all__ = [
     "eigenvalues",
     "growth_rate",
     "harmonic_steady_state",
+    "held_harmonic_operator",
     "hold_gain",
     "is_stable",
     "modal_energy",
@@ -711,3 +727,54 @@ def _simulate_schur(disc: Discretisation, x0: np.ndarray, u: np.ndarray) -> np.n
     x = (Q @ z).real
     x *= sc[:, None]
     return np.ascontiguousarray(x.T)
+
+
+# ----------------------------------------------------------------------------------------------
+# held + harmonic input, many steps at once
+# ----------------------------------------------------------------------------------------------
+
+
+def held_harmonic_operator(
+    system: ModalSystem, dt: float, b: ArrayLike, omega: float, n_steps: int
+) -> NDArray[np.float64]:
+    """Exact response operators of ``x' = A x + B b (u + c(t̄))`` over ``n_steps`` steps.
+
+    ``b`` (n,) is the load shape, ``u`` a held value and ``c(t̄)`` a harmonic input of angular
+    frequency ``omega`` (1/t̄, >= 0), the first component of the exo-state ``w = [c, s]``
+    with ``c' = -omega s``, ``s' = omega c`` (see the module docstring): for
+    ``c(t̄) = a sin(omega t̄)`` pass ``c_0 = a sin(omega t̄_0)``, ``s_0 = -a cos(omega t̄_0)``.
+
+    Returns ``Φ`` of shape (n_steps, 2n, 2n + 3): the state after k steps of ``dt`` (t̄
+    units) is ``x_k = Φ[k - 1] @ [x_0; u; c_0; s_0]`` (exact, any dt; ``Φ[k-1][:, :2n]`` is
+    ``Ad^k``). Cost: one matrix exponential of size 2n + 3 and about log2(n_steps) GEMMs.
+    """
+    if not isinstance(system, ModalSystem):
+        fail("system", "a ModalSystem", type(system).__name__)
+    dtv = check_number("dt", dt, 0.0, lo_open=True)
+    om = check_number("omega", omega, 0.0)
+    n = system.n
+    bv = _real_array("b", b)
+    _check_shape("b", bv, (n,))
+    if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
+        fail("n_steps", "an integer >= 1", n_steps)
+    m = 2 * n
+    mm = m + 3
+    M = np.zeros((mm, mm))
+    M[:m, :m] = system.A
+    M[n:m, m] = bv
+    M[n:m, m + 1] = bv
+    M[m + 1, m + 2] = -om
+    M[m + 2, m + 1] = om
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = sla.expm(M * dtv)
+        powers = np.empty((int(n_steps), mm, mm))
+        powers[0] = E
+        k = 1
+        while k < n_steps:  # doubling: powers[i] = E^(i+1); E^(i+1) E^k = E^(i+1+k)
+            j = min(k, int(n_steps) - k)
+            powers[k : k + j] = (powers[:j].reshape(j * mm, mm) @ powers[k - 1]).reshape(j, mm, mm)
+            k += j
+    if not np.all(np.isfinite(powers[-1])):
+        fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
+             f"{growth_rate(system):.3g})", dtv)
+    return np.ascontiguousarray(powers[:, :m, :])
