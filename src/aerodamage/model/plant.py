@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -238,10 +239,12 @@ def reduced_system(plant: Plant, xi: FloatArray) -> modal.ReducedSystem:
     return modal.ReducedSystem(reduced_stiffness(plant, xi), plant.KAr, np.eye(n))
 
 
-def grows(disc: dynamics.Discretisation) -> bool:
-    """Whether a discretised operating system has a growing root (Re s > 0 beyond round-off;
-    an undamped system at q = 0 is neutrally stable, not failed)."""
-    return bool(np.max(disc.s.real) > 1e-9 * max(float(np.max(np.abs(disc.s))), 1.0))
+def grows(disc: dynamics.Discretisation | NDArray[np.inexact[Any]]) -> bool:
+    """Whether a discretised operating system (or one with the eigenvalues ``disc`` of its A)
+    has a growing root (Re s > 0 beyond round-off; an undamped system at q = 0 is neutrally
+    stable, not failed)."""
+    s = disc.s if isinstance(disc, dynamics.Discretisation) else np.asarray(disc)
+    return bool(np.max(s.real) > 1e-9 * max(float(np.max(np.abs(s))), 1.0))
 
 
 def operating_system(plant: Plant, kr: FloatArray, lam: float) -> dynamics.ModalSystem:
