@@ -3,7 +3,7 @@
 :data:`CASE_KEYS` lists every key of a TOML case file (section, name, type, SI unit,
 allowed range, default, description, choices) and how it appears as a parameter of the
 FMU ``DamagedCompositePlate`` (same name, ``section.key``). :data:`SIMULATOR_SETTINGS`
-lists the FMU's three further parameters, the settings of the time-domain simulator
+lists the FMU's further parameters, the settings of the time-domain simulator
 (``aerodamage.analysis`` holds the ``SimulatorSettings`` dataclass; this layer is below it
 and states the same defaults and ranges, which a test compares).
 
@@ -45,7 +45,10 @@ from .case import Case
 
 __all__ = [
     "CASE_KEYS",
+    "FLUTTER_UPDATE_INTERVAL_MIN",
     "FMU_PARAMETERS",
+    "INITIAL_STATES",
+    "MAX_SUBSTEP_MIN",
     "README_BEGIN",
     "README_END",
     "REQUIRED",
@@ -426,6 +429,16 @@ CASE_KEYS: tuple[Key, ...] = (
         fmu="none"),
 )
 
+#: Smallest ``max_substep`` [s] other than 0 (automatic): every internal step is one stress
+#: sample to count, so a step of dt costs at most dt / MAX_SUBSTEP_MIN samples (1 µs resolves
+#: vibrations up to ~30 kHz, far above the modes a plate model of this kind carries).
+MAX_SUBSTEP_MIN = 1.0e-6
+#: Smallest ``flutter_update_interval`` [s]: every update is a rainflow count of the
+#: stresses and possibly a λ̄_FL re-evaluation, so at most 1000 of them per simulated second.
+FLUTTER_UPDATE_INTERVAL_MIN = 1.0e-3
+#: Initial states of the time-domain simulator.
+INITIAL_STATES: tuple[str, ...] = ("periodic", "rest")
+
 #: The FMU's settings of the time-domain simulator (``analysis.SimulatorSettings``;
 #: ``max_substep`` = 0 stands for its None, automatic).
 SIMULATOR_SETTINGS: tuple[Key, ...] = (
@@ -433,11 +446,16 @@ SIMULATOR_SETTINGS: tuple[Key, ...] = (
         "fatigue cycles per response cycle: the damage time-scale factor", unit="1", lo=0.0,
         lo_open=True, default=1.0, fmu="only"),
     Key("", "flutter_update_interval", "float",
-        "simulated time between damage updates and re-evaluations of lambda_FL", unit="s",
-        lo=0.0, lo_open=True, default=0.05, fmu="only"),
+        "simulated time between damage updates and re-evaluations of lambda_FL (at the "
+        "times k * interval, also inside a long step)", unit="s",
+        lo=FLUTTER_UPDATE_INTERVAL_MIN, default=0.05, fmu="only"),
     Key("", "max_substep", "float",
-        "largest internal step (0: automatic, 1/32 of the period of the 6th mode)", unit="s",
-        lo=0.0, default=0.0, fmu="only"),
+        "largest internal step: 0 (automatic, 1/32 of the period of the 6th mode) or "
+        f">= {MAX_SUBSTEP_MIN:g} s", unit="s", lo=0.0, default=0.0, fmu="only"),
+    Key("", "initial_state", "choice",
+        "initial response: 'periodic' (the periodic steady state of the built-in gust at the "
+        "q_inf of the first step, as aerodamage evolve assumes) or 'rest'",
+        choices=INITIAL_STATES, default="periodic", fmu="only"),
 )
 
 #: The tables of a case file, in order; ``damage`` and ``gust`` may be left out.
@@ -582,6 +600,9 @@ def fmu_settings(values: Mapping[str, Any]) -> dict[str, Any]:
     out = {k.name: k.check(values[k.path]) for k in SIMULATOR_SETTINGS}
     if out["max_substep"] == 0.0:
         out["max_substep"] = None
+    elif out["max_substep"] < MAX_SUBSTEP_MIN:
+        fail("max_substep", f"0 (automatic) or a number >= {MAX_SUBSTEP_MIN:g} s",
+             out["max_substep"])
     return out
 
 
