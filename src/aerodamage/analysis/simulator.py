@@ -1,34 +1,73 @@
 """Time-domain aeroelastic response with damage growth: the physics behind the FMU.
 
-:class:`Simulator` takes arbitrary inputs (dynamic pressure, gust velocity, gust pressure) and
-communication steps. Its response is the exact zero-order-hold solution of the reduced Eq. 3
-on the plant's ``mesh.n_modes_dynamics`` modes (``model/plant.py``). Every
-``flutter_update_interval`` of simulated time it rainflow-counts the buffered ply stresses
-(``kernels/rainflow.py``), grows the damage (Eqs. 21-25, ``kernels/damage.py``) with the
-counted cycles scaled by ``time_scale`` (fatigue cycles per response cycle), and, once the
-damage has moved by ``OPERATOR_DXI``, refreshes the stiffness, the stress operators and the
-flutter boundary.
+:class:`Simulator` takes arbitrary inputs (dynamic pressure, gust velocity, gust pressure),
+held over each step, and arbitrary steps. Its response is exact on the plant's
+``mesh.n_modes_dynamics`` modes (``model/plant.py``): the reduced Eq. 3 with the held inputs
+(zero-order hold) and the case's built-in harmonic ``[gust]`` integrated inside the step
+(``dynamics.held_harmonic_operator``: no hold error, so the answer does not depend on the
+communication step). Every ``flutter_update_interval`` of simulated time -- at the fixed
+times k·interval, also inside a long step -- it grows the damage (Eqs. 21-25,
+``kernels/damage.py``) by the rainflow damage of the ply stresses counted since the last
+update, with the cycles scaled by ``time_scale`` (fatigue cycles per response cycle), and,
+once the damage has moved by ``OPERATOR_DXI``, refreshes the stiffness, the stress operators
+and the flutter boundary.
 
 The flutter boundary λ̄_FL is the case's flutter analysis, on the case's ``mesh.n_modes``
 modes as ``aerodamage flutter`` does (:func:`.stability.flutter_estimate`): at the start it is
 the CLI's ``lambda_fl`` of the initial damage state, bit for bit; as the damage grows the
 flutter basis is carried along by one subspace iteration per refresh instead of a new
-eigensolution. The plate fails when the operating λ̄ reaches λ̄_FL, or when the response
-itself grows without bound (a growing root of the time-response system).
+eigensolution. The plate fails when the operating λ̄ reaches λ̄_FL (checked before each
+stretch of response is computed, so a q∞ far beyond flutter never overflows), or when the
+time-response system itself has a growing root; :attr:`Simulator.failure` then says why,
+naming ``q_inf``.
+
+Steps
+-----
+* Transactional: :meth:`Simulator.advance` computes into a new state and commits it at the
+  end; if it raises, the state is exactly what it was before the call.
+* Bounded memory: a step is cut at the damage-update times into segments and each segment
+  into sub-steps of at most ``max_substep``, propagated in chunks of at most ``CHUNK``
+  sub-steps by cached operators (one matrix product per chunk), so the memory of a step does
+  not grow with its length; the operator cache is an LRU bounded in bytes
+  (``CACHE_BYTES``), the modal samples waiting to be counted are counted early beyond
+  ``MAX_BUFFER`` and stresses are counted in blocks of at most ``COUNT_BYTES``.
+* Streaming rainflow: the stresses are counted block by block with the last reversal of
+  every signal carried from one block to the next, so that the total equals the rainflow
+  count (ASTM E1049, full cycles plus half the residue) of the whole history, however it is
+  cut into blocks: cycles straddling blocks are neither lost nor counted twice. (With the
+  peak-driven damage of ``kernels/rainflow.py`` a closed cycle and its two residue halves
+  weigh the same, so the count of the history up to its last reversal changes only by what
+  the new samples add.)
+
+Initial state and fatigue time scaling
+--------------------------------------
+``initial_state = "periodic"`` (default) starts on the periodic steady state of the built-in
+gust at the q∞ of the first step (and the stress reversals of that periodic past), as
+``aerodamage evolve`` assumes; ``"rest"`` starts at rest. With ``time_scale`` ≫ 1 every
+response cycle stands for ``time_scale`` fatigue cycles, so a start-up transient from rest
+(which near flutter, where the damping is small, takes many cycles to die out and overshoots
+the steady amplitude) would be multiplied by ``time_scale``; from the periodic state the
+damage per cycle is the steady one from the first cycle and the cycles to failure agree with
+``aerodamage evolve`` for the same case and λ̄ (``tests/test_simulator_steps.py``, within
+5 % at time_scale 100 and 50 near flutter). What remains is the lag of the response behind
+its slowly changing steady state as the damage grows ``time_scale`` times faster than in
+service, and the resolution of one update interval (``time_scale`` × its cycles).
 """
 
 from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..case.loader import Case
-from ..checks import check_number
+from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
+from ..checks import check_choice, check_number, fail
 from ..kernels import aero, damage, dynamics, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
@@ -44,17 +83,32 @@ from ..model.plant import (
     stress_operators,
     transfer,
 )
+from .evolution import gust_pressure_per_unit
 from .stability import FlutterEstimate, flutter_estimate
 
-__all__ = ["OPERATOR_DXI", "Simulator", "SimulatorSettings", "SimulatorState"]
+__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "MAX_BUFFER", "MAX_SUBSTEPS",
+           "OPERATOR_DXI", "Simulator", "SimulatorSettings", "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
 
 #: the Simulator refreshes its stiffness, stress operators and λ̄_FL when any ξ has moved
 #: this much since they were built (ξ itself is always integrated exactly)
 OPERATOR_DXI = 1.0e-4
-#: the buffered response is counted early when it holds more samples than this
+#: modal samples waiting to be counted beyond which they are counted early (the damage
+#: still grows only at the update times; the streaming count does not depend on when)
 MAX_BUFFER = 8192
+#: sub-steps propagated by one cached operator (a chunk)
+CHUNK = 256
+#: byte budget of the operator cache (an LRU)
+CACHE_BYTES = 48 * 2**20
+#: bytes of one block of stresses counted at a time
+COUNT_BYTES = 8 * 2**20
+#: internal steps one call of advance may take (a bound on the time of one call)
+MAX_SUBSTEPS = 10**8
+#: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
+_COUNT_ROWS_MAX = 4096
+#: relative tolerance of step ends and update times (masters pass 0.010000000000000009)
+_TIME_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -63,12 +117,17 @@ class SimulatorSettings:
 
     time_scale : fatigue cycles represented by each counted response cycle (> 0), so that
         a short co-simulation can stand for a long service life.
-    flutter_update_interval : simulated time [s] between damage updates (rainflow count of
-        the buffered stresses, stiffness update) and λ̄_FL re-evaluations (> 0).
+    flutter_update_interval : simulated time [s] between damage updates (growth by the
+        stresses counted since the last one, stiffness update) and λ̄_FL re-evaluations,
+        at the times k·interval (>= 1 ms: each update costs a rainflow count).
     damage : the growth law (``damage.DamageLaw``); None -> the case's ``damage_law``.
-    max_substep : largest internal step [s]; None -> 1/32 of the period of the 6th mode.
+    max_substep : largest internal step [s] (>= 1 µs: one stress sample per internal
+        step, so the cost of a step is at most dt / 1 µs samples); None -> 1/32 of the
+        period of the 6th mode.
     n_modes : size of the modal basis of the time response; None -> the case's
         ``mesh.n_modes_dynamics``. (λ̄_FL always uses the case's ``mesh.n_modes``.)
+    initial_state : "periodic" (the periodic steady state of the built-in gust at the
+        q∞ of the first step) or "rest".
     """
 
     time_scale: float = 1.0
@@ -76,13 +135,15 @@ class SimulatorSettings:
     damage: DamageLaw | None = None
     max_substep: float | None = None
     n_modes: int | None = None
+    initial_state: str = "periodic"
 
     def __post_init__(self) -> None:
         check_number("time_scale", self.time_scale, 0.0, lo_open=True)
-        check_number("flutter_update_interval", self.flutter_update_interval, 0.0,
-                     lo_open=True, unit="s")
+        check_number("flutter_update_interval", self.flutter_update_interval,
+                     FLUTTER_UPDATE_INTERVAL_MIN, unit="s")
         if self.max_substep is not None:
-            check_number("max_substep", self.max_substep, 0.0, lo_open=True, unit="s")
+            check_number("max_substep", self.max_substep, MAX_SUBSTEP_MIN, unit="s")
+        check_choice("initial_state", self.initial_state, INITIAL_STATES)
 
 
 @dataclass
@@ -93,10 +154,20 @@ class SimulatorState:
     flutter : λ̄_FL of ``xi_ops`` and its flutter basis (immutable, shared by copies).
     time [s]; x : (2n,) modal state (η [m], dη/dt̄); xi : (n_elem, n_ply) damage;
     cycles : fatigue cycles counted (times time_scale); failed : flutter reached;
+    failure : why (None while not failed);
     q [Pa], gust_velocity [m/s], gust_pressure [Pa] : the inputs held;
-    last_update : time of the last damage update [s]; buffer : modal amplitudes (n_t, n)
-    since then; max_sigma2 : largest transverse ply stress at the last step [Pa];
-    damage_version : counter of operator refreshes; xi_ops : the damage of the operators.
+    n_updates : damage updates done (the next at (n_updates + 1) · flutter_update_interval);
+    buffer : modal amplitudes (blocks of rows (n_t, n)) not counted yet, the first row the
+    last sample counted; n_buffered : their number of rows;
+    reversal : (n_sig,) σ2 [Pa] of every signal at its last reversal before that sample;
+    dsum : (n_elem, n_gp, n_ply) rainflow damage sum counted since the last update;
+    max_sigma2 : largest transverse ply stress at the end of the last step [Pa];
+    damage_version : counter of operator refreshes; token : key of the operators in the
+    cache (unique per operator state); xi_ops : the damage of the operators;
+    started : a step has been taken (before it, the periodic initial state follows q∞).
+
+    Arrays are never modified in place (steps build new ones), so a shallow copy is a
+    snapshot.
     """
 
     plant: Plant
@@ -106,14 +177,20 @@ class SimulatorState:
     xi: FloatArray = field(default_factory=lambda: np.zeros(0))
     cycles: float = 0.0
     failed: bool = False
+    failure: str | None = None
     q: float = 0.0
     gust_velocity: float = 0.0
     gust_pressure: float = 0.0
-    last_update: float = 0.0
-    buffer: list[FloatArray] = field(default_factory=list)
+    n_updates: int = 0
+    buffer: tuple[FloatArray, ...] = ()
+    n_buffered: int = 0
+    reversal: FloatArray = field(default_factory=lambda: np.zeros(0))
+    dsum: FloatArray = field(default_factory=lambda: np.zeros(0))
     max_sigma2: float = 0.0
     damage_version: int = 0
+    token: int = 0
     xi_ops: FloatArray = field(default_factory=lambda: np.zeros(0))
+    started: bool = False
 
 
 def _copy_state(st: SimulatorState) -> SimulatorState:
@@ -122,14 +199,115 @@ def _copy_state(st: SimulatorState) -> SimulatorState:
     return copy.deepcopy(st, memo)
 
 
+def _nbytes(value: Any) -> int:
+    """Bytes of the arrays in a cache entry (an array, a tuple or a dataclass of them)."""
+    if isinstance(value, np.ndarray):
+        return int(value.nbytes)
+    if isinstance(value, tuple):
+        return sum(_nbytes(v) for v in value)
+    if hasattr(value, "__dataclass_fields__"):
+        return sum(_nbytes(getattr(value, f.name)) for f in fields(value))
+    return 64
+
+
+class _Cache:
+    """Least-recently-used cache bounded in bytes (derived operators only: never state)."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self._items: OrderedDict[tuple[Any, ...], tuple[Any, int]] = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, key: tuple[Any, ...]) -> Any:
+        hit = self._items.get(key)
+        if hit is None:
+            return None
+        self._items.move_to_end(key)
+        return hit[0]
+
+    def put(self, key: tuple[Any, ...], value: Any) -> Any:
+        size = _nbytes(value)
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.nbytes -= old[1]
+        while self._items and self.nbytes + size > self.budget:
+            _, (_, freed) = self._items.popitem(last=False)
+            self.nbytes -= freed
+        self._items[key] = (value, size)
+        self.nbytes += size
+        return value
+
+    def clear(self) -> None:
+        self._items.clear()
+        self.nbytes = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _stream_count(law: DamageLaw, seq: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """One block of a streaming rainflow count of many signals.
+
+    ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
+    last sample of the previous block (or the first sample), then the block. Returns the
+    damage the block adds (S,) -- the rainflow damage sum of the history up to its end less
+    that of the history up to row 1 (both full cycles + half the residue, so that the
+    increments add up to the count of the whole history) -- and the last reversal before
+    the last row (S,), to carry to the next block.
+    """
+    added = damage.block_damage_sum(law, seq) - damage.block_damage_sum(law, seq[:2])
+    return np.maximum(added, 0.0), _last_reversal(seq)
+
+
+def _last_reversal(seq: FloatArray) -> FloatArray:
+    """(S,) the last reversal of every column of ``seq`` (m, S) before its last row: the
+    value where the differences change sign last (a plateau carries the sign before it);
+    the first row where there is none (the first row is a reversal)."""
+    m, n_sig = seq.shape
+    cols = np.arange(n_sig)
+    up = seq[1:] > seq[:-1]
+    turn = up[:-1] != up[1:]  # (m - 2, S): the differences change sign at row i + 1
+    last = (turn * np.arange(1, m - 1, dtype=np.uint16)[:, None]).max(axis=0).astype(np.intp)
+    # a plateau next to the row found makes it doubtful: those columns exactly
+    here = seq[last, cols]
+    doubtful = np.flatnonzero((here == seq[last + 1, cols])
+                              | (here == seq[np.maximum(last - 1, 0), cols]))
+    if doubtful.size:
+        here[doubtful] = _last_reversal_exact(seq[:, doubtful])
+    return here
+
+
+def _last_reversal_exact(seq: FloatArray) -> FloatArray:
+    """:func:`_last_reversal` for columns with plateaus (zero differences carry the sign
+    before them; a column that never moves keeps its first row)."""
+    d = np.sign(np.diff(seq, axis=0))
+    rows = np.arange(d.shape[0])[:, None]
+    d = np.take_along_axis(d, np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0),
+                           axis=0)
+    turn = d[:-1] * d[1:] < 0.0
+    last = (turn * np.arange(1, d.shape[0], dtype=np.intp)[:, None]).max(axis=0)
+    return seq[last, np.arange(seq.shape[1])]
+
+
+def _half_cycles(signal: FloatArray) -> float:
+    """Rainflow cycles (full + half the residue) of one history."""
+    return float(rainflow.rainflow_cycles(signal)[2].sum())
+
+
+def _chunk_rows(n: int) -> int:
+    """Rows of the operator for a chunk of n sub-steps: a power of two, at most CHUNK."""
+    return min(CHUNK, 1 << max(0, n - 1).bit_length())
+
+
 class Simulator:
     """Time-domain aeroelastic response with damage growth (the FMU's physics).
 
     Inputs (SI): dynamic pressure q∞ [Pa] (>= 0), vertical gust velocity w_g [m/s] (enters
-    piston theory's downwash, Eq. 2), direct gust pressure [Pa] (uniform, +z). Time is
-    physical [s]. The response is the exact zero-order-hold solution of the reduced Eq. 3 for
-    inputs held over each communication step, at internal sub-steps of at most
-    ``max_substep`` (``round(dt/h)`` of them, as FMI masters pass steps like 0.010000000000000009).
+    piston theory's downwash, Eq. 2), direct gust pressure [Pa] (uniform, +z), all held over
+    each step (FMI convention), plus the case's built-in harmonic gust ``[gust]``
+    (``amplitude sin(omega t)``, a downwash angle or a pressure; amplitude 0 = off),
+    integrated exactly inside the steps. Time is physical [s]. A sampled gust history
+    (``gust.history``) is not supported: drive the gust inputs with it instead.
 
     The free-stream density follows from the case's μ (ρ∞ = μ ρ h / a, μ = (μ/M) M) and
     the speed from q (U∞ = √(2q/ρ∞)), as in the paper's nondimensional groups.
@@ -140,6 +318,10 @@ class Simulator:
         self.settings = SimulatorSettings() if settings is None else settings
         self.law = case.damage_law if self.settings.damage is None else self.settings.damage
         damage.check_saturation(self.law, xi_limit(case.material))
+        if case.gust.history is not None:
+            fail("gust.history", "none (the Simulator's built-in gust is harmonic; drive the "
+                 "gust_pressure or gust_velocity input with a sampled gust instead)",
+                 np.asarray(case.gust.history))
         self.case = case
         n_modes = self.settings.n_modes or case.mesh.n_modes_dynamics
         self._plant0 = build_plant(case, n_modes) if plant is None else plant
@@ -147,15 +329,16 @@ class Simulator:
         omega = case.omega0 * math.sqrt(max(kappa[min(5, kappa.size - 1)], 1e-12))
         self.max_substep = (self.settings.max_substep if self.settings.max_substep is not None
                             else 2.0 * math.pi / omega / 32.0)
-        # ρ∞ (Eq. 6), λ̄ = q · lam_per_q (Eq. 5) and the gust pressure (2q/β)(M²-2)/(M²-1)
-        # w_g/U∞ per unit q w_g/U∞: fixed for the case, so the time step does plain float
-        # arithmetic
+        # ρ∞ (Eq. 6), λ̄ = q · lam_per_q (Eq. 5), the gust-velocity pressure
+        # (2q/β)(M²-2)/(M²-1) w_g/U∞ per unit q w_g/U∞: fixed for the case, so the time step
+        # does plain float arithmetic
         self._rho_inf = case.air_density
         self._lam_per_q = case.lambda_of_q(1.0)
         self._gust_per_q = float(aero.gust_pressure(1.0, case.aero.mach, 1.0, 1.0))
         self._xi0 = damage_field(self._plant0.model, case.xi_uniform)
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
-        self._cache: dict[tuple[Any, ...], Any] = {}
+        self._cache = _Cache(CACHE_BYTES)
+        self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
     @property
@@ -163,15 +346,30 @@ class Simulator:
         """The reduced plant on the current modal basis (re-based as damage grows)."""
         return self._s.plant
 
+    @property
+    def time(self) -> float:
+        """The simulated time [s] (at the failure point once failed)."""
+        return self._s.time
+
+    @property
+    def failure(self) -> str | None:
+        """Why the plate failed (naming ``q_inf``, its value and ``q_flutter``); None while
+        it has not."""
+        return self._s.failure
+
     # ------------------------------------------------------------------ state handling
     def reset(self) -> None:
-        """Back to the initial state: at rest, the case's initial damage, zero inputs,
-        time 0."""
+        """Back to the initial state: the case's initial damage, zero inputs, time 0, at
+        rest or (``initial_state = "periodic"``) on the periodic state of the built-in gust
+        at q∞ = 0 until inputs are set."""
         xi0 = self._xi0.copy()
         p = current_plant(self._plant0, xi0)
-        self._s = SimulatorState(plant=p, flutter=self._flutter0, x=np.zeros(2 * p.n), xi=xi0,
-                                 xi_ops=xi0.copy())
-        self._cache.clear()
+        pm = p.model
+        s = SimulatorState(plant=p, flutter=self._flutter0, x=np.zeros(2 * p.n), xi=xi0,
+                           xi_ops=xi0.copy(), token=0,
+                           dsum=np.zeros((pm.n_elem, p.n_gp, pm.n_ply)))
+        self._initial_condition(s)
+        self._s = s
 
     def get_state(self) -> dict[str, Any]:
         """A copy of the whole internal state: response, damage field, counters, buffered
@@ -184,26 +382,35 @@ class Simulator:
             raise ValueError("state: not a Simulator state")
         if state.get("case") != self.case or state.get("settings") != self.settings:
             raise ValueError("state: belongs to a simulator of another case or settings")
-        self._s = _copy_state(state["state"])
-        self._cache.clear()
+        st = _copy_state(state["state"])
+        self._cache.clear()  # its tokens may come from another simulator
+        self._next_token = max(self._next_token, st.token + 1)
+        self._s = st
 
     # ------------------------------------------------------------------------ inputs
     def set_inputs(self, q_pa: float | None = None, gust_velocity: float | None = None,
                    gust_pressure: float | None = None) -> None:
         """Set the inputs held over the next steps (InvalidValueError for NaN, inf, q < 0;
-        ``q_pa`` is named ``q_inf`` as the FMU input)."""
+        ``q_pa`` is named ``q_inf`` as the FMU input). Before the first step a new q∞ moves
+        the periodic initial state to the new q∞."""
         if q_pa is not None:
             check_number("q_inf", q_pa, 0.0, unit="Pa")
         if gust_velocity is not None:
             check_number("gust_velocity", gust_velocity)
         if gust_pressure is not None:
             check_number("gust_pressure", gust_pressure)
+        s = self._s
+        if q_pa is not None and not s.started and float(q_pa) != s.q:
+            new = copy.copy(s)
+            new.q = float(q_pa)
+            self._initial_condition(new)
+            self._s = s = new
         if q_pa is not None:
-            self._s.q = float(q_pa)
+            s.q = float(q_pa)
         if gust_velocity is not None:
-            self._s.gust_velocity = float(gust_velocity)
+            s.gust_velocity = float(gust_velocity)
         if gust_pressure is not None:
-            self._s.gust_pressure = float(gust_pressure)
+            s.gust_pressure = float(gust_pressure)
 
     # ------------------------------------------------------------------- quantities
     @property
@@ -211,123 +418,286 @@ class Simulator:
         """λ̄ of the current input q∞ (Eq. 5)."""
         return self._s.q * self._lam_per_q
 
-    def _pressure(self) -> float:
-        s = self._s
+    def _held_pressure(self, s: SimulatorState) -> float:
+        """Uniform pressure [Pa] of the held gust inputs."""
         p = s.gust_pressure
         if s.gust_velocity != 0.0 and s.q > 0.0 and self._rho_inf > 0.0:  # else U∞ = inf
             u = math.sqrt(2.0 * s.q / self._rho_inf)
             p += self._gust_per_q * s.q * s.gust_velocity / u
         return p
 
-    def _step_operator(self, n_sub: int, h: float) -> tuple[FloatArray, FloatArray, bool]:
-        """(P, H, stable): x_k = P[k] x0 + H[k] f for k = 1..n_sub, constant modal force f."""
-        key = ("step", self._s.q, self._s.damage_version, n_sub, h)
-        hit = self._cache.get(key)
-        if hit is not None:
-            return hit
-        if len(self._cache) > 64:
-            self._cache.clear()
-        kr = self._cache.get(("kr", self._s.damage_version))
-        if kr is None:
-            kr = reduced_stiffness(self.plant, self._s.xi_ops)
-            self._cache[("kr", self._s.damage_version)] = kr
-        sys_ = operating_system(self.plant, kr, self.lambda_bar)
-        disc = dynamics.discretise(sys_, self.case.omega0 * h, "zoh", eigenvectors=False)
-        m = 2 * self.plant.n
-        P = np.empty((n_sub, m, m))
-        H = np.empty((n_sub, m, self.plant.n))
-        a_k, b_k = np.eye(m), np.zeros((m, self.plant.n))
-        for k in range(n_sub):  # precomputation only, cached per (q, damage, n_sub)
-            a_k = disc.Ad @ a_k
-            b_k = disc.Ad @ b_k + disc.Bd0
-            P[k], H[k] = a_k, b_k
-        stable = not grows(disc)
-        self._cache[key] = (P, H, stable)
-        return P, H, stable
+    def _gust_amplitude(self, q: float) -> float:
+        """Pressure amplitude [Pa] of the built-in gust at q∞ = q."""
+        g = self.case.gust
+        if g.amplitude == 0.0:
+            return 0.0
+        return g.amplitude * gust_pressure_per_unit(self.case, q * self._lam_per_q, g.kind)
 
-    def _ops(self) -> tuple[StressOperators, FloatArray]:
-        """Stress operators of the operators' damage state and σ2 as an (n_sig, n) matrix."""
-        key = ("ops", self._s.damage_version)
+    def _kr(self, s: SimulatorState) -> FloatArray:
+        key = ("kr", s.token)
+        kr = self._cache.get(key)
+        if kr is None:
+            kr = self._cache.put(key, reduced_stiffness(s.plant, s.xi_ops))
+        return kr
+
+    def _system(self, s: SimulatorState) -> tuple[dynamics.ModalSystem, bool]:
+        """The operating system at the held q∞ and whether it has a growing root."""
+        key = ("sys", s.token, s.q)
         hit = self._cache.get(key)
         if hit is None:
-            ops = stress_operators(self.plant, self._s.xi_ops)
-            hit = (ops, np.ascontiguousarray(ops.sigma2.reshape(-1, self.plant.n)))
-            self._cache[key] = hit
+            sys_ = operating_system(s.plant, self._kr(s), s.q * self._lam_per_q)
+            hit = self._cache.put(key, (sys_, grows(dynamics.eigenvalues(sys_))))
         return hit
+
+    def _operator(self, s: SimulatorState, h: float, rows: int) -> FloatArray:
+        """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
+        sub-step h [s] (rows' >= rows: a cached longer one serves too)."""
+        r = rows
+        while r <= CHUNK:
+            hit = self._cache.get(("op", s.token, s.q, h, r))
+            if hit is not None:
+                return hit
+            r *= 2
+        sys_ = self._system(s)[0]
+        op = dynamics.held_harmonic_operator(sys_, self.case.omega0 * h, s.plant.load,
+                                             self.case.gust.omega / self.case.omega0, rows)
+        return self._cache.put(("op", s.token, s.q, h, rows), op)
+
+    def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray]:
+        """Stress operators of the operators' damage state and σ2 as an (n_sig, n) matrix."""
+        key = ("ops", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
+            ops = stress_operators(s.plant, s.xi_ops)
+            hit = self._cache.put(key, (ops, np.ascontiguousarray(
+                ops.sigma2.reshape(-1, s.plant.n))))
+        return hit
+
+    # ------------------------------------------------- steady responses, initial state
+    def _unit_responses(self, s: SimulatorState) -> tuple[NDArray[np.complex128], FloatArray]:
+        """The steady responses of the operators at the held q∞ to a unit built-in gust
+        pressure, η(t̄) = Re(η̂ e^{iΩ̄t̄}) for sin(Ω t), and to a unit held pressure, η_s
+        (zeros where there is none: a growing or singular system)."""
+        key = ("unit", s.token, s.q)
+        hit = self._cache.get(key)
+        if hit is None:
+            n = s.plant.n
+            sys_, growing = self._system(s)
+            eta = np.zeros(n, dtype=complex)
+            static = np.zeros(n)
+            if not growing and s.q * self._lam_per_q < s.flutter.lam_fl:
+                om = self.case.gust.omega / self.case.omega0
+                try:  # sin(om t̄) = Re(-i e^{i om t̄})
+                    eta = dynamics.harmonic_steady_state(sys_, -1j * s.plant.load, om,
+                                                         check_stability=False)
+                    static = np.linalg.solve(sys_.K, s.plant.load)
+                except np.linalg.LinAlgError:  # exactly at an undamped resonance
+                    pass
+            hit = self._cache.put(key, (eta, static))
+        return hit
+
+    def _steady(self, s: SimulatorState, t: float, held: bool) -> FloatArray:
+        """(2n,) the steady state at time t [s]: the periodic response to the built-in gust,
+        plus (``held``) the static response to the held gust inputs."""
+        eta_hat, static = self._unit_responses(s)
+        om = self.case.gust.omega / self.case.omega0
+        e = self._gust_amplitude(s.q) * eta_hat * complex(math.cos(self.case.gust.omega * t),
+                                                          math.sin(self.case.gust.omega * t))
+        x = np.concatenate([e.real, -om * e.imag])
+        if held:
+            x[: s.plant.n] += self._held_pressure(s) * static
+        return x
+
+    def _initial_condition(self, s: SimulatorState) -> None:
+        """Set x, the buffer, the carried reversals and max_sigma2 of ``s`` (at time 0) to
+        rest or to the periodic state of the built-in gust at s.q."""
+        n = s.plant.n
+        sig2 = self._ops(s)[1]
+        x = np.zeros(2 * n)
+        reversal = np.zeros(sig2.shape[0])
+        if self.settings.initial_state == "periodic" and self._gust_amplitude(s.q) != 0.0:
+            x = self._steady(s, 0.0, held=False)
+            # σ(t) = Re(σ̂ e^{i Ω t}); its last reversal before t = 0 is the trough -|σ̂| if
+            # it rises at 0, the peak +|σ̂| if it falls (-σ(0) at a reversal)
+            sh = sig2 @ (self._gust_amplitude(s.q) * self._unit_responses(s)[0])
+            slope = -sh.imag
+            reversal = np.where(slope > 0.0, -np.abs(sh),
+                                np.where(slope < 0.0, np.abs(sh), -sh.real))
+        s.x = x
+        s.buffer = (x[None, :n].copy(),)
+        s.n_buffered = 1
+        s.reversal = reversal
+        s.max_sigma2 = float((sig2 @ x[:n]).max())
 
     # --------------------------------------------------------------------- stepping
     def advance(self, dt: float) -> bool:
-        """Advance the simulated time by ``dt`` [s]. Returns False when the plate has failed
-        (flutter: λ̄ >= λ̄_FL of the current damage state); the state then stays frozen
-        at the failure point and the outputs stay finite."""
-        check_number("dt", dt, 0.0, lo_open=True, unit="s")
+        """Advance the simulated time by ``dt`` [s] with the inputs held.
+
+        Returns False when the plate has failed (flutter: λ̄ >= λ̄_FL of the current damage
+        state, or a growing root of the time response): the state then stays at the failure
+        point (``time`` <= the step's end), with finite outputs and :attr:`failure` saying
+        why. Transactional: if it raises (a bad dt, or any error inside), the state is
+        exactly as before the call.
+        """
+        dtv = check_number("dt", dt, 0.0, lo_open=True, unit="s")
         s = self._s
         if s.failed:
             return False
-        n_sub = max(1, round(dt / self.max_substep))
-        h = dt / n_sub
-        P, H, stable = self._step_operator(n_sub, h)
-        f = self._pressure() * self.plant.load
-        xs = P @ s.x + H @ f  # (n_sub, 2n)
-        n = self.plant.n
-        s.buffer.append(xs[:, :n])  # modal amplitudes; stresses are recovered at the update
-        s.max_sigma2 = float((self._ops()[1] @ xs[-1, :n]).max())
-        s.x = xs[-1].copy()
-        s.time += dt
-        if s.time - s.last_update >= self.settings.flutter_update_interval * (1 - 1e-9) or \
-                sum(b.shape[0] for b in s.buffer) > MAX_BUFFER:
-            self._update_damage()
-        if not stable or self.lambda_bar >= s.flutter.lam_fl:
-            s.failed = True
-            return False
+        if dtv / self.max_substep > MAX_SUBSTEPS:
+            fail("dt", f"a step of at most {MAX_SUBSTEPS:g} internal steps of max_substep = "
+                 f"{self.max_substep:.6g} s, i.e. <= {MAX_SUBSTEPS * self.max_substep:.6g} s",
+                 dtv)
+        new = copy.copy(s)
+        ok = self._run(new, dtv)
+        new.started = True
+        new.max_sigma2 = float((self._ops(new)[1] @ new.x[: new.plant.n]).max())
+        self._s = new
+        return ok
+
+    def _run(self, s: SimulatorState, dt: float) -> bool:
+        """Advance ``s`` (a copy) by dt: segments between the damage-update times."""
+        t1 = s.time + dt
+        interval = self.settings.flutter_update_interval
+        tol = _TIME_RTOL * max(interval, dt)
+        t = s.time
+        while True:
+            t_u = (s.n_updates + 1) * interval
+            due = t_u <= t1 + tol
+            end = t_u if due and t_u < t1 - tol else t1
+            if end > t and not self._propagate(s, t, end):
+                return False
+            t = s.time = end
+            if due:
+                s.n_updates += 1
+                if not self._update(s):
+                    return False
+            if end == t1:
+                return True
+
+    def _propagate(self, s: SimulatorState, ta: float, tb: float) -> bool:
+        """The response from ta to tb [s] with the inputs held (False: failed at ta)."""
+        lam = s.q * self._lam_per_q
+        if lam >= s.flutter.lam_fl:
+            return self._fail(s, f"q_inf: {s.q:.6g} Pa is at or beyond the flutter dynamic "
+                              f"pressure q_flutter = {s.flutter.q_flutter:.6g} Pa of the current "
+                              f"damage state (lambda_bar = {lam:.6g} >= lambda_fl = "
+                              f"{s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the plate has "
+                              "failed (flutter)")
+        if self._system(s)[1]:
+            return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {s.plant.n}-mode time-response "
+                              "system a growing root below q_flutter = "
+                              f"{s.flutter.q_flutter:.6g} Pa (lambda_bar = {lam:.6g}, lambda_fl "
+                              f"= {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the response grows "
+                              "without bound, the plate has failed (flutter)")
+        n_sub = max(1, math.ceil((tb - ta) / self.max_substep * (1.0 - _TIME_RTOL)))
+        h = float(f"{(tb - ta) / n_sub:.12e}")  # one operator for steps equal to round-off
+        amp = self._gust_amplitude(s.q)
+        om = self.case.gust.omega
+        z_in = [self._held_pressure(s), 0.0, 0.0]
+        x, n = s.x, s.plant.n
+        done = 0
+        while done < n_sub:
+            k = min(CHUNK, n_sub - done)
+            op = self._operator(s, h, _chunk_rows(k))
+            tc = ta + done * h
+            z_in[1:] = [amp * math.sin(om * tc), -amp * math.cos(om * tc)]
+            xs = (op[:k].reshape(k * 2 * n, -1) @ np.concatenate([x, z_in])).reshape(k, 2 * n)
+            x = xs[-1]
+            s.buffer += (xs[:, :n],)
+            s.n_buffered += k
+            done += k
+            if s.n_buffered > MAX_BUFFER:
+                self._count(s)
+        if not np.all(np.isfinite(x)):
+            name = "gust_pressure" if s.gust_pressure != 0.0 else "gust_velocity"
+            fail(name, "a value for which the response stays finite", getattr(s, name))
+        s.x = x.copy()
         return True
 
-    def _update_damage(self) -> None:
-        """Rainflow-count the buffered response and grow ξ; refresh the operators (stiffness,
-        stresses, λ̄_FL; the basis when ξ moved by REBASE_DXI) once ξ has moved by more than
-        OPERATOR_DXI from the state they were built for."""
-        s = self._s
+    def _fail(self, s: SimulatorState, message: str) -> bool:
+        s.failed = True
+        s.failure = message
+        return False
+
+    def _count(self, s: SimulatorState) -> None:
+        """Rainflow-count the buffered response into ``s.dsum`` and ``s.cycles`` (streaming:
+        the result does not depend on how the history is cut); the buffer keeps its last
+        sample."""
         eta = np.concatenate(s.buffer, axis=0)
-        s.buffer = [eta[-1:]]  # keep the last sample: no reversal lost between blocks
-        s.last_update = s.time
-        if eta.shape[0] < 3 or not self._grow_damage(eta):
+        n_t = eta.shape[0]
+        if n_t < 2:
             return
-        if float(np.max(np.abs(s.xi - s.xi_ops))) > OPERATOR_DXI:
-            self._refresh_operators()
+        sig2 = self._ops(s)[1]
+        rows = min(_COUNT_ROWS_MAX, max(2, COUNT_BYTES // (8 * sig2.shape[0])))
+        dsum = s.dsum.reshape(-1)
+        reversal = s.reversal
+        cycles = s.cycles
+        i = 0
+        while i < n_t - 1:
+            j = min(n_t - 1, i + rows)
+            seq = np.empty((j - i + 2, sig2.shape[0]))
+            seq[0] = reversal
+            np.matmul(eta[i:j + 1], sig2.T, out=seq[1:])
+            added, reversal = _stream_count(self.law, seq)
+            if np.any(added > 0.0):  # the cycles of the most damaging point
+                k = int(np.argmax(added))
+                cycles += self.settings.time_scale * (_half_cycles(seq[:, k])
+                                                      - _half_cycles(seq[:2, k]))
+                dsum = dsum + added
+            i = j
+        s.dsum = dsum.reshape(s.dsum.shape)
+        s.reversal = reversal
+        s.cycles = cycles
+        s.buffer = (eta[-1:].copy(),)
+        s.n_buffered = 1
 
-    def _grow_damage(self, eta: FloatArray) -> bool:
-        """Grow ξ by the rainflow damage of the modal history ``eta`` (n_t, n) and count the
-        cycles of its most damaging point; False when nothing grows."""
-        s = self._s
-        pm = self.plant.model
-        shape = (eta.shape[0], pm.n_elem, self.plant.n_gp, pm.n_ply)
-        hist = (eta @ self._ops()[1].T).reshape(shape)
-        dsum_gp = damage.block_damage_sum(self.law, hist)
-        dsum = dsum_gp.mean(axis=1)
-        if not np.any(dsum > 0.0):
-            return False
-        e, g, k = (int(i) for i in np.unravel_index(np.argmax(dsum_gp), dsum_gp.shape))
-        _, _, counts = rainflow.rainflow_cycles(hist[:, e, g, k])
-        s.cycles += self.settings.time_scale * float(counts.sum())
-        s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale)
+    def _update(self, s: SimulatorState) -> bool:
+        """A damage update at s.time: count, grow ξ by the damage counted since the last
+        update, refresh the operators once ξ has moved by more than OPERATOR_DXI from the
+        state they were built for (stiffness, stresses, λ̄_FL; the basis when ξ moved by
+        REBASE_DXI). False when the plate has failed."""
+        self._count(s)
+        dsum = s.dsum.mean(axis=1)
+        s.dsum = np.zeros_like(s.dsum)
+        if np.any(dsum > 0.0):
+            s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale)
+            if float(np.max(np.abs(s.xi - s.xi_ops))) > OPERATOR_DXI:
+                self._refresh_operators(s)
+        lam = s.q * self._lam_per_q
+        if lam >= s.flutter.lam_fl:
+            return self._fail(s, f"the damage grown by t = {s.time:.6g} s lowered the flutter "
+                              f"dynamic pressure to q_flutter = {s.flutter.q_flutter:.6g} Pa "
+                              f"(lambda_fl = {s.flutter.lam_fl:.6g}), at or below q_inf = "
+                              f"{s.q:.6g} Pa (lambda_bar = {lam:.6g}): the plate has failed "
+                              "(flutter)")
         return True
 
-    def _refresh_operators(self) -> None:
-        """Operators of the current ξ: a new version (stiffness and stress caches), the plant
-        re-based when ξ moved by REBASE_DXI from its basis (the state carried over), and
-        λ̄_FL on the flutter basis carried over from the previous estimate."""
-        s = self._s
+    def _refresh_operators(self, s: SimulatorState) -> None:
+        """Operators of the current ξ: a new version and cache token, the plant re-based when
+        ξ moved by REBASE_DXI from its basis (the state carried over), and λ̄_FL on the
+        flutter basis carried over from the previous estimate.
+
+        The response follows the damage adiabatically: its steady part (the periodic
+        response to the built-in gust and the static one to the held inputs) becomes that of
+        the new operators, its transient part is carried over. Damage changes over many
+        cycles, so in service the response tracks its slowly moving steady state; a sudden
+        switch of the operators would instead start a transient that ``time_scale`` ≫ 1
+        multiplies (near flutter, where the damping is small, it lasts many cycles and
+        beats with the gust response)."""
+        transient = s.x - self._steady(s, s.time, held=True)
         s.xi_ops = s.xi.copy()
         s.damage_version += 1
+        s.token = self._next_token
+        self._next_token += 1
         new = current_plant(s.plant, s.xi)
         if new is not s.plant:
             t = transfer(s.plant, new)
             n = s.plant.n
-            s.x = np.concatenate([t @ s.x[:n], t @ s.x[n:]])
-            s.buffer = [s.buffer[0] @ t.T]
+            transient = np.concatenate([t @ transient[:n], t @ transient[n:]])
+            s.buffer = tuple(b @ t.T for b in s.buffer)
             s.plant = new
-            self._cache.clear()
         s.flutter = flutter_estimate(new.model, s.xi, s.flutter)
+        s.x = transient + self._steady(s, s.time, held=True)
 
     # ---------------------------------------------------------------------- outputs
     @property
@@ -339,7 +709,7 @@ class Simulator:
         lam = self.lambda_bar
         w_te = float(self.plant.tip_te @ eta)
         w_le = float(self.plant.tip_le @ eta)
-        ops = self._ops()[0]
+        ops = self._ops(s)[0]
         lam_fl = s.flutter.lam_fl
         return {
             "time": s.time,
