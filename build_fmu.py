@@ -273,20 +273,28 @@ def validate(fmu: Path, *, use_fmutool: bool = True) -> list[str]:
 #: lambda_bar = 18 (its start values) with its built-in paper gust switched off; the gust
 #: generator makes that gust instead, G_A = 0.004 sin(120 t) as a downwash angle, i.e.
 #: w_g = 0.004 U sin(120 t) with U = 498.4886 m/s, the flow speed of the preset at
-#: lambda_bar = 18 (``Case.flow_speed``; tests/test_fmu_build.py checks these numbers), plus
-#: light Dryden turbulence at the same airspeed.
+#: lambda_bar = 18 (``Case.flow_speed``; tests/test_fmu_build.py checks these numbers).
 #:
-#: The SSP does not rely on an importer applying its parameter bindings (fmpy.ssp and Ecos
-#: do not; libcosim does): its FMUs are start-value variants (:func:`build_one` with
-#: ``start_values``, file ``<FMU>-AerodamageGustPlate.fmu``, own GUID) whose own start values
-#: are these values, and the bindings carry the same values for importers that apply them.
+#: The system gives the same numbers under every importer:
+#:
+#: * it does not rely on an importer applying its parameter bindings (fmpy.ssp and Ecos do
+#:   not; libcosim does): its FMUs are start-value variants (:func:`build_one` with
+#:   ``start_values``, file ``<FMU>-AerodamageGustPlate.fmu``, own GUID) whose own start
+#:   values are these values, and the bindings carry the same values for importers that
+#:   apply them;
+#: * it does not depend on how an importer initialises the connections: the gust is 0 at
+#:   t = 0 (a sine), so fmpy.ssp, which starts every connector at 0 instead of passing the
+#:   generator's initial output, feeds the plate's first step the same input as libcosim
+#:   and Ecos. Hence no Dryden turbulence here (``sigma_w = 0``): it starts in its
+#:   stationary state, with a non-zero output at t = 0 (0.2 % in xi_max after 1 s between
+#:   fmpy.ssp and libcosim at sigma_w = 0.5 m/s).
 SYSTEM_NAME = "AerodamageGustPlate"
 SYSTEM_STEP = 0.005
 SYSTEM_STOP = 1.0
 SYSTEM_COMPONENTS: tuple[tuple[str, str, dict[str, float | int]], ...] = (
     ("gust", "AerodamageGustGenerator", {
         "velocity_amplitude": 1.993954, "velocity_frequency": 19.09859317102744,
-        "sigma_w": 0.5, "L_w": 533.4, "U": 498.4886, "seed": 1, "sample_time": 0.001}),
+        "sigma_w": 0.0, "L_w": 533.4, "U": 498.4886, "seed": 1, "sample_time": 0.001}),
     ("plate", "DamagedCompositePlate", {"gust.amplitude": 0.0}),
 )
 SYSTEM_CONNECTIONS = (("gust", "gust_velocity", "plate", "gust_velocity"),

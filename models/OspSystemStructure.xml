@@ -7,8 +7,10 @@
   The plate runs the paper's cantilever case at lambda_bar = 18 (its start values) with its
   built-in paper gust off; the gust generator makes that gust instead: G_A = 0.004 sin(120 t)
   as a downwash angle, w_g = 0.004 U sin(120 t), U = 498.4886 m/s the preset's flow speed at
-  lambda_bar = 18 (U = sqrt(2 q / rho_inf), rho_inf = (mu/M) M rho h / a), plus light Dryden
-  turbulence (sigma_w = 0.5 m/s) at the same airspeed.
+  lambda_bar = 18 (U = sqrt(2 q / rho_inf), rho_inf = (mu/M) M rho h / a). No Dryden
+  turbulence (sigma_w = 0): the gust is 0 at t = 0, so importers that start connections at 0
+  (fmpy.ssp) run the same system as those that pass the initial outputs (libcosim, Ecos);
+  set sigma_w > 0 for turbulence at the same airspeed.
 -->
 <OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">
   <StartTime>0.0</StartTime>
@@ -24,7 +26,7 @@
           <Real value="19.09859317102744"/>
         </InitialValue>
         <InitialValue variable="sigma_w">
-          <Real value="0.5"/>
+          <Real value="0.0"/>
         </InitialValue>
         <InitialValue variable="L_w">
           <Real value="533.4"/>

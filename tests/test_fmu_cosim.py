@@ -3,7 +3,8 @@ FMPy step-by-step master to 1e-9; the system files (models/OspSystemStructure.xm
 SSP archive written by build_fmu.py) run under libcosim and under fmpy.ssp. The SSP's FMUs
 are start-value variants of the two FMUs (same model, own GUID, the system's values as their
 start values), so fmpy.ssp, which ignores the SSD's parameter bindings, runs the same
-system as libcosim, which applies them (Ecos: tests/test_fmu_ecos.py)."""
+system as libcosim, which applies them (Ecos: tests/test_fmu_ecos.py); the system's gust is
+0 at t = 0, so fmpy.ssp's connectors starting at 0 change nothing either."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics":
          "flutter_update_interval": 0.02, "gust.amplitude": 0.0}
 #: the gust generator's values in models/OspSystemStructure.xml and the SSP
 GUST = {"velocity_amplitude": 1.993954, "velocity_frequency": 19.09859317102744,
-        "sigma_w": 0.5, "L_w": 533.4, "U": 498.4886, "seed": 1, "sample_time": 0.001}
+        "sigma_w": 0.0, "L_w": 533.4, "U": 498.4886, "seed": 1, "sample_time": 0.001}
 PLATE = {"gust.amplitude": 0.0}
 DT, N = 0.005, 16
 NS = 1_000_000_000
@@ -31,20 +32,16 @@ RECORDED = ("tip_displacement", "midpoint_stress", "xi_max", "lambda_fl", "flutt
 
 
 def fmpy_reference(fmu_instance: Any, gust_fmu: Path, plate_fmu: Path,
-                   gust_params: dict[str, Any], plate_params: dict[str, Any], *,
-                   zero_first_inputs: bool = False) -> np.ndarray:
+                   gust_params: dict[str, Any], plate_params: dict[str, Any]) -> np.ndarray:
     """gust -> plate with libcosim's semantics: the plate's inputs for the step from t_k are
-    the gust's outputs at t_k (``zero_first_inputs``: fmpy.ssp's, which starts from 0)."""
+    the gust's outputs at t_k."""
     g = fmu_instance(gust_fmu, "gust")
     p = fmu_instance(plate_fmu, "plate")
     assert g.initialize(**gust_params) == 0
     assert p.initialize(**plate_params) == 0
     rows = []
-    for k in range(N):
-        if zero_first_inputs and k == 0:
-            p.set(gust_velocity=0.0, gust_pressure=0.0)
-        else:
-            p.set(gust_velocity=g.get("gust_velocity"), gust_pressure=g.get("gust_pressure"))
+    for _ in range(N):
+        p.set(gust_velocity=g.get("gust_velocity"), gust_pressure=g.get("gust_pressure"))
         assert g.step(DT) == 0 and p.step(DT) == 0
         rows.append([p.get(n) for n in RECORDED])
     return np.array(rows)
@@ -285,10 +282,21 @@ def test_ssp_runs_under_fmpy(fmu_dir: Path, gust_fmu: Path, plate_fmu: Path,
     res = simulate_ssp(str(ssp), stop_time=N * DT - DT / 2, step_size=DT, parameter_set=pset)
     assert len(res) == N
     got = np.array([res[f"plate.{n}"] for n in RECORDED]).T
-    # fmpy.ssp starts its connectors at 0: the plate's first step sees no gust
-    ref = fmpy_reference(fmu_instance, gust_fmu, plate_fmu, GUST, {**PLATE, **SMALL},
-                         zero_first_inputs=True)
+    # fmpy.ssp starts its connectors at 0: the same first input, the gust is 0 at t = 0
+    ref = fmpy_reference(fmu_instance, gust_fmu, plate_fmu, GUST, {**PLATE, **SMALL})
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=0)
+
+
+def test_system_gust_is_zero_at_the_start(gust_fmu: Path, fmu_instance: Any) -> None:
+    """The system's gust outputs are exactly 0 at t = 0, so an importer that starts the
+    connections at 0 (fmpy.ssp) gives the plate's first step the same input as one that
+    passes the initial outputs (libcosim, Ecos); with Dryden turbulence they would not be."""
+    g = fmu_instance(gust_fmu, "gust")
+    assert g.initialize(**GUST) == 0
+    assert (g.get("gust_velocity"), g.get("gust_pressure")) == (0.0, 0.0)
+    turbulent = fmu_instance(gust_fmu, "turbulent")
+    assert turbulent.initialize(**{**GUST, "sigma_w": 0.5}) == 0
+    assert turbulent.get("gust_velocity") != 0.0
 
 
 def test_ssp_runs_under_libcosim(cosim: Any, fmu_dir: Path, tmp_path: Path, gust_fmu: Path,

@@ -1,17 +1,10 @@
 """A third importer: Ecos (ecospy, FMUs in process) runs the plate alone like the FMPy
-master, and the SSP system ``AerodamageGustPlate.ssp`` as written by build_fmu.py gives
-libcosim's numbers under Ecos and -- but for the first step, see below -- under fmpy.ssp.
+master, and the SSP system ``AerodamageGustPlate.ssp`` as written by build_fmu.py, given
+nothing but the file, gives libcosim's numbers under Ecos and under fmpy.ssp after 5 s.
 
 Each importer runs in a subprocess (this file run as a script, see :func:`main`), capped in
 memory and time: a crash or a hang of a host fails one test, and the FMUs' Python modules
 never enter the test process.
-
-fmpy.ssp starts every connector at 0, so the plate's first step sees no gust where
-libcosim and Ecos pass the gust generator's initial output (the Dryden turbulence starts in
-its stationary state, not at 0): from then on the inputs are the same, and
-``tests/test_fmu_cosim.py::test_ssp_runs_under_fmpy`` shows that this one step is the whole
-difference (1e-9 against an FMPy master that zeroes the first inputs). Its effect on ξ_max
-after 5 s is below 2e-3 relative.
 """
 
 from __future__ import annotations
@@ -164,9 +157,8 @@ def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> No
 
 @pytest.mark.slow
 def test_importers_agree_on_the_ssp(fmu_dir: Path) -> None:
-    """libcosim (applies the SSD's bindings), Ecos and fmpy.ssp (ignore them) on the SSP as
-    shipped, 5 s: Ecos gives libcosim's numbers to 1e-9; fmpy.ssp differs by its first step
-    only (module docstring)."""
+    """libcosim (applies the SSD's bindings), Ecos and fmpy.ssp (ignore them; fmpy.ssp also
+    starts its connectors at 0) on the SSP as shipped, 5 s: the same numbers to 1e-9."""
     ssp = fmu_dir / "AerodamageGustPlate.ssp"
     procs = {kind: start(kind, ssp, SSP_N, SSP_DT)
              for kind in ("libcosim-ssp", "ecos-ssp", "fmpy-ssp")}
@@ -176,8 +168,9 @@ def test_importers_agree_on_the_ssp(fmu_dir: Path) -> None:
     for key in RECORDED:
         assert res["ecos-ssp"][key] == pytest.approx(ref[key], rel=1e-9, abs=0), key
     assert res["ecos-ssp"]["failed"] == ref["failed"]
-    assert res["fmpy-ssp"]["xi_max"] == pytest.approx(ref["xi_max"], rel=2e-3)
-    assert res["fmpy-ssp"]["lambda_fl"] == pytest.approx(ref["lambda_fl"], rel=1e-9)
+    assert set(res["fmpy-ssp"]) == set(RECORDED) - {"cycles"}  # the SSD's connectors
+    for key in res["fmpy-ssp"]:
+        assert res["fmpy-ssp"][key] == pytest.approx(ref[key], rel=1e-9, abs=0), key
 
 
 if __name__ == "__main__":
