@@ -200,15 +200,17 @@ class DamagedCompositePlate(Fmi2Slave):
         self._held = inputs
 
     def _failure_message(self, t: float) -> str:
+        """Why the plate failed: the Simulator's message (naming q_inf, q_flutter and the
+        time), or one built from the outputs."""
         why = getattr(self._sim, "failure", None)
         if not why:
             v = self.values
-            why = (f"q_inf = {v['q_inf']:.6g} Pa reached the flutter dynamic pressure "
-                   f"q_flutter = {v['q_flutter']:.6g} Pa of the current damage state "
-                   f"(lambda_bar = {v['lambda_bar']:.6g}, lambda_fl = {v['lambda_fl']:.6g}): "
-                   f"the response grows without bound")
-        return (f"the plate failed at t = {t:.6g} s: {why}; the FMU takes no further step "
-                f"(reset it, or restore an earlier FMU state, to go on)")
+            why = (f"the plate failed at t = {t:.6g} s: q_inf = {v['q_inf']:.6g} Pa reached "
+                   f"the flutter dynamic pressure q_flutter = {v['q_flutter']:.6g} Pa of the "
+                   f"current damage state (lambda_bar = {v['lambda_bar']:.6g}, lambda_fl = "
+                   f"{v['lambda_fl']:.6g}): the response grows without bound")
+        return (f"{why}; the FMU takes no further step (reset it, or restore an earlier FMU "
+                f"state, to go on)")
 
     # ------------------------------------------------------------------ FMI hooks
     def initialize(self) -> None:
