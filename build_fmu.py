@@ -429,7 +429,8 @@ def _build_and_validate(name: str, out: Path, src: Path, presets: Path, use_fmut
         return None
     with zipfile.ZipFile(fmu) as z:
         guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
-    print(f"{fmu}: built and validated, guid {guid}")
+    where = fmu if not variant else f"{fmu.name} (for {SYSTEM_NAME}.ssp)"
+    print(f"{where}: built and validated, guid {guid}")
     return fmu
 
 if __name__ == "__main__":
