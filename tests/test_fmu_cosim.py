@@ -267,8 +267,8 @@ def test_system_gust_reproduces_the_paper_forcing(plate_fmu: Path, fmu_instance:
     assert p.get("gust.omega") == 120.0 and p.get("layup.angles_deg") == "0/90/90/0"
 
 
-def test_ssp_runs_under_fmpy(fmu_dir: Path, gust_fmu: Path, plate_fmu: Path,
-                             fmu_instance: Any) -> None:
+def test_fmpy_ssp_runs_the_bound_system_without_being_given_the_bindings(
+        fmu_dir: Path, gust_fmu: Path, plate_fmu: Path, fmu_instance: Any) -> None:
     """fmpy.ssp ignores the SSD's parameter bindings: given only the small mesh, it runs the
     bound system (the plain FMUs with the bound values) -- the SSP's FMUs start with them."""
     from fmpy.ssp.simulation import simulate_ssp

@@ -156,7 +156,7 @@ def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> No
 
 
 @pytest.mark.slow
-def test_importers_agree_on_the_ssp(fmu_dir: Path) -> None:
+def test_ecos_runs_the_ssp_as_libcosim_does(fmu_dir: Path) -> None:
     """libcosim (applies the SSD's bindings), Ecos and fmpy.ssp (ignore them; fmpy.ssp also
     starts its connectors at 0) on the SSP as shipped, 5 s: the same numbers to 1e-9."""
     ssp = fmu_dir / "AerodamageGustPlate.ssp"

@@ -110,7 +110,7 @@ def test_the_readme_gives_every_route() -> None:
     assert main_job_command() == ".venv/bin/python run_paper_case.py --out out"
 
 
-def test_plate_routes_fmpy_and_the_c_host_agree(layout: Path) -> None:
+def test_the_readme_c_host_command_runs_as_written(layout: Path) -> None:
     blocks = routes()
     procs = {name: start(blocks[name], layout) for name in ("fmpy", "c-host")}
     out = {name: finish(proc)[0] for name, proc in procs.items()}
