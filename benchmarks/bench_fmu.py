@@ -27,7 +27,7 @@ What it does:
    then the small parameter set ``SMALL`` (reported in the output).
 
 Targets: plate step cost <= 3x the empty FMU's (mean per step, same loop);
-RSS growth over 1000 cycles < 20 MB.
+RSS growth over 1000 cycles < 20 MB; a 10 s and a 100 s step in < 300 MB peak RSS.
 
 5. times one refresh of the flutter boundary outside the FMU (library calls, default case,
    best of 7): the Simulator's estimate carried over from the previous damage state
@@ -36,6 +36,13 @@ RSS growth over 1000 cycles < 20 MB.
    same state (``flutter_estimate`` without one: new modes, the CLI's ``flutter_summary``
    λ̄_FL), and the λ̄_FL on the 16-mode dynamics basis (``evolution.flutter_boundary``, the
    FMU's boundary before issue 8; no target).
+
+6. (issue 9) long communication steps: in a fresh child process each, the library
+   ``Simulator`` behind the FMU (start values: paper-cantilever at lambda_bar = 18, built-in
+   gust, default settings) takes ONE step of 10 s and ONE of 100 s: wall time, internal
+   steps per second and the child's peak RSS (``ru_maxrss``; target < 300 MB, memory
+   independent of the step length), against 2 ms steps of the same Simulator over 1 s
+   (us per step; the FMU loop above adds the FMI layer).
 
 Ends with ``RESULT key=value`` lines for ``run_all.py``.
 """
@@ -75,6 +82,9 @@ MEMORY_BUDGET_S = 300.0
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8}
 STEP_TARGET = 3.0
 MEMORY_TARGET_MB = 20.0
+#: one communication step of each length [s] (issue 9), and the peak-RSS target [MB]
+LONG_STEPS = (10.0, 100.0)
+LONG_RSS_TARGET_MB = 300.0
 
 EMPTY_SLAVE = textwrap.dedent(f'''\
     """Empty co-simulation slave: the cost floor of a pythonfmu FMU in a host loop."""
@@ -206,11 +216,15 @@ PARTS = (
     ("fmi2DoStep: GuardedSlave.do_step (whole step inside the FMU)", "slave", "do_step"),
     ("  DamagedCompositePlate.built_in_gust_pressure", "slave", "built_in_gust_pressure"),
     ("  Simulator.advance", "sim", "advance"),
-    ("    Simulator._step_operator (new q or damage: re-discretise)", "sim", "_step_operator"),
-    ("      plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
-    ("      dynamics.discretise (expm, eig, cond)", "dynamics", "discretise"),
-    ("    Simulator._update_damage (every 0.05 s)", "sim", "_update_damage"),
-    ("      damage.block_damage_sum (rainflow of every point)", "damage", "block_damage_sum"),
+    ("    Simulator._propagate (response of a segment, chunk by chunk)", "sim", "_propagate"),
+    ("      Simulator._operator (new q, step or damage: new chunk operator)", "sim",
+     "_operator"),
+    ("        plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
+    ("        dynamics.held_harmonic_operator (expm, powers)", "dynamics",
+     "held_harmonic_operator"),
+    ("    Simulator._update (every 0.05 s)", "sim", "_update"),
+    ("      Simulator._count (streaming rainflow of every point)", "sim", "_count"),
+    ("        damage.block_damage_sum (rainflow kernel)", "damage", "block_damage_sum"),
     ("      Simulator._refresh_operators (after a damage change)", "sim",
      "_refresh_operators"),
     ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
@@ -256,6 +270,9 @@ def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
         for label, where, names in PARTS:
             owner = owners[where]
             for name in names.split():
+                if not hasattr(owner, name):  # not in this build of the FMU: reported as -
+                    acc[label] = math.nan
+                    continue
                 # a class attribute defined on the class itself is restored; one inherited
                 # from a base class (GuardedSlave.do_step) is shadowed, then deleted
                 own = owner.__dict__.get(name) if isinstance(owner, type) else \
@@ -373,6 +390,73 @@ def run_memory(fmu_path: Path, n_cycles: int) -> dict[str, Any]:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+# ------------------------------------------------------------------------ long steps
+LONG_CHILD = textwrap.dedent('''\
+    import json, resource, sys, time
+    from aerodamage.analysis.simulator import Simulator
+    from aerodamage.case.loader import load_case
+
+    case = load_case("paper-cantilever")
+    q18 = case.q_of_lambda(18.0)
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=q18)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    step = float(sys.argv[1])
+    t0 = time.perf_counter()
+    if step >= 1.0:  # one step
+        ok = sim.advance(step)
+        n = 1
+    else:  # 1 s of steps, after 0.1 s of warm-up
+        ok = all(sim.advance(step) for _ in range(round(0.1 / step)))
+        t0 = time.perf_counter()
+        n = round(1.0 / step)
+        ok = ok and all(sim.advance(step) for _ in range(n))
+    seconds = time.perf_counter() - t0
+    print(json.dumps({"ok": ok, "seconds": seconds, "us_per_step": 1e6 * seconds / n,
+                      "substeps": round(n * step / sim.max_substep),
+                      "rss_start_mb": rss0,
+                      "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                      "xi_max": sim.outputs["xi_max"], "cycles": sim.outputs["cycles"]}))
+    ''')
+
+
+def long_step(step: float) -> dict[str, Any]:
+    """LONG_CHILD in a fresh interpreter (library Simulator, start values): one step of
+    ``step`` seconds (>= 1), or 1 s of steps of ``step``; its JSON result."""
+    res = subprocess.run([sys.executable, "-c", LONG_CHILD, repr(step)], capture_output=True,
+                         text=True, check=False, cwd=ROOT, timeout=3600)
+    if res.returncode != 0:
+        raise RuntimeError(f"long-step child failed ({res.returncode}):\n{res.stderr}")
+    return dict(json.loads(res.stdout.strip().splitlines()[-1]))
+
+
+def run_long_steps() -> dict[str, Any]:
+    """The long-step table (issue 9) and its RESULT values."""
+    short = long_step(DT)
+    rows = [(f"{DT * 1e3:g} ms steps over 1 s", short)]
+    rows += [(f"one {t:g} s step", long_step(t)) for t in LONG_STEPS]
+    print()
+    print("Long communication steps (library Simulator behind the FMU, start values, fresh "
+          "process each; peak RSS includes the interpreter, numpy, scipy and the plant):")
+    print()
+    print(f"| step | wall time [s] | internal steps | internal steps / s | peak RSS [MB] | "
+          f"target < {LONG_RSS_TARGET_MB:.0f} MB |")
+    print("|---|---|---|---|---|---|")
+    for name, r in rows:
+        ok = r["ok"] and r["peak_mb"] < LONG_RSS_TARGET_MB
+        print(f"| {name} | {r['seconds']:.2f} | {r['substeps']} | "
+              f"{r['substeps'] / r['seconds']:.0f} | {r['peak_mb']:.0f} | {verdict(ok)} |")
+    print()
+    print(f"Simulator.advance({DT}) alone: {short['us_per_step']:.0f} us per step "
+          f"(start values, q_inf constant)")
+    sys.stdout.flush()
+    out: dict[str, Any] = {"sim_step_us": short["us_per_step"]}
+    for t, (_, r) in zip(LONG_STEPS, rows[1:], strict=True):
+        out[f"long{t:g}_s"] = r["seconds"]
+        out[f"long{t:g}_peak_mb"] = r["peak_mb"]
+    return out
+
+
 # ------------------------------------------------------------------ flutter refresh cost
 def flutter_refresh_cost(n: int = 7) -> dict[str, float]:
     """ms per λ̄_FL refresh (best of ``n``) at a grown damage state of the default case."""
@@ -429,6 +513,8 @@ def main() -> None:
     parser.add_argument("--no-breakdown", action="store_true",
                         help="skip the instrumented breakdown of the plate's step")
     parser.add_argument("--no-memory", action="store_true", help="skip the memory test")
+    parser.add_argument("--no-long", action="store_true",
+                        help="skip the long-step measurement (one 10 s and one 100 s step)")
     parser.add_argument("--rebuild", action="store_true",
                         help="rebuild models/DamagedCompositePlate.fmu from fmu_src first")
     parser.add_argument("--memory-child", type=Path, help=argparse.SUPPRESS)
@@ -488,6 +574,8 @@ def main() -> None:
                            mem_growth_trim_mb=p_mem["growth_after_trim_mb"],
                            mem_growth_empty_mb=e_mem["growth_mb"],
                            mem_small_mesh=int(p_mem["params"] is not None))
+    if not args.no_long:
+        results.update(run_long_steps())
     print_flutter_refresh(cost)
     results.update(flutter_refresh_ms=cost["carried"], flutter_fresh_ms=cost["fresh"],
                    flutter_dynamics_basis_ms=cost["dynamics_basis"])
@@ -510,7 +598,8 @@ def print_breakdown(const: dict[str, float], ramp: dict[str, float],
           f"{ramp['total']:.0f} |")
     for label, _, _ in PARTS:
         depth = (len(label) - len(label.lstrip())) // 2
-        print(f"| {'· ' * depth}{label.strip()} | {const[label]:.0f} | {ramp[label]:.0f} |")
+        cells = ["-" if math.isnan(v[label]) else f"{v[label]:.0f}" for v in (const, ramp)]
+        print(f"| {'· ' * depth}{label.strip()} | {cells[0]} | {cells[1]} |")
     sys.stdout.flush()
 
 

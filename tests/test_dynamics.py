@@ -615,3 +615,102 @@ def test_bad_harmonic_energy_and_time_input():
         dyn.tau_from_tbar(1.0, 1.0, 1.0, np.inf)
     with pytest.raises(ValueError, match="hold"):
         dyn.hold_gain(1.0, 0.1, "linear")
+
+
+# ----------------------------------------------------------------------------------------------
+# held + harmonic input over many steps (held_harmonic_operator)
+# ----------------------------------------------------------------------------------------------
+
+
+def _held_harmonic(sysm, dt, b, om, n_steps, x0, u, a, phase=0.0):
+    """States at k dt, k = 1..n_steps, for f = b (u + a sin(om t + phase)) from x0 at t = 0."""
+    op = dyn.held_harmonic_operator(sysm, dt, b, om, n_steps)
+    z = np.concatenate([x0, [u, a * math.sin(phase), -a * math.cos(phase)]])
+    return op @ z
+
+
+def test_held_harmonic_operator_without_harmonic_is_the_zoh_recursion():
+    rng = np.random.default_rng(3)
+    sysm = random_system(rng, 5, "stable")
+    b = rng.standard_normal(5)
+    x0 = rng.standard_normal(10)
+    disc = dyn.discretise(sysm, 0.07, hold="zoh")
+    x = _held_harmonic(sysm, 0.07, b, 2.0, 300, x0, 1.3, 0.0)
+    ref = reference_loop(disc, x0, np.tile(1.3 * b, (301, 1)))[1:]
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+    op = dyn.held_harmonic_operator(sysm, 0.07, b, 2.0, 7)
+    assert op.shape == (7, 10, 13)
+    np.testing.assert_allclose(op[6][:, :10], np.linalg.matrix_power(disc.Ad, 7), atol=1e-13)
+
+
+@pytest.mark.parametrize("dt, n_steps", [(0.05, 1000), (0.9, 100), (7.0, 13)])
+def test_held_harmonic_operator_sdof_closed_form(dt, n_steps):
+    """η'' + 2ζω η' + ω² η = u + a sin(Ω t) from η(0) = 1, η'(0) = 0: transient + static
+    u/ω² + steady state X sin(Ωt - φ), exact at any step (no hold error)."""
+    om, zeta, Om, u, a = OM_N, ZETA, OMEGA_F, 0.4, F0
+    sig, wd = -zeta * om, om * math.sqrt(1 - zeta**2)
+    t = dt * np.arange(1, n_steps + 1)
+    xp0 = -X_EXACT * math.sin(PHI_EXACT)  # particular η and η' at t = 0
+    vp0 = X_EXACT * Om * math.cos(PHI_EXACT)
+    e0, v0 = 1.0 - u / om**2 - xp0, -vp0  # the homogeneous part's initial conditions
+    hom = np.exp(sig * t) * (e0 * np.cos(wd * t) + (v0 - sig * e0) / wd * np.sin(wd * t))
+    eta = hom + u / om**2 + X_EXACT * np.sin(Om * t - PHI_EXACT)
+    x = _held_harmonic(sdof(om, zeta), dt, [1.0], Om, n_steps, np.array([1.0, 0.0]), u, a)
+    np.testing.assert_allclose(x[:, 0], eta, rtol=0, atol=1e-11)
+
+
+def test_held_harmonic_operator_undamped_resonance_is_exact():
+    """η'' + ω² η = sin(ω t) from rest: η = (sin ωt - ωt cos ωt) / (2ω²), growing
+    linearly -- no particular solution exists, the exo-state form needs none."""
+    om, dt, n = 1.7, 0.3, 400
+    t = dt * np.arange(1, n + 1)
+    x = _held_harmonic(sdof(om, 0.0), dt, [1.0], om, n, np.zeros(2), 0.0, 1.0)
+    eta = (np.sin(om * t) - om * t * np.cos(om * t)) / (2 * om**2)
+    np.testing.assert_allclose(x[:, 0], eta, rtol=0, atol=1e-10 * np.abs(eta).max())
+
+
+def test_held_harmonic_operator_chunks_continue_exactly():
+    """Two chunks (the second started from the first's last state and the harmonic's phase
+    at that time) equal one long run: what a caller does to keep its memory bounded."""
+    rng = np.random.default_rng(5)
+    sysm = random_system(rng, 4, "stable")
+    b = rng.standard_normal(4)
+    dt, om, a, u = 0.11, 1.9, 0.7, -0.2
+    x0 = rng.standard_normal(8)
+    whole = _held_harmonic(sysm, dt, b, om, 200, x0, u, a)
+    first = _held_harmonic(sysm, dt, b, om, 128, x0, u, a)
+    second = _held_harmonic(sysm, dt, b, om, 72, first[-1], u, a, phase=om * 128 * dt)
+    np.testing.assert_allclose(np.vstack([first, second]), whole, rtol=0,
+                               atol=1e-12 * np.abs(whole).max())
+
+
+def test_held_harmonic_operator_periodic_state_is_the_harmonic_steady_state():
+    """Started on x_p(0) = (Re η̂, Re(iΩ η̂)) of harmonic_steady_state for f = b sin(Ωt)
+    (f_hat = -i b), the response stays on x_p(t) = Re(η̂ e^{iΩt}) (no transient)."""
+    sysm = three_mode_system()
+    b = np.array([1.0, -0.5, 0.25])
+    om = 1.1
+    eta_hat = dyn.harmonic_steady_state(sysm, -1j * b, om)
+    x0 = np.concatenate([eta_hat.real, (1j * om * eta_hat).real])
+    t = 0.2 * np.arange(1, 501)
+    x = _held_harmonic(sysm, 0.2, b, om, 500, x0, 0.0, 1.0)
+    ref = (eta_hat[None, :] * np.exp(1j * om * t)[:, None]).real
+    np.testing.assert_allclose(x[:, :3], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_bad_held_harmonic_operator_input():
+    sysm = dyn.ModalSystem(K=np.eye(2), C=0.1 * np.eye(2))
+    with pytest.raises(ValueError, match="^system:"):
+        dyn.held_harmonic_operator(np.eye(2), 0.1, [1.0, 1.0], 1.0, 4)
+    with pytest.raises(ValueError, match="^dt:"):
+        dyn.held_harmonic_operator(sysm, 0.0, [1.0, 1.0], 1.0, 4)
+    with pytest.raises(ValueError, match="^b:"):
+        dyn.held_harmonic_operator(sysm, 0.1, [1.0], 1.0, 4)
+    with pytest.raises(ValueError, match="^omega:"):
+        dyn.held_harmonic_operator(sysm, 0.1, [1.0, 1.0], -1.0, 4)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="^n_steps: an integer >= 1"):
+            dyn.held_harmonic_operator(sysm, 0.1, [1.0, 1.0], 1.0, bad)
+    with pytest.raises(ValueError, match="^dt:"):  # e^(A dt n) overflows
+        dyn.held_harmonic_operator(dyn.ModalSystem(K=[[1.0]], C=[[-5.0]]), 10.0, [1.0], 1.0,
+                                   64)

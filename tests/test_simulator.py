@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from aerodamage.analysis.evolution import gust_pressure_per_unit, periodic_response
+from aerodamage.analysis.evolution import periodic_response
 from aerodamage.analysis.simulator import Simulator, SimulatorSettings
 from aerodamage.analysis.stability import flutter_summary
 from aerodamage.case.loader import load_case, preset_path
@@ -34,28 +34,35 @@ def _sim(**kw):
     return Simulator(case, SimulatorSettings(**kw))
 
 
-def test_simulator_harmonic_gust_matches_periodic_response() -> None:
-    """Stepping the Simulator through the paper's harmonic gust reaches the exact periodic
-    steady state of ``periodic_response`` (same physics, different driver)."""
-    sim = _sim(flutter_update_interval=1e3)
+@pytest.mark.parametrize("initial_state", ["rest", "periodic"])
+def test_simulator_harmonic_gust_matches_periodic_response(initial_state: str) -> None:
+    """The Simulator's built-in harmonic gust (the case's [gust], integrated inside the
+    steps) reaches the periodic steady state of ``periodic_response`` (same physics,
+    different driver) from rest, and is on it from the start with the periodic initial
+    state (to the first-order-hold error of periodic_response at 1024 samples, 1.3e-6)."""
+    sim = _sim(flutter_update_interval=1e3, initial_state=initial_state)
     lam = 12.0
     c = sim.case
     q = lam * math.sqrt(c.aero.mach**2 - 1) * sim.plant.model.D_R / (2 * c.geometry.chord**3)
     sim.set_inputs(q_pa=q)
     assert sim.lambda_bar == pytest.approx(lam, rel=1e-12)
     gust = c.gust
-    amp = gust.amplitude * gust_pressure_per_unit(c, lam, "downwash")
     n_per = 256
     dt = gust.period / n_per
-    tips = []
-    for k in range(n_per * 40):
-        sim.set_inputs(gust_pressure=amp * math.sin(gust.omega * (k + 0.5) * dt))
+    periods = 40 if initial_state == "rest" else 1
+    tips = [sim.outputs["tip_displacement"]]
+    for _ in range(n_per * periods):
         assert sim.advance(dt)
         tips.append(sim.outputs["tip_displacement"])
-    ref = periodic_response(sim.plant, sim.xi, lam,
-                                      replace(gust, samples_per_period=256), c.damage_law)
-    amp_ref = abs(ref.eta[:, : sim.plant.n] @ sim.plant.tip_te).max()
+    ref = periodic_response(sim.plant, sim.xi, lam, replace(gust, samples_per_period=1024),
+                            c.damage_law)
+    tip_ref = ref.eta[:, : sim.plant.n] @ sim.plant.tip_te
+    amp_ref = abs(tip_ref).max()
     assert max(abs(t) for t in tips[-n_per:]) == pytest.approx(amp_ref, rel=0.01)
+    if initial_state == "periodic":
+        # the tip over the first period, sample for sample (periodic_response starts at t = 0)
+        assert max(abs(t - r) for t, r in zip(tips, tip_ref[::4], strict=True)) \
+            < 1e-5 * amp_ref
 
 
 def test_simulator_state_round_trip_is_bit_identical() -> None:
@@ -80,6 +87,8 @@ def test_simulator_flags_flutter_and_stays_finite() -> None:
     assert ok == [False] * 5 and out["failed"] is True
     assert all(math.isfinite(v) for k, v in out.items() if k != "failed")
     assert out["flutter_margin"] < 0
+    assert sim.failure is not None and sim.failure.startswith("q_inf: ")
+    assert f"q_flutter = {q_fl:.6g} Pa" in sim.failure
 
 
 def test_simulator_rejects_bad_inputs_without_losing_state() -> None:
@@ -131,15 +140,11 @@ def test_initial_flutter_boundary_is_the_cli_answer(tmp_path: Path,
 
 
 def _grow(sim: Simulator, lam: float, t_end: float, dt: float = 0.005) -> list[Any]:
-    """Step the Simulator at λ̄ under the case's harmonic gust (as a pressure input) until
-    ``t_end``; the states just after each refresh of the operators."""
-    case = sim.case
-    sim.set_inputs(q_pa=case.q_of_lambda(lam))
-    g = case.gust
-    amp = g.amplitude * gust_pressure_per_unit(case, lam, g.kind)
+    """Step the Simulator at λ̄ under the case's built-in harmonic gust until ``t_end``; the
+    states just after each refresh of the operators."""
+    sim.set_inputs(q_pa=sim.case.q_of_lambda(lam))
     states, version = [], 0
-    for k in range(round(t_end / dt)):
-        sim.set_inputs(gust_pressure=amp * math.sin(g.omega * (k + 0.5) * dt))
+    for _ in range(round(t_end / dt)):
         assert sim.advance(dt)
         st = sim.get_state()["state"]
         if st.damage_version != version:
@@ -187,7 +192,8 @@ def test_gust_velocity_without_air_density_adds_no_load() -> None:
     """μ/M = 0: ρ∞ = 0 and U∞ = inf, so a gust velocity gives no pressure (no division by 0);
     λ̄_FL is then λ̄_CR (no aerodynamic damping)."""
     case = load_case("paper-cantilever")
-    case = replace(case, aero=replace(case.aero, mu_over_mach=0.0))
+    case = replace(case, aero=replace(case.aero, mu_over_mach=0.0),
+                   gust=replace(case.gust, amplitude=0.0))
     sim = Simulator(case)
     sim.set_inputs(q_pa=case.q_of_lambda(10.0), gust_velocity=3.0)
     assert sim.advance(0.01)

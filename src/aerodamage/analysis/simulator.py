@@ -56,6 +56,7 @@ service, and the resolution of one update interval (``time_scale`` × its cycles
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 from collections import OrderedDict
@@ -68,7 +69,7 @@ from numpy.typing import NDArray
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics, rainflow
+from ..kernels import aero, damage, dynamics
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
@@ -107,8 +108,10 @@ COUNT_BYTES = 8 * 2**20
 MAX_SUBSTEPS = 10**8
 #: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
 _COUNT_ROWS_MAX = 4096
-#: relative tolerance of step ends and update times (masters pass 0.010000000000000009)
+#: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
 _TIME_RTOL = 1e-9
+#: an update time this close (relative to the interval) to a step's end is done at its end
+_UPDATE_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -153,13 +156,16 @@ class SimulatorState:
     plant : the reduced plant on the current modal basis (immutable, shared by copies).
     flutter : λ̄_FL of ``xi_ops`` and its flutter basis (immutable, shared by copies).
     time [s]; x : (2n,) modal state (η [m], dη/dt̄); xi : (n_elem, n_ply) damage;
-    cycles : fatigue cycles counted (times time_scale); failed : flutter reached;
+    cycles : fatigue cycles counted at the most damaged point (times time_scale);
+    failed : flutter reached;
     failure : why (None while not failed);
     q [Pa], gust_velocity [m/s], gust_pressure [Pa] : the inputs held;
     n_updates : damage updates done (the next at (n_updates + 1) · flutter_update_interval);
     buffer : modal amplitudes (blocks of rows (n_t, n)) not counted yet, the first row the
     last sample counted; n_buffered : their number of rows;
     reversal : (n_sig,) σ2 [Pa] of every signal at its last reversal before that sample;
+    damage_total, signal_cycles : (n_sig,) rainflow damage sum and cycles of every signal
+    since the start (``cycles`` is time_scale x those of the signal with the most damage);
     dsum : (n_elem, n_gp, n_ply) rainflow damage sum counted since the last update;
     max_sigma2 : largest transverse ply stress at the end of the last step [Pa];
     damage_version : counter of operator refreshes; token : key of the operators in the
@@ -185,6 +191,8 @@ class SimulatorState:
     buffer: tuple[FloatArray, ...] = ()
     n_buffered: int = 0
     reversal: FloatArray = field(default_factory=lambda: np.zeros(0))
+    damage_total: FloatArray = field(default_factory=lambda: np.zeros(0))
+    signal_cycles: FloatArray = field(default_factory=lambda: np.zeros(0))
     dsum: FloatArray = field(default_factory=lambda: np.zeros(0))
     max_sigma2: float = 0.0
     damage_version: int = 0
@@ -245,53 +253,52 @@ class _Cache:
         return len(self._items)
 
 
-def _stream_count(law: DamageLaw, seq: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _stream_count(law: DamageLaw, seq: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """One block of a streaming rainflow count of many signals.
 
     ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
-    last sample of the previous block (or the first sample), then the block. Returns the
-    damage the block adds (S,) -- the rainflow damage sum of the history up to its end less
-    that of the history up to row 1 (both full cycles + half the residue, so that the
-    increments add up to the count of the whole history) -- and the last reversal before
-    the last row (S,), to carry to the next block.
+    last sample of the previous block (or the first sample), then the block. Returns what
+    the block adds to the rainflow damage sum (S,) and to the cycles (S,) of the history so
+    far -- the count (full cycles + half the residue) of the history up to the block's end
+    less that of the history up to row 1, so that the increments add up to the count of
+    the whole history --, and the last reversal before the last row (S,), to carry to the
+    next block.
     """
     added = damage.block_damage_sum(law, seq) - damage.block_damage_sum(law, seq[:2])
-    return np.maximum(added, 0.0), _last_reversal(seq)
+    last, ranges = _reversals(seq)
+    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
+    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), last
 
 
-def _last_reversal(seq: FloatArray) -> FloatArray:
-    """(S,) the last reversal of every column of ``seq`` (m, S) before its last row: the
-    value where the differences change sign last (a plateau carries the sign before it);
-    the first row where there is none (the first row is a reversal)."""
-    m, n_sig = seq.shape
+def _reversals(seq: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(S,) the last reversal of every column of ``seq`` (m, S) before its last row (where
+    the differences change sign last; the first row where they never do) and (S,) the
+    number of ranges between its reversals (a plateau counts once, as in
+    ``kernels/rainflow.py``: rainflow cycles = ranges / 2)."""
+    n_sig = seq.shape[1]
     cols = np.arange(n_sig)
     up = seq[1:] > seq[:-1]
     turn = up[:-1] != up[1:]  # (m - 2, S): the differences change sign at row i + 1
-    last = (turn * np.arange(1, m - 1, dtype=np.uint16)[:, None]).max(axis=0).astype(np.intp)
-    # a plateau next to the row found makes it doubtful: those columns exactly
-    here = seq[last, cols]
-    doubtful = np.flatnonzero((here == seq[last + 1, cols])
-                              | (here == seq[np.maximum(last - 1, 0), cols]))
-    if doubtful.size:
-        here[doubtful] = _last_reversal_exact(seq[:, doubtful])
-    return here
+    last = (turn * np.arange(1, seq.shape[0] - 1, dtype=np.uint16)[:, None]).max(axis=0)
+    ranges = turn.sum(axis=0, dtype=np.float64) + 1.0
+    flat = np.flatnonzero((seq[1:] == seq[:-1]).any(axis=0))  # plateaus: these exactly
+    if flat.size:
+        last = last.astype(np.intp)
+        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
+    return seq[last, cols], ranges
 
 
-def _last_reversal_exact(seq: FloatArray) -> FloatArray:
-    """:func:`_last_reversal` for columns with plateaus (zero differences carry the sign
-    before them; a column that never moves keeps its first row)."""
+def _reversals_exact(seq: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+    """:func:`_reversals` (row index of the last reversal) for columns with plateaus: zero
+    differences carry the sign before them; a column that never moves has no range."""
     d = np.sign(np.diff(seq, axis=0))
     rows = np.arange(d.shape[0])[:, None]
     d = np.take_along_axis(d, np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0),
                            axis=0)
     turn = d[:-1] * d[1:] < 0.0
     last = (turn * np.arange(1, d.shape[0], dtype=np.intp)[:, None]).max(axis=0)
-    return seq[last, np.arange(seq.shape[1])]
-
-
-def _half_cycles(signal: FloatArray) -> float:
-    """Rainflow cycles (full + half the residue) of one history."""
-    return float(rainflow.rainflow_cycles(signal)[2].sum())
+    moved = (d != 0.0).any(axis=0)
+    return last, np.where(moved, turn.sum(axis=0) + 1.0, 0.0)
 
 
 def _chunk_rows(n: int) -> int:
@@ -338,6 +345,7 @@ class Simulator:
         self._xi0 = damage_field(self._plant0.model, case.xi_uniform)
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache = _Cache(CACHE_BYTES)
+        self._work = np.empty((0, 0))
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
@@ -365,9 +373,11 @@ class Simulator:
         xi0 = self._xi0.copy()
         p = current_plant(self._plant0, xi0)
         pm = p.model
+        n_sig = pm.n_elem * p.n_gp * pm.n_ply
         s = SimulatorState(plant=p, flutter=self._flutter0, x=np.zeros(2 * p.n), xi=xi0,
                            xi_ops=xi0.copy(), token=0,
-                           dsum=np.zeros((pm.n_elem, p.n_gp, pm.n_ply)))
+                           dsum=np.zeros((pm.n_elem, p.n_gp, pm.n_ply)),
+                           damage_total=np.zeros(n_sig), signal_cycles=np.zeros(n_sig))
         self._initial_condition(s)
         self._s = s
 
@@ -484,15 +494,15 @@ class Simulator:
             n = s.plant.n
             sys_, growing = self._system(s)
             eta = np.zeros(n, dtype=complex)
-            static = np.zeros(n)
+            static: FloatArray = np.zeros(n)
             if not growing and s.q * self._lam_per_q < s.flutter.lam_fl:
                 om = self.case.gust.omega / self.case.omega0
-                try:  # sin(om t̄) = Re(-i e^{i om t̄})
+                with contextlib.suppress(np.linalg.LinAlgError):  # exactly at an undamped
+                    # resonance there is no periodic state; sin(om t̄) = Re(-i e^{i om t̄})
                     eta = dynamics.harmonic_steady_state(sys_, -1j * s.plant.load, om,
                                                          check_stability=False)
-                    static = np.linalg.solve(sys_.K, s.plant.load)
-                except np.linalg.LinAlgError:  # exactly at an undamped resonance
-                    pass
+                with contextlib.suppress(np.linalg.LinAlgError):  # K singular: divergence
+                    static = np.asarray(np.linalg.solve(sys_.K, s.plant.load), dtype=float)
             hit = self._cache.put(key, (eta, static))
         return hit
 
@@ -558,7 +568,7 @@ class Simulator:
         """Advance ``s`` (a copy) by dt: segments between the damage-update times."""
         t1 = s.time + dt
         interval = self.settings.flutter_update_interval
-        tol = _TIME_RTOL * max(interval, dt)
+        tol = _UPDATE_RTOL * interval  # a time summed from 50000 steps is off by ~1e-10 s
         t = s.time
         while True:
             t_u = (s.n_updates + 1) * interval
@@ -620,9 +630,10 @@ class Simulator:
         return False
 
     def _count(self, s: SimulatorState) -> None:
-        """Rainflow-count the buffered response into ``s.dsum`` and ``s.cycles`` (streaming:
-        the result does not depend on how the history is cut); the buffer keeps its last
-        sample."""
+        """Rainflow-count the buffered response into ``s.dsum``, the lifetime damage and
+        cycles of every signal, and ``s.cycles`` (time_scale x the cycles of the signal with
+        the most damage); streaming: the result does not depend on how the history is cut.
+        The buffer keeps its last sample."""
         eta = np.concatenate(s.buffer, axis=0)
         n_t = eta.shape[0]
         if n_t < 2:
@@ -630,26 +641,31 @@ class Simulator:
         sig2 = self._ops(s)[1]
         rows = min(_COUNT_ROWS_MAX, max(2, COUNT_BYTES // (8 * sig2.shape[0])))
         dsum = s.dsum.reshape(-1)
-        reversal = s.reversal
-        cycles = s.cycles
+        reversal, total, cycles = s.reversal, s.damage_total, s.signal_cycles
         i = 0
         while i < n_t - 1:
             j = min(n_t - 1, i + rows)
-            seq = np.empty((j - i + 2, sig2.shape[0]))
+            seq = self._scratch(j - i + 2, sig2.shape[0])
             seq[0] = reversal
             np.matmul(eta[i:j + 1], sig2.T, out=seq[1:])
-            added, reversal = _stream_count(self.law, seq)
-            if np.any(added > 0.0):  # the cycles of the most damaging point
-                k = int(np.argmax(added))
-                cycles += self.settings.time_scale * (_half_cycles(seq[:, k])
-                                                      - _half_cycles(seq[:2, k]))
-                dsum = dsum + added
+            added, counted, reversal = _stream_count(self.law, seq)
+            dsum = dsum + added
+            total = total + added
+            cycles = cycles + counted
             i = j
         s.dsum = dsum.reshape(s.dsum.shape)
-        s.reversal = reversal
-        s.cycles = cycles
+        s.reversal, s.damage_total, s.signal_cycles = reversal, total, cycles
+        if total.max() > 0.0:
+            s.cycles = self.settings.time_scale * float(cycles[int(np.argmax(total))])
         s.buffer = (eta[-1:].copy(),)
         s.n_buffered = 1
+
+    def _scratch(self, rows: int, cols: int) -> FloatArray:
+        """A (rows, cols) work array, reused from count to count (not state: no page faults
+        of a new allocation every count)."""
+        if self._work.shape[0] < rows or self._work.shape[1] != cols:
+            self._work = np.empty((max(rows, self._work.shape[0]), cols))
+        return self._work[:rows]
 
     def _update(self, s: SimulatorState) -> bool:
         """A damage update at s.time: count, grow ξ by the damage counted since the last
