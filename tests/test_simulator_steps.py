@@ -143,8 +143,8 @@ def test_bad_arguments_leave_the_state_unchanged() -> None:
     for dt in (0.0, -1.0, math.nan, math.inf, "0.01"):
         with pytest.raises(InvalidValueError, match=r"^dt: a number > 0 s, got "):
             sim.advance(dt)  # type: ignore[arg-type]
-    with pytest.raises(InvalidValueError, match=r"^dt: a step of at most 1e\+08 internal "):
-        sim.advance(1e6)
+    with pytest.raises(InvalidValueError, match=r"^dt: a step of at most 2e\+06 internal "):
+        sim.advance(1e4)
     with pytest.raises(InvalidValueError, match=r"^q_inf: a number >= 0 Pa, got -1$"):
         sim.set_inputs(q_pa=-1.0, gust_pressure=5.0)
     _assert_same_state(sim.get_state()["state"], before)

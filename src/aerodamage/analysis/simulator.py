@@ -41,17 +41,34 @@ Steps
 
 Initial state and fatigue time scaling
 --------------------------------------
-``initial_state = "periodic"`` (default) starts on the periodic steady state of the built-in
-gust at the q∞ of the first step (and the stress reversals of that periodic past), as
-``aerodamage evolve`` assumes; ``"rest"`` starts at rest. With ``time_scale`` ≫ 1 every
-response cycle stands for ``time_scale`` fatigue cycles, so a start-up transient from rest
-(which near flutter, where the damping is small, takes many cycles to die out and overshoots
-the steady amplitude) would be multiplied by ``time_scale``; from the periodic state the
-damage per cycle is the steady one from the first cycle and the cycles to failure agree with
-``aerodamage evolve`` for the same case and λ̄ (``tests/test_simulator_steps.py``, within
-5 % at time_scale 100 and 50 near flutter). What remains is the lag of the response behind
-its slowly changing steady state as the damage grows ``time_scale`` times faster than in
-service, and the resolution of one update interval (``time_scale`` × its cycles).
+With ``time_scale`` ≫ 1 every response cycle stands for ``time_scale`` fatigue cycles, and
+the damage of many service cycles is applied at each update: any transient the simulation
+adds is multiplied by ``time_scale``. Near flutter, where the damping is small, a transient
+takes many cycles to die out and beats with the gust response, and the damage (∝ σ^(2n+1))
+grows with the beats. Two such transients are avoided, so that the cycles to failure agree
+with ``aerodamage evolve`` (which grows the damage from the periodic steady state of each
+damage state) for the same case and λ̄:
+
+* the start: ``initial_state = "periodic"`` (default) starts on the periodic steady state of
+  the built-in gust at the q∞ of the first step, with the stress reversals of that periodic
+  past, so the first cycles count as steady ones; ``"rest"`` starts at rest (a start-up
+  transient: +14 % / -10 % cycles to failure at the cases below).
+* the damage updates: when the operators are refreshed, the response's steady part (the
+  periodic response to the built-in gust and the static response to the held inputs)
+  becomes that of the new operators and only its transient part is carried over
+  (:meth:`Simulator._refresh_operators`): in service the damage changes over many cycles and
+  the response follows its slowly moving steady state, whereas switching the operators
+  under a state would start a new transient at every update (cycles to failure 43 % of
+  evolve's at λ̄ = 19.6, time_scale 100). Changes of the inputs (q∞, gusts) are real-time
+  events and do start transients.
+
+Measured against cycle-jump ``evolve`` (``tests/test_simulator_steps.py`` asserts 5 %):
+λ̄ = 19.6 with time_scale 10 / 30 / 100 / 300: -1.4 / +2.4 / -0.1 / -7 %; λ̄ = 19.9 with
+time_scale 20 / 50 / 100 / 200: +1.1 / -2.6 / -2.6 / +2.0 %. The failure is found at an update,
+so its cycles are resolved to one ``flutter_update_interval``, time_scale × its cycles (96 of
+2900 at λ̄ = 19.6 with time_scale 100): choose time_scale so that the life spans many
+updates. ``cycles`` are those of the most damaged point (the signal with the largest damage
+sum since the start).
 """
 
 from __future__ import annotations
@@ -104,8 +121,9 @@ CHUNK = 256
 CACHE_BYTES = 48 * 2**20
 #: bytes of one block of stresses counted at a time
 COUNT_BYTES = 8 * 2**20
-#: internal steps one call of advance may take (a bound on the time of one call)
-MAX_SUBSTEPS = 10**8
+#: internal steps one call of advance may take: a bound on the time of one call (~20 s at
+#: the default mesh; dt <= 280 s with the automatic max_substep of paper-cantilever)
+MAX_SUBSTEPS = 2 * 10**6
 #: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
 _COUNT_ROWS_MAX = 4096
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
