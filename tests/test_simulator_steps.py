@@ -99,7 +99,7 @@ _INJECT = [
 
 
 @pytest.mark.parametrize("target, k", _INJECT)
-def test_a_step_that_raises_leaves_the_state_bit_identical(
+def test_a_failure_mid_step_leaves_the_state_bit_identical(
         monkeypatch: pytest.MonkeyPatch, target: str, k: int) -> None:
     """A failure injected mid-step (a 0.23 s step spanning 4 damage updates, each of which
     refreshes the operators at time_scale 3e5) leaves get_state() bit-identical to before;
@@ -151,28 +151,38 @@ def test_bad_arguments_leave_the_state_unchanged() -> None:
 
 
 # ---------------------------------------------------------------- settings and ranges
-def test_ranges_that_bound_the_cost_of_a_step() -> None:
-    """max_substep >= 1 µs (None / the FMU's 0: automatic) and flutter_update_interval
-    >= 1 ms, the same in SimulatorSettings and the schema (the FMU's declarations)."""
+def test_max_substep_has_a_floor() -> None:
+    """max_substep >= 1 µs (None, the FMU's 0: automatic), the same in SimulatorSettings and
+    the schema (the FMU's parameters): the cost of a step is at most dt / 1 µs stress
+    samples (1e-9, inside the old range, allocated ~23 GiB on the first step)."""
     with pytest.raises(InvalidValueError, match=r"^max_substep: a number >= 1e-06 s, got 1e-09"):
         SimulatorSettings(max_substep=1e-9)
-    with pytest.raises(InvalidValueError,
-                       match=r"^flutter_update_interval: a number >= 0.001 s, got 0.0001$"):
-        SimulatorSettings(flutter_update_interval=1e-4)
-    with pytest.raises(InvalidValueError, match=r"^initial_state: one of 'periodic', 'rest', "):
-        SimulatorSettings(initial_state="steady")
     assert SimulatorSettings(max_substep=1e-6).max_substep == 1e-6
-    rows = {k.name: k for k in schema.SIMULATOR_SETTINGS}
-    assert rows["flutter_update_interval"].fmi_min == schema.FLUTTER_UPDATE_INTERVAL_MIN
-    assert rows["initial_state"].choices == schema.INITIAL_STATES
-    assert SimulatorSettings().initial_state == rows["initial_state"].default == "periodic"
     values = {k.path: k.default for k in schema.SIMULATOR_SETTINGS}
     with pytest.raises(InvalidValueError,
                        match=r"^max_substep: 0 \(automatic\) or a number >= 1e-06 s, got 1e-09"):
         schema.fmu_settings({**values, "max_substep": 1e-9})
     assert schema.fmu_settings({**values, "max_substep": 0.0})["max_substep"] is None
+    assert schema.key("max_substep").fmi_min == 0.0
+    assert "or >= 1e-06 s" in schema.key("max_substep").fmu_description
+
+
+def test_update_interval_and_initial_state_settings() -> None:
+    """flutter_update_interval >= 1 ms (each update is a rainflow count), declared as the
+    FMU parameter's min; initial_state 'periodic' (default) or 'rest'."""
+    with pytest.raises(InvalidValueError,
+                       match=r"^flutter_update_interval: a number >= 0.001 s, got 0.0001$"):
+        SimulatorSettings(flutter_update_interval=1e-4)
+    with pytest.raises(InvalidValueError, match=r"^initial_state: one of 'periodic', 'rest', "):
+        SimulatorSettings(initial_state="steady")
+    rows = {k.name: k for k in schema.SIMULATOR_SETTINGS}
+    assert rows["flutter_update_interval"].fmi_min == schema.FLUTTER_UPDATE_INTERVAL_MIN
+    assert rows["initial_state"].choices == schema.INITIAL_STATES
+    assert SimulatorSettings().initial_state == rows["initial_state"].default == "periodic"
+    values = {k.path: k.default for k in schema.SIMULATOR_SETTINGS}
     with pytest.raises(InvalidValueError, match=r"^flutter_update_interval: "):
         schema.fmu_settings({**values, "flutter_update_interval": 1e-4})
+    assert schema.fmu_settings({**values, "initial_state": "rest"})["initial_state"] == "rest"
 
 
 def test_a_sampled_gust_history_is_rejected() -> None:
@@ -382,7 +392,7 @@ def _assert_agree(one: dict[str, Any], ref: dict[str, Any]) -> None:
     assert abs(one["tip_displacement"] - ref["tip_displacement"]) < 1e-8 * 0.036
 
 
-def test_one_10_s_step_in_bounded_memory_agrees_with_2_ms_steps() -> None:
+def test_long_steps_are_bounded_in_memory_and_agree() -> None:
     """One 10 s step of the paper's cantilever at λ̄ = 18 (start values) completes in
     < 300 MB peak RSS (the 5000 sub-step operators of the old code took 6.5 GB) and agrees
     with 2 ms steps (ξ_max to LONG_RTOL, the same cycles, the tip to 1e-8 of its
@@ -417,7 +427,7 @@ def test_the_smallest_substep_stays_in_bounded_memory_and_time() -> None:
 
 # ------------------------------------------------------------- lives agree with evolve
 @pytest.mark.parametrize("lam, time_scale", [(19.6, 100.0), (19.9, 50.0)])
-def test_cycles_to_failure_with_time_scale_agree_with_evolve(lam: float,
+def test_scaled_lives_agree_with_evolve(lam: float,
                                                              time_scale: float) -> None:
     """With time_scale ≫ 1 (the FMU's way to stand for a service life) the Simulator's cycles
     to failure -- from the periodic state of the built-in gust, the damage tracked
