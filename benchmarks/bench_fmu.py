@@ -167,10 +167,12 @@ class Fmu:
 
 
 def step_loop(fmu: Any, vr_in: list[int], vr_out: list[int], u: Callable[[int], float],
-              n_warm: int = N_WARM, n_steps: int = N_STEPS, dt: float = DT) -> list[float]:
-    """Seconds per communication step (setReal, doStep, getReal) after ``n_warm`` steps."""
+              n_warm: int = N_WARM, n_steps: int = N_STEPS, dt: float = DT,
+              t_start: float = 0.0) -> list[float]:
+    """Seconds per communication step (setReal, doStep, getReal) after ``n_warm`` steps,
+    from the communication point ``t_start`` (the FMU's time: it refuses any other)."""
     times = []
-    t = 0.0
+    t = t_start
     clock = time.perf_counter
     for k in range(n_warm + n_steps):
         value = [u(k)]
@@ -217,9 +219,11 @@ PARTS = (
     ("  DamagedCompositePlate.built_in_gust_pressure", "slave", "built_in_gust_pressure"),
     ("  Simulator.advance", "sim", "advance"),
     ("    Simulator._propagate (response of a segment, chunk by chunk)", "sim", "_propagate"),
+    ("      Simulator._system (new q or damage: operating system, its eigenvalues)", "sim",
+     "_system"),
+    ("        plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
     ("      Simulator._operator (new q, step or damage: new chunk operator)", "sim",
      "_operator"),
-    ("        plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
     ("        dynamics.held_harmonic_operator (expm, powers)", "dynamics",
      "held_harmonic_operator"),
     ("    Simulator._update (every 0.05 s)", "sim", "_update"),
@@ -285,7 +289,7 @@ def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
             acc[label] = 0.0
         t0 = time.perf_counter()
         step_loop(fmu, f.vr("q_inf"), f.vr("tip_displacement"), u, n_warm=0,
-                  n_steps=N_STEPS)
+                  n_steps=N_STEPS, t_start=sum([DT] * N_WARM))  # as step_loop adds up
         total = time.perf_counter() - t0
     finally:
         for owner, name, orig in reversed(patched):
