@@ -270,6 +270,35 @@ def test_q_beyond_flutter_fails_with_a_message_naming_q_inf(factor: float) -> No
     assert sim.advance(0.01) is False and sim.failure == msg
 
 
+def test_q_beyond_flutter_before_the_first_step() -> None:
+    """A huge q∞ set before the first step (periodic initial state: none exists beyond
+    flutter, so the plate is at rest) raises nothing and the first step fails."""
+    for q in (1e30, 1.7e308):
+        sim = Simulator(_case())
+        sim.set_inputs(q_pa=q)
+        assert sim.outputs["tip_displacement"] == 0.0
+        assert sim.advance(0.01) is False and sim.time == 0.0
+        assert sim.failure is not None and sim.failure.startswith(f"q_inf: {q:.6g} Pa")
+
+
+@pytest.mark.parametrize("name, value", [("gust_pressure", 1e30), ("gust_velocity", 1e300),
+                                         ("gust_pressure", -1e12)])
+def test_absurd_gust_inputs_are_refused_naming_the_input(name: str, value: float) -> None:
+    """A held gust input that would drive the ply stresses beyond SIGMA_LIMIT (1e12 Pa,
+    10^4 times any lamina's strength) raises InvalidValueError naming it; the state is
+    unchanged, and the step can be retried with a sane value."""
+    sim = _sim()
+    _run(sim, 0.01, 0.02)
+    before = sim.get_state()["state"]
+    sim.set_inputs(**{name: value})
+    with pytest.raises(InvalidValueError, match=rf"^{name}: a value for which the ply "
+                                                r"stresses stay below 1e\+12 Pa"):
+        sim.advance(0.05)
+    sim.set_inputs(**{name: 0.0})
+    _assert_same_state(sim.get_state()["state"], before)
+    assert sim.advance(0.05)
+
+
 def test_damage_that_lowers_the_flutter_boundary_fails_inside_a_long_step() -> None:
     """At λ̄ = 19.6 and time_scale 100 the damage brings λ̄_FL down to λ̄ within a 5 s
     step: the step returns False at that damage update (time < 5 s), naming q_inf."""

@@ -105,7 +105,7 @@ from .evolution import gust_pressure_per_unit
 from .stability import FlutterEstimate, flutter_estimate
 
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "MAX_BUFFER", "MAX_SUBSTEPS",
-           "OPERATOR_DXI", "Simulator", "SimulatorSettings", "SimulatorState"]
+           "OPERATOR_DXI", "SIGMA_LIMIT", "Simulator", "SimulatorSettings", "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
 
@@ -121,6 +121,9 @@ CHUNK = 256
 CACHE_BYTES = 48 * 2**20
 #: bytes of one block of stresses counted at a time
 COUNT_BYTES = 8 * 2**20
+#: ply stress [Pa] beyond which a response is refused (10^4 times the strength of any
+#: lamina: the linear plate model says nothing there, and its numbers would overflow)
+SIGMA_LIMIT = 1.0e12
 #: internal steps one call of advance may take: a bound on the time of one call (~20 s at
 #: the default mesh; dt <= 280 s with the automatic max_substep of paper-cantilever)
 MAX_SUBSTEPS = 2 * 10**6
@@ -144,7 +147,7 @@ class SimulatorSettings:
     damage : the growth law (``damage.DamageLaw``); None -> the case's ``damage_law``.
     max_substep : largest internal step [s] (>= 1 µs: one stress sample per internal
         step, so the cost of a step is at most dt / 1 µs samples); None -> 1/32 of the
-        period of the 6th mode.
+        period of the 6th mode or of the built-in gust, whichever is shorter (>= 1 µs).
     n_modes : size of the modal basis of the time response; None -> the case's
         ``mesh.n_modes_dynamics``. (λ̄_FL always uses the case's ``mesh.n_modes``.)
     initial_state : "periodic" (the periodic steady state of the built-in gust at the
@@ -352,8 +355,10 @@ class Simulator:
         self._plant0 = build_plant(case, n_modes) if plant is None else plant
         kappa = self._plant0.basis.kappa0
         omega = case.omega0 * math.sqrt(max(kappa[min(5, kappa.size - 1)], 1e-12))
+        if case.gust.amplitude != 0.0:  # the built-in gust resolved as well
+            omega = max(omega, case.gust.omega)
         self.max_substep = (self.settings.max_substep if self.settings.max_substep is not None
-                            else 2.0 * math.pi / omega / 32.0)
+                            else max(2.0 * math.pi / omega / 32.0, MAX_SUBSTEP_MIN))
         # ρ∞ (Eq. 6), λ̄ = q · lam_per_q (Eq. 5), the gust-velocity pressure
         # (2q/β)(M²-2)/(M²-1) w_g/U∞ per unit q w_g/U∞: fixed for the case, so the time step
         # does plain float arithmetic
@@ -448,11 +453,14 @@ class Simulator:
 
     def _held_pressure(self, s: SimulatorState) -> float:
         """Uniform pressure [Pa] of the held gust inputs."""
-        p = s.gust_pressure
-        if s.gust_velocity != 0.0 and s.q > 0.0 and self._rho_inf > 0.0:  # else U∞ = inf
+        return s.gust_pressure + self._velocity_pressure(s)
+
+    def _velocity_pressure(self, s: SimulatorState) -> float:
+        """Piston-theory pressure [Pa] of the held gust velocity (0 without air: U∞ = inf)."""
+        if s.gust_velocity != 0.0 and s.q > 0.0 and self._rho_inf > 0.0:
             u = math.sqrt(2.0 * s.q / self._rho_inf)
-            p += self._gust_per_q * s.q * s.gust_velocity / u
-        return p
+            return self._gust_per_q * s.q * s.gust_velocity / u
+        return 0.0
 
     def _gust_amplitude(self, q: float) -> float:
         """Pressure amplitude [Pa] of the built-in gust at q∞ = q."""
@@ -510,10 +518,11 @@ class Simulator:
         hit = self._cache.get(key)
         if hit is None:
             n = s.plant.n
-            sys_, growing = self._system(s)
             eta = np.zeros(n, dtype=complex)
             static: FloatArray = np.zeros(n)
-            if not growing and s.q * self._lam_per_q < s.flutter.lam_fl:
+            stable = s.q * self._lam_per_q < s.flutter.lam_fl and not self._system(s)[1]
+            if stable:
+                sys_ = self._system(s)[0]
                 om = self.case.gust.omega / self.case.omega0
                 with contextlib.suppress(np.linalg.LinAlgError):  # exactly at an undamped
                     # resonance there is no periodic state; sin(om t̄) = Re(-i e^{i om t̄})
@@ -543,7 +552,8 @@ class Simulator:
         sig2 = self._ops(s)[1]
         x = np.zeros(2 * n)
         reversal = np.zeros(sig2.shape[0])
-        if self.settings.initial_state == "periodic" and self._gust_amplitude(s.q) != 0.0:
+        if (self.settings.initial_state == "periodic" and self._gust_amplitude(s.q) != 0.0
+                and s.q * self._lam_per_q < s.flutter.lam_fl):  # beyond flutter: no such state
             x = self._steady(s, 0.0, held=False)
             # σ(t) = Re(σ̂ e^{i Ω t}); its last reversal before t = 0 is the trough -|σ̂| if
             # it rises at 0, the peak +|σ̂| if it falls (-σ(0) at a reversal)
@@ -636,11 +646,22 @@ class Simulator:
             done += k
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
-        if not np.all(np.isfinite(x)):
-            name = "gust_pressure" if s.gust_pressure != 0.0 else "gust_velocity"
-            fail(name, "a value for which the response stays finite", getattr(s, name))
+        sigma = self._ops(s)[1] @ x[:n]
+        if not (np.all(np.isfinite(x)) and float(np.max(np.abs(sigma))) <= SIGMA_LIMIT):
+            self._too_large(s)
         s.x = x.copy()
         return True
+
+    def _too_large(self, s: SimulatorState) -> None:
+        """InvalidValueError naming the input that drove the stresses beyond SIGMA_LIMIT."""
+        held = {"gust_pressure": abs(s.gust_pressure),
+                "gust_velocity": abs(self._velocity_pressure(s))}
+        name = max(held, key=lambda k: held[k])
+        if held[name] == 0.0:
+            fail("gust.amplitude", f"a gust for which the ply stresses stay below "
+                 f"{SIGMA_LIMIT:g} Pa (the linear plate model)", self.case.gust.amplitude)
+        fail(name, f"a value for which the ply stresses stay below {SIGMA_LIMIT:g} Pa (the "
+             "linear plate model; the step is not taken)", getattr(s, name))
 
     def _fail(self, s: SimulatorState, message: str) -> bool:
         s.failed = True
