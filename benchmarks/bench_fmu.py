@@ -40,7 +40,7 @@ RSS growth over 1000 cycles < 20 MB; a 10 s and a 100 s step in < 300 MB peak RS
 6. (issue 9) long communication steps: in a fresh child process each, the library
    ``Simulator`` behind the FMU (start values: paper-cantilever at lambda_bar = 18, built-in
    gust, default settings) takes ONE step of 10 s and ONE of 100 s: wall time, internal
-   steps per second and the child's peak RSS (``ru_maxrss``; target < 300 MB, memory
+   steps per second and the child's peak RSS (VmHWM; target < 300 MB, memory
    independent of the step length), against 2 ms steps of the same Simulator over 1 s
    (us per step; the FMU loop above adds the FMI layer).
 
@@ -400,11 +400,18 @@ LONG_CHILD = textwrap.dedent('''\
     from aerodamage.analysis.simulator import Simulator
     from aerodamage.case.loader import load_case
 
+    def peak_mb():  # VmHWM: ru_maxrss keeps the forking parent's RSS across exec
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
     case = load_case("paper-cantilever")
     q18 = case.q_of_lambda(18.0)
     sim = Simulator(case)
     sim.set_inputs(q_pa=q18)
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rss0 = peak_mb()
     step = float(sys.argv[1])
     t0 = time.perf_counter()
     if step >= 1.0:  # one step
@@ -418,8 +425,7 @@ LONG_CHILD = textwrap.dedent('''\
     seconds = time.perf_counter() - t0
     print(json.dumps({"ok": ok, "seconds": seconds, "us_per_step": 1e6 * seconds / n,
                       "substeps": round(n * step / sim.max_substep),
-                      "rss_start_mb": rss0,
-                      "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                      "rss_start_mb": rss0, "peak_mb": peak_mb(),
                       "xi_max": sim.outputs["xi_max"], "cycles": sim.outputs["cycles"]}))
     ''')
 

@@ -378,6 +378,12 @@ _CHILD = textwrap.dedent('''\
     from aerodamage.case.loader import load_case
 
     def peak_mb():
+        # VmHWM: the peak RSS of this program (getrusage's ru_maxrss keeps, across exec, the
+        # RSS of the parent that forked it: a large pytest process)
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     case = load_case("paper-cantilever")
