@@ -216,7 +216,6 @@ def q_ramp(q18: float) -> Callable[[int], float]:
 #: module of the FMU's bundled aerodamage
 PARTS = (
     ("fmi2DoStep: GuardedSlave.do_step (whole step inside the FMU)", "slave", "do_step"),
-    ("  DamagedCompositePlate.built_in_gust_pressure", "slave", "built_in_gust_pressure"),
     ("  Simulator.advance", "sim", "advance"),
     ("    Simulator._propagate (response of a segment, chunk by chunk)", "sim", "_propagate"),
     ("      Simulator._system (new q or damage: operating system, its eigenvalues)", "sim",
@@ -233,7 +232,7 @@ PARTS = (
      "_refresh_operators"),
     ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
     ("    plant.stress_operators (after a damage change)", "simulator", "stress_operators"),
-    ("  DamagedCompositePlate._copy_outputs (Simulator.outputs)", "slave", "_copy_outputs"),
+    ("  DamagedCompositePlate._outputs (Simulator.outputs)", "slave", "_outputs"),
     ("aero.lambda_bar + dynamic_pressure + gust_pressure (all callers)", "aero",
      "lambda_bar dynamic_pressure gust_pressure"),
 )

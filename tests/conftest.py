@@ -37,8 +37,14 @@ FMU_FIXTURES = frozenset({"fmu_dir", "plate_fmu", "gust_fmu"})
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Apply the ``kernel`` and ``fmu`` markers (module docstring)."""
+    """Apply the ``kernel``, ``fmu`` and ``conformance`` markers (module docstring)."""
+    from test_fmu_conformance import replaying_tests
+
+    conformance = replaying_tests()
     for item in items:
+        if (f"{item.path.name}::{item.originalname}" in conformance
+                or item.path.stem == "test_fmu_conformance"):
+            item.add_marker(pytest.mark.conformance)
         module = item.path.stem
         uses = set(getattr(item, "fixturenames", ()))
         if module.startswith("test_fmu_") or uses & FMU_FIXTURES:

@@ -64,7 +64,8 @@ def test_plate_model_description(plate_fmu: Path) -> None:
                  "damage.use_k", "damage.k", "damage.n", "damage.rate",
                  "damage.reference_stress", "damage.C_m", "damage.V_L", "damage.alpha_ref",
                  "damage.xi_sat", "damage.threshold", "gust.kind", "gust.amplitude",
-                 "gust.omega", "time_scale", "flutter_update_interval", "max_substep"):
+                 "gust.omega", "time_scale", "flutter_update_interval", "max_substep",
+                 "initial_state"):
         assert name in params, name
     assert all(by_name[p].variability in ("fixed", "tunable") for p in params)
     assert by_name["q_inf"].unit == "Pa" and float(by_name["q_inf"].min) == 0.0
@@ -101,7 +102,7 @@ def test_plate_parameters_are_the_case_schema(plate_fmu: Path) -> None:
     md = read_model_description(str(plate_fmu))
     params = [v for v in md.modelVariables if v.causality == "parameter"]
     assert [v.name for v in params] == [k.path for k in schema.FMU_PARAMETERS]
-    assert len(params) == 47
+    assert len(params) == 48
     starts = schema.fmu_parameter_starts(load_case("paper-cantilever"))
     for v in params:
         row = schema.key(v.name)

@@ -96,18 +96,27 @@ def test_simulator_settings_rows_are_simulator_settings() -> None:
     rows = {k.name: k for k in schema.SIMULATOR_SETTINGS}
     assert rows["time_scale"].default == default.time_scale
     assert rows["flutter_update_interval"].default == default.flutter_update_interval
+    assert rows["initial_state"].default == default.initial_state
     assert default.max_substep is None and rows["max_substep"].default == 0.0  # 0: automatic
     assert SimulatorSettings(**schema.fmu_settings({k: r.default for k, r in rows.items()})) \
         == default
-    # the same ranges: an open lower end is rejected by both, just above it accepted by both
-    for name in ("time_scale", "flutter_update_interval", "max_substep"):
+    # the same ranges: below the lower end rejected by both, at (just above) it accepted by
+    # both; max_substep: 0 (automatic) or >= its floor, which bounds the cost of a step
+    floors = {"time_scale": 0.0, "flutter_update_interval": schema.FLUTTER_UPDATE_INTERVAL_MIN,
+              "max_substep": schema.MAX_SUBSTEP_MIN}
+    for name, lo in floors.items():
         row = rows[name]
-        assert row.lo == 0.0
-        with pytest.raises(InvalidValueError, match=rf"^{name}: a number > 0"):
-            SimulatorSettings(**{name: 0.0 if row.lo_open else -1.0})
-        with pytest.raises(InvalidValueError, match=rf"^{name}: "):
-            row.check(0.0 if row.lo_open else -1.0)
-        assert getattr(SimulatorSettings(**{name: 1e-9}), name) == row.check(1e-9)
+        below, ok = (0.0, 1e-9) if name == "time_scale" else (0.5 * lo, lo)
+        with pytest.raises(InvalidValueError, match=rf"^{name}: a number "):
+            SimulatorSettings(**{name: below})
+        assert getattr(SimulatorSettings(**{name: ok}), name) == row.check(ok)
+    with pytest.raises(InvalidValueError, match=r"^time_scale: "):
+        rows["time_scale"].check(0.0)
+    with pytest.raises(InvalidValueError, match=r"^flutter_update_interval: "):
+        rows["flutter_update_interval"].check(0.5e-3)
+    values = {k: r.default for k, r in rows.items()}
+    with pytest.raises(InvalidValueError, match=r"^max_substep: 0 \(automatic\) or a number "):
+        schema.fmu_settings({**values, "max_substep": 1e-9})
 
 
 # ------------------------------------------------------------------------------ FMU values

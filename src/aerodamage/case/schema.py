@@ -414,7 +414,8 @@ CASE_KEYS: tuple[Key, ...] = (
     # ---------------------------------------------------------------- [gust]
     Key("gust", "kind", "choice",
         "the gust's amplitude is a downwash angle w_g/U ('downwash') or a pressure in Pa "
-        "('pressure'); the FMU adds this built-in gust to its gust inputs",
+        "('pressure'); in the FMU this built-in gust is integrated inside every step, on top "
+        "of the gust inputs",
         choices=("downwash", "pressure"), default="downwash"),
     Key("gust", "amplitude", "float",
         "peak value of the harmonic gust (the paper's G_A = 0.004; 0 switches it off), "
