@@ -7,16 +7,20 @@ Run:  .venv/bin/python benchmarks/bench_fmu.py            (prints markdown table
 
 What it does:
 
-1. builds ``models/DamagedCompositePlate.fmu`` with ``build_fmu.py`` if it is missing, and an
-   *empty* pythonfmu FMU (one Real input, one Real output, ``do_step`` returning True) in a
-   temporary folder with pythonfmu's ``FmuBuilder``;
-2. times one FMPy ``FMU2Slave`` loop -- ``setReal(input)``, ``doStep(t, dt)``,
-   ``getReal(output)`` -- for both FMUs, dt = 0.002 s (the plate's default experiment step),
-   500 steps after 50 warm-up steps, best of 3 fresh instances (lowest mean). The plate runs
-   with its start values (default mesh ``paper-cantilever`` 10x11, 16 dynamic modes, the
-   built-in paper gust, damage counted every 0.05 s): once with q_inf held at its start
-   value (lambda_bar = 18), once with q_inf ramped from 50 % to 100 % of it (q changes every
-   step, which forces a re-discretisation of the step operator every step);
+1. builds ``models/DamagedCompositePlate.fmu`` with ``build_fmu.py`` if it is missing (or
+   measures ``--fmu PATH``), and the same-interface floor: an *empty* pythonfmu FMU with the
+   plate's 3 Real inputs and 11 Real outputs whose ``do_step`` copies an input to the
+   outputs, in a temporary folder with pythonfmu's ``FmuBuilder`` (issue 10);
+2. times one FMPy ``FMU2Slave`` loop -- ``setReal`` of the 3 inputs, ``doStep(t, dt)``,
+   ``getReal`` of the 11 outputs -- for both FMUs interleaved in one process, dt = 0.002 s
+   (the plate's default experiment step), 500 steps after 50 warm-up steps, best of 3 fresh
+   instances (lowest mean). Regimes: the start values (default mesh ``paper-cantilever``
+   10x11, 16 dynamic modes, q_inf held at lambda_bar = 18, the built-in paper gust, damage
+   growing, counted every 0.05 s); q_inf changing every step (lambda_bar = 18 + sin(2 pi k /
+   500), a slow sine over 17..19, as from a flight-trajectory FMU upstream); both again in a
+   child process with the BLAS thread variables unset (a multi-threaded BLAS host).
+   Targets: start values <= 3x the floor; q changing <= 1.5x the held-q step; the
+   multi-threaded host no slower than the single-threaded one (10 % for timing noise);
 3. breaks the plate's step down (best of 3) by timing wrappers around the slave's and the
    simulator's methods inside the running FMU (inclusive times, microseconds per step);
 4. counts RSS (``/proc/self/status`` VmRSS) over 1000 instantiate / setupExperiment /
@@ -26,8 +30,7 @@ What it does:
    free pages). The plate uses its default mesh unless the projected run exceeds 5 minutes;
    then the small parameter set ``SMALL`` (reported in the output).
 
-Targets: plate step cost <= 3x the empty FMU's (mean per step, same loop);
-RSS growth over 1000 cycles < 20 MB; a 10 s and a 100 s step in < 300 MB peak RSS.
+Targets: RSS growth over 1000 cycles < 20 MB; a 10 s and a 100 s step in < 300 MB peak RSS.
 
 5. times one refresh of the flutter boundary outside the FMU (library calls, default case,
    best of 7): the Simulator's estimate carried over from the previous damage state
@@ -67,7 +70,10 @@ from typing import Any
 
 from benchlib import report_peak_rss, result
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as aerodamage does on import
+#: set in the multi-threaded-BLAS child (the host's BLAS left at its default threads)
+MT_ENV = "AERODAMAGE_BENCH_MT_HOST"
+if not os.environ.get(MT_ENV):
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # a single-threaded BLAS host
 
 ROOT = Path(__file__).resolve().parent.parent
 PLATE_FMU = ROOT / "models" / "DamagedCompositePlate.fmu"
@@ -81,28 +87,45 @@ MEMORY_BUDGET_S = 300.0
 #: a small mesh for the memory cycles, used only if the default mesh would take > 5 min
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8}
 STEP_TARGET = 3.0
+#: q_inf changing every step: at most this times the held-q step
+SINE_TARGET = 1.5
 MEMORY_TARGET_MB = 20.0
 #: one communication step of each length [s] (issue 9), and the peak-RSS target [MB]
 LONG_STEPS = (10.0, 100.0)
 LONG_RSS_TARGET_MB = 300.0
 
+#: the plate's Real inputs and outputs, as the loop sets and gets them (the floor FMU has
+#: the same interface)
+INPUT_NAMES = ("q_inf", "gust_velocity", "gust_pressure")
+OUTPUT_NAMES = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi_max",
+                "xi_mean", "lambda_bar", "lambda_fl", "q_flutter", "flutter_margin", "cycles")
+
 EMPTY_SLAVE = textwrap.dedent(f'''\
-    """Empty co-simulation slave: the cost floor of a pythonfmu FMU in a host loop."""
+    """Same-interface floor: the cost of a pythonfmu FMU with the plate's 3 Real inputs and
+    11 Real outputs in a host loop, do_step copying an input to the outputs."""
 
     from pythonfmu import Fmi2Causality, Fmi2Slave, Real
 
+    INPUTS = {INPUT_NAMES!r}
+    OUTPUTS = {OUTPUT_NAMES!r}
+
 
     class {EMPTY_NAME}(Fmi2Slave):
-        """One Real input, one Real output; do_step does nothing."""
+        """3 Real inputs, 11 Real outputs; do_step copies q_inf to every output."""
 
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
-            self.u = 0.0
-            self.y = 0.0
-            self.register_variable(Real("u", causality=Fmi2Causality.input))
-            self.register_variable(Real("y", causality=Fmi2Causality.output))
+            for name in INPUTS:
+                setattr(self, name, 0.0)
+                self.register_variable(Real(name, causality=Fmi2Causality.input))
+            for name in OUTPUTS:
+                setattr(self, name, 0.0)
+                self.register_variable(Real(name, causality=Fmi2Causality.output))
 
         def do_step(self, current_time, step_size):
+            value = self.q_inf
+            for name in OUTPUTS:
+                setattr(self, name, value)
             return True
     ''')
 
@@ -142,6 +165,9 @@ class Fmu:
     def vr(self, name: str) -> list[int]:
         return [self.vars[name].valueReference]
 
+    def vrs(self, names: tuple[str, ...]) -> list[int]:
+        return [self.vars[name].valueReference for name in names]
+
     def start(self, name: str) -> float:
         return float(self.vars[name].start or 0.0)
 
@@ -166,16 +192,20 @@ class Fmu:
         return fmu
 
 
-def step_loop(fmu: Any, vr_in: list[int], vr_out: list[int], u: Callable[[int], float],
+Inputs = Callable[[int], list[float]]
+
+
+def step_loop(fmu: Any, vr_in: list[int], vr_out: list[int], u: Inputs,
               n_warm: int = N_WARM, n_steps: int = N_STEPS, dt: float = DT,
               t_start: float = 0.0) -> list[float]:
-    """Seconds per communication step (setReal, doStep, getReal) after ``n_warm`` steps,
-    from the communication point ``t_start`` (the FMU's time: it refuses any other)."""
+    """Seconds per communication step (setReal of the inputs, doStep, getReal of the
+    outputs) after ``n_warm`` steps, from the communication point ``t_start`` (the FMU's
+    time: it refuses any other); ``u(k)`` the input values of step k."""
     times = []
     t = t_start
     clock = time.perf_counter
     for k in range(n_warm + n_steps):
-        value = [u(k)]
+        value = u(k)
         t0 = clock()
         fmu.setReal(vr_in, value)
         fmu.doStep(t, dt)
@@ -185,13 +215,14 @@ def step_loop(fmu: Any, vr_in: list[int], vr_out: list[int], u: Callable[[int], 
     return times[n_warm:]
 
 
-def best_loop(f: Fmu, vr_in: str, vr_out: str, u: Callable[[int], float]) -> dict[str, float]:
-    """Best (lowest mean) of REPEAT fresh instances: mean and median us per step."""
+def best_loop(f: Fmu, u: Inputs) -> dict[str, float]:
+    """Best (lowest mean) of REPEAT fresh instances: mean and median us per step of the
+    full interface (the 3 inputs set, the 11 outputs got)."""
     best: list[float] | None = None
     for _ in range(REPEAT):
         fmu = f.instance()
         try:
-            times = step_loop(fmu, f.vr(vr_in), f.vr(vr_out), u)
+            times = step_loop(fmu, f.vrs(INPUT_NAMES), f.vrs(OUTPUT_NAMES), u)
         finally:
             fmu.terminate()
             fmu.freeInstance()
@@ -201,13 +232,96 @@ def best_loop(f: Fmu, vr_in: str, vr_out: str, u: Callable[[int], float]) -> dic
     return {"mean": 1e6 * statistics.fmean(best), "median": 1e6 * statistics.median(best)}
 
 
-def q_constant(q18: float) -> Callable[[int], float]:
-    return lambda k: q18
+def q_constant(q18: float) -> Inputs:
+    """The start values: q_inf held at lambda_bar = 18, no gust inputs."""
+    return lambda k: [q18, 0.0, 0.0]
 
 
-def q_ramp(q18: float) -> Callable[[int], float]:
-    n = N_WARM + N_STEPS
-    return lambda k: q18 * (0.5 + 0.5 * k / (n - 1))
+#: period [steps] of the slow sine of lambda_bar (17..19) of the q-changing regime
+SINE_STEPS = N_STEPS
+
+
+def q_sine(q18: float) -> Inputs:
+    """q_inf changing every step, as from a flight-trajectory FMU upstream: lambda_bar =
+    18 + sin(2 pi k / SINE_STEPS), i.e. a slow sine of lambda_bar over 17..19."""
+    return lambda k: [q18 * (18.0 + math.sin(2.0 * math.pi * k / SINE_STEPS)) / 18.0,
+                      0.0, 0.0]
+
+
+def loops(empty: Fmu, plate: Fmu) -> dict[str, dict[str, float]]:
+    """The floor and the plate, interleaved (floor, plate, floor, plate per regime): mean
+    and median us per step of each regime."""
+    q18 = plate.start("q_inf")
+    out = {}
+    for regime, u in (("const", q_constant), ("sine", q_sine)):
+        out[f"empty_{regime}"] = best_loop(empty, u(q18))
+        out[f"plate_{regime}"] = best_loop(plate, u(q18))
+    return out
+
+
+def loop_child(empty_path: Path, plate_path: Path) -> dict[str, Any]:
+    """Run in a fresh process (the host's BLAS threads as the parent left them): loops()."""
+    import numpy as np  # noqa: F401  (FMPy imports numpy before the FMU does)
+    from threadpoolctl import threadpool_info
+
+    with tempfile.TemporaryDirectory(prefix="bench_fmu_mt_") as tmp:
+        out: dict[str, Any] = dict(loops(Fmu(empty_path, Path(tmp)), Fmu(plate_path, Path(tmp))))
+    out["blas_threads"] = max((p["num_threads"] for p in threadpool_info()), default=1)
+    return out
+
+
+def run_loop_child(empty_path: Path, plate_path: Path) -> dict[str, Any]:
+    """loop_child in a fresh interpreter with the BLAS thread variables unset (a
+    multi-threaded BLAS host); its JSON result."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env[MT_ENV] = "1"
+    res = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--loop-child",
+                          str(empty_path), str(plate_path)], capture_output=True, text=True,
+                         check=False, cwd=ROOT, env=env)
+    if res.returncode != 0:
+        raise RuntimeError(f"loop child failed ({res.returncode}):\n{res.stderr}")
+    return dict(json.loads(res.stdout.strip().splitlines()[-1]))
+
+
+def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]:
+    """The step-cost table (ratios to the floor and to the held-q step); RESULT values."""
+    held = st["plate_const"]["mean"]
+    print()
+    print("| regime (us per step) | floor mean / median | plate mean / median | plate / "
+          "floor | plate / held-q plate | target |")
+    print("|---|---|---|---|---|---|")
+    rows = [("start values (built-in gust, q held, damage growing)", st, "const"),
+            ("q_inf every step (lambda_bar = 18 + sin, 17..19)", st, "sine")]
+    if mt is not None:
+        rows += [(f"multi-threaded BLAS host ({mt['blas_threads']} threads), start values",
+                  mt, "const"),
+                 ("multi-threaded BLAS host, q_inf every step", mt, "sine")]
+    for name, d, regime in rows:
+        e, p = d[f"empty_{regime}"], d[f"plate_{regime}"]
+        ratio, rel = p["mean"] / e["mean"], p["mean"] / held
+        if d is mt:
+            target = "no slower than single-threaded"
+            ok = p["mean"] <= 1.1 * st[f"plate_{regime}"]["mean"]  # 10 %: timing noise
+        elif regime == "const":
+            target, ok = f"<= {STEP_TARGET:g}x floor", ratio <= STEP_TARGET
+        else:
+            target, ok = f"<= {SINE_TARGET:g}x held-q", rel <= SINE_TARGET
+        print(f"| {name} | {e['mean']:.1f} / {e['median']:.1f} | {p['mean']:.1f} / "
+              f"{p['median']:.1f} | {ratio:.1f}x | {rel:.2f}x | {target}: {verdict(ok)} |")
+    sys.stdout.flush()
+    out: dict[str, Any] = {
+        "step_ratio_const": st["plate_const"]["mean"] / st["empty_const"]["mean"],
+        "step_ratio_sine": st["plate_sine"]["mean"] / st["empty_sine"]["mean"],
+        "step_sine_over_held": st["plate_sine"]["mean"] / held,
+        "step_us_const": held, "step_us_sine": st["plate_sine"]["mean"],
+        "empty_us_const": st["empty_const"]["mean"], "empty_us_sine": st["empty_sine"]["mean"]}
+    if mt is not None:
+        out.update(step_us_mt_const=mt["plate_const"]["mean"],
+                   step_us_mt_sine=mt["plate_sine"]["mean"],
+                   step_mt_over_st=mt["plate_const"]["mean"] / held,
+                   mt_blas_threads=mt["blas_threads"])
+    return out
 
 
 # ------------------------------------------------------------------------- breakdown
@@ -239,8 +353,12 @@ PARTS = (
 
 
 def _live_slave(class_name: str) -> Any:
+    """The one live slave object of the running plate FMU, found by its type's name (the
+    model identifier, or a per-build name starting with it) and a live ``_sim``: it does
+    not matter which module the FMU's slave class is defined in."""
     gc.collect()  # freed instances sit in reference cycles until the next collection
-    found = [o for o in gc.get_objects() if type(o).__name__ == class_name]
+    found = [o for o in gc.get_objects() if type(o).__name__.startswith(class_name)
+             and getattr(o, "_sim", None) is not None]
     if len(found) != 1:
         raise RuntimeError(f"expected one live {class_name}, found {len(found)}")
     return found[0]
@@ -259,13 +377,13 @@ def _timed(fn: Callable[..., Any], acc: dict[str, float], label: str) -> Callabl
     return wrapper
 
 
-def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
+def breakdown(f: Fmu, u: Inputs) -> dict[str, float]:
     """Inclusive us per step of each of PARTS, from one instrumented loop of the plate."""
     fmu = f.instance()
     patched: list[tuple[Any, str, Any]] = []
     acc = {label: 0.0 for label, _, _ in PARTS}
     try:
-        slave = _live_slave("DamagedCompositePlate")
+        slave = _live_slave(f.md.coSimulation.modelIdentifier)
         sim = slave._sim
         mod = sys.modules[type(sim).__module__]
         owners = {"slave": type(slave), "sim": type(sim), "simulator": mod,
@@ -282,13 +400,13 @@ def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
                     getattr(owner, name)
                 patched.append((owner, name, own))
                 setattr(owner, name, _timed(getattr(owner, name), acc, label))
-        step_loop(fmu, f.vr("q_inf"), f.vr("tip_displacement"), u, n_warm=N_WARM,
-                  n_steps=0)
+        vr_in, vr_out = f.vrs(INPUT_NAMES), f.vrs(OUTPUT_NAMES)
+        step_loop(fmu, vr_in, vr_out, u, n_warm=N_WARM, n_steps=0)
         for label in acc:
             acc[label] = 0.0
         t0 = time.perf_counter()
-        step_loop(fmu, f.vr("q_inf"), f.vr("tip_displacement"), u, n_warm=0,
-                  n_steps=N_STEPS, t_start=sum([DT] * N_WARM))  # as step_loop adds up
+        step_loop(fmu, vr_in, vr_out, u, n_warm=0, n_steps=N_STEPS,
+                  t_start=sum([DT] * N_WARM))  # as step_loop adds up
         total = time.perf_counter() - t0
     finally:
         for owner, name, orig in reversed(patched):
@@ -303,7 +421,7 @@ def breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
     return out
 
 
-def best_breakdown(f: Fmu, u: Callable[[int], float]) -> dict[str, float]:
+def best_breakdown(f: Fmu, u: Inputs) -> dict[str, float]:
     """breakdown() of the fastest (lowest instrumented total) of REPEAT fresh instances."""
     return min((breakdown(f, u) for _ in range(REPEAT)), key=lambda d: d["total"])
 
@@ -526,15 +644,24 @@ def main() -> None:
                         help="skip the long-step measurement (one 10 s and one 100 s step)")
     parser.add_argument("--rebuild", action="store_true",
                         help="rebuild models/DamagedCompositePlate.fmu from fmu_src first")
+    parser.add_argument("--no-mt", action="store_true",
+                        help="skip the multi-threaded-BLAS host (a child process)")
+    parser.add_argument("--fmu", type=Path,
+                        help="the plate FMU to measure (models/DamagedCompositePlate.fmu)")
     parser.add_argument("--memory-child", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--loop-child", type=Path, nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child is not None:
         print(json.dumps(memory_child(args.memory_child, args.cycles)))
         return
+    if args.loop_child is not None:
+        print(json.dumps(loop_child(*args.loop_child)), flush=True)
+        sys.stderr.flush()
+        os._exit(0)  # past pythonfmu's exit-time finaliser (README: known limitations)
 
     # before any FMU is loaded: its bundled aerodamage would shadow the installed one
     cost = flutter_refresh_cost()
-    plate_path = ensure_plate_fmu(rebuild=args.rebuild)
+    plate_path = args.fmu if args.fmu is not None else ensure_plate_fmu(rebuild=args.rebuild)
     with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp_s:
         tmp = Path(tmp_s)
         (tmp / "build").mkdir()
@@ -551,30 +678,17 @@ def main() -> None:
               f"q_inf = {q18:.1f} Pa i.e. lambda_bar = 18, built-in paper gust on, damage "
               f"update every {float(md['flutter_update_interval'].start):g} s); empty FMU "
               f"built with pythonfmu's FmuBuilder")
-        print(f"loop: setReal(input), doStep(t, {DT}), getReal(output); {N_STEPS} steps "
-              f"after {N_WARM} warm-up steps; best of {REPEAT} fresh instances")
-        e_const = best_loop(empty, "u", "y", q_constant(1.0))
-        e_ramp = best_loop(empty, "u", "y", q_ramp(1.0))
-        p_const = best_loop(plate, "q_inf", "tip_displacement", q_constant(q18))
-        p_ramp = best_loop(plate, "q_inf", "tip_displacement", q_ramp(q18))
-        print()
-        print("| loop (us per step) | empty FMU mean / median | plate FMU mean / median | "
-              "ratio of means | target <= 3x |")
-        print("|---|---|---|---|---|")
-        for name, e, p in (("q_inf constant", e_const, p_const),
-                           ("q_inf ramp 50-100 % (re-discretise every step)", e_ramp, p_ramp)):
-            ratio = p["mean"] / e["mean"]
-            print(f"| {name} | {e['mean']:.1f} / {e['median']:.1f} | {p['mean']:.0f} / "
-                  f"{p['median']:.0f} | {ratio:.0f}x | {verdict(ratio <= STEP_TARGET)} |")
-        sys.stdout.flush()
-        results: dict[str, Any] = {
-            "step_ratio_const": p_const["mean"] / e_const["mean"],
-            "step_ratio_ramp": p_ramp["mean"] / e_ramp["mean"],
-            "step_us_const": p_const["mean"], "step_us_ramp": p_ramp["mean"],
-            "empty_us_const": e_const["mean"], "empty_us_ramp": e_ramp["mean"]}
+        print(f"loop: setReal of the {len(INPUT_NAMES)} inputs, doStep(t, {DT}), getReal of "
+              f"the {len(OUTPUT_NAMES)} outputs; {N_STEPS} steps after {N_WARM} warm-up "
+              f"steps; best of {REPEAT} fresh instances; the floor and the plate "
+              f"interleaved in one process")
+        st = loops(empty, plate)
+        mt = run_loop_child(empty_path, plate_path) if not args.no_mt else None
+        results: dict[str, Any] = print_loops(st, mt)
         if not args.no_breakdown:
             print_breakdown(best_breakdown(plate, q_constant(q18)),
-                            best_breakdown(plate, q_ramp(q18)), e_const, e_ramp)
+                            best_breakdown(plate, q_sine(q18)), st["empty_const"],
+                            st["empty_sine"])
         if not args.no_memory:
             e_mem = run_memory(empty_path, args.cycles)
             p_mem = run_memory(plate_path, args.cycles)
@@ -600,7 +714,7 @@ def print_breakdown(const: dict[str, float], ramp: dict[str, float],
           "us per step, averaged over the steps, fastest of 3 instances; the wrappers add "
           "~1 us per wrapped call):")
     print()
-    print("| part | q_inf constant | q_inf ramp |")
+    print("| part | start values (q held) | q_inf every step (sine) |")
     print("|---|---|---|")
     print(f"| FMPy loop, empty FMU (floor) | {e_const['mean']:.1f} | {e_ramp['mean']:.1f} |")
     print(f"| FMPy loop, plate FMU (instrumented) | {const['total']:.0f} | "

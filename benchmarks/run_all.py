@@ -41,8 +41,8 @@ ROOT = HERE.parent
 RESULTS = HERE / "RESULTS.md"
 BENCHMARKS = ("bench_flutter.py", "bench_evolve.py", "bench_fmu.py", "bench_sweep.py")
 #: the issue's targets (also in the benchmarks' docstrings)
-TARGETS = {"lambda_fl_ms": 20.0, "cli_s": 0.5, "step_ratio": 3.0, "mem_growth_mb": 20.0,
-           "evolve18_s": 60.0}
+TARGETS = {"lambda_fl_ms": 20.0, "cli_s": 0.5, "step_ratio": 3.0, "sine_over_held": 1.5,
+           "mem_growth_mb": 20.0, "evolve18_s": 60.0}
 TIMEOUT_S = 3600
 HEADER = """# Benchmark results
 
@@ -175,11 +175,18 @@ def summary_rows(results: dict[str, dict[str, str]]) -> list[Row]:
     for key, what in (("exp_assemble", "assembly"), ("exp_modal", "modal basis (40 modes)"),
                       ("exp_cr", "lambda_CR (40-mode reduced system)")):
         add(fl, f"· scaling exponent, {what}", key, lambda v: f"p = {v:.2f}")
-    for key, what in (("const", "q_inf constant"), ("ramp", "q_inf ramp (re-discretise)")):
-        add(fm, f"FMU step cost / empty pythonfmu FMU, {what}", f"step_ratio_{key}",
-            lambda v, key=key: f"{v:.0f}x ({get(fm, f'step_us_{key}'):.0f} vs "
-                               f"{get(fm, f'empty_us_{key}'):.1f} us)",
-            f"<= {t['step_ratio']:g}x", lambda v: v <= t["step_ratio"])
+    add(fm, "FMU step cost / same-interface empty pythonfmu FMU, start values",
+        "step_ratio_const", lambda v: f"{v:.1f}x ({get(fm, 'step_us_const'):.0f} vs "
+                                      f"{get(fm, 'empty_us_const'):.1f} us)",
+        f"<= {t['step_ratio']:g}x", lambda v: v <= t["step_ratio"])
+    add(fm, "FMU step cost, q_inf changing every step / held-q step", "step_sine_over_held",
+        lambda v: f"{v:.2f}x ({get(fm, 'step_us_sine'):.0f} us, "
+                  f"{get(fm, 'step_ratio_sine'):.1f}x the floor)",
+        f"<= {t['sine_over_held']:g}x", lambda v: v <= t["sine_over_held"])
+    add(fm, "FMU step cost, multi-threaded BLAS host / single-threaded, start values",
+        "step_mt_over_st", lambda v: f"{v:.2f}x ({get(fm, 'step_us_mt_const'):.0f} us, "
+                                     f"{get(fm, 'mt_blas_threads'):.0f} BLAS threads)",
+        "<= 1.1x (noise)", lambda v: v <= 1.1)
     cycles = get(fm, "mem_cycles")
     mesh = " (small mesh)" if get(fm, "mem_small_mesh") == 1 else ""
     add(fm, f"RSS growth over {cycles:.0f} plate-FMU instantiate/free cycles{mesh}",
