@@ -1,21 +1,8 @@
 """Tests of aerodamage.kernels.flutter against closed forms and published panel-flutter values.
 
-The test systems (``tests/panel_models.py``) are exact-mode Galerkin models of the 2-D simply
-supported panel (beam-plate) on x ∈ [0, 1] with D̄ = 1 and unit mass per length, in the
-nondimensional form of Eq. 7: w = Σ q_i sin(iπx),
-
-    K_ij  = ∫ φ_i'' φ_j'' dx = (iπ)⁴/2 δ_ij,      M_ij = ∫ φ_i φ_j dx = δ_ij / 2,
-    KA_ij = ∫ φ_i φ_j' dx = ∫₀¹ sin(iπx) jπ cos(jπx) dx = 2ij/(i² - j²) if i + j is odd, else 0
-
-(from sin A cos B = [sin(A+B) + sin(A-B)]/2 and ∫₀¹ sin(nπx) dx = (1 - (-1)ⁿ)/(nπ)).
-
-Two-mode closed forms: det[K + λKA - κM] = 0 ⇔ (π⁴ - κ)(16π⁴ - κ) + (8λ/3)² = 0, so
-κ = 17π⁴/2 ± sqrt((15π⁴/2)² - (8λ/3)²): coalescence at λ_cr = 45π⁴/16 ≈ 273.96 with
-κ_cr = 17π⁴/2 ≈ 828.0.  (The two-mode Galerkin value is thus 274, not 343; the published
-converged value λ_cr = 343.36 -- Dowell, "Aeroelasticity of Plates and Shells", 1975; Hedgepeth
-1957 -- needs about six modes.)  Beyond coalescence κ_R = 17π⁴/2 and κ_I² = (8λ/3)² - (15π⁴/2)²,
-so Eq. 13, λ μ/M = κ_I²/κ_R, is a quadratic in λ with the positive root
-λ_FL = [m κ_R + sqrt(m² κ_R² + 4 c d²)] / (2c), m = μ/M, c = 64/9, d = 15π⁴/2.
+The test systems and their closed forms (two-mode coalescence at λ_cr = 45π⁴/16, the
+quadratic λ_FL of Eq. 13, the published λ_cr = 343.36 of Dowell 1975 / Hedgepeth 1957) are
+described in ``tests/panel_models.py``.
 """
 
 import math
