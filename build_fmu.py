@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -64,35 +65,148 @@ class BuildError(RuntimeError):
     """The build or the validation of an FMU failed."""
 
 
-def _copy_package(src: Path, dest: Path) -> None:
-    """Copy a Python package without caches, editor files or compiled objects."""
+#: first line of every slave script: pythonfmu >= 0.6.4 re-executes the slave script into a
+#: fresh namespace at each fmi2Instantiate and releases that namespace once too often (a crash
+#: at the 2nd instantiation unless balanced) -- upstream pythonfmu issue #229. The extra
+#: reference makes the release harmless, and stays harmless if upstream fixes it.
+SHIM_FIRST_LINE = "import ctypes; ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))"
+_SUFFIX_LEN = 10
+
+
+def _package_entries(src: Path) -> dict[str, bytes]:
+    """The files of a Python package without caches, editor files or compiled objects:
+    relative path (posix) -> content."""
+    out: dict[str, bytes] = {}
     for path in sorted(src.rglob("*")):
         rel = path.relative_to(src)
         if any(part in _SKIP_DIRS or part.startswith(".") for part in rel.parts):
             continue
         if path.is_dir() or path.suffix in _SKIP_SUFFIXES or path.name.endswith("~"):
             continue
+        out[rel.as_posix()] = path.read_bytes()
+    return out
+
+
+def _copy_package(src: Path, dest: Path) -> None:
+    """Copy a Python package without caches, editor files or compiled objects."""
+    for rel, data in _package_entries(src).items():
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(path, target)
+        target.write_bytes(data)
 
 
-def stage(name: str, src: Path, presets: Path, stage_dir: Path) -> list[Path]:
-    """Stage the project files of FMU ``name`` in ``stage_dir``; return them."""
-    files = [src / "fmi_support.py"]
-    req = stage_dir / "requirements.txt"
-    req.write_text(REQUIREMENTS, encoding="utf-8")
-    files.append(req)
+def bundle_suffix(entries: Mapping[str, bytes]) -> str:
+    """The short content hash that makes the names of one build's bundled modules unique:
+    the same sources give the same suffix (reproducible builds), other sources another."""
+    h = hashlib.sha256()
+    for rel in sorted(entries):
+        data = entries[rel]
+        h.update(rel.encode("utf-8") + b"\0" + len(data).to_bytes(8, "little") + data)
+    return h.hexdigest()[:_SUFFIX_LEN]
+
+
+def _rename_imports(text: str, renames: Mapping[str, str], where: str) -> str:
+    """``text`` with its top-level imports of the modules ``renames`` (old -> new) renamed;
+    BuildError if an import of one of them is left in another form."""
+    for old, new in renames.items():
+        text = re.sub(rf"^from {old}(?=[.\s])", f"from {new}", text, flags=re.M)
+        if re.search(rf"^\s*(import\s+{old}\b|from\s+{old}\b)", text, flags=re.M):
+            raise BuildError(f"{where}: imports {old} in a form the bundler cannot rename "
+                             f"(use 'from {old}... import ...' at module level)")
+    return text
+
+
+def stage_entries(name: str, src: Path, presets: Path) -> tuple[str, dict[str, bytes]]:
+    """The resources of FMU ``name`` with unique module names: (suffix, {path: content}).
+
+    The model's class (``src/<name>.py``), ``fmi_support.py`` and (plate) the ``aerodamage``
+    package are bundled as ``<name>_model_<suffix>.py``, ``fmi_support_<suffix>.py`` and
+    ``aerodamage_<suffix>/``, the suffix a hash of their content (:func:`bundle_suffix`), with
+    the class module's imports renamed to match (the package imports itself relatively).
+    Python imports a module by name once per process, so FMUs built from other sources, or
+    a host that imported its own ``aerodamage``, can never hand this FMU their copy.
+    """
+    model = src / f"{name}.py"
+    plain: dict[str, bytes] = {f"{name}.py": model.read_bytes(),
+                               "fmi_support.py": (src / "fmi_support.py").read_bytes(),
+                               "requirements.txt": REQUIREMENTS.encode("utf-8")}
     if NEEDS_PHYSICS[name]:
-        pkg = stage_dir / "aerodamage"
-        _copy_package(LIB, pkg)
-        files.append(pkg)
-        preset_dir = stage_dir / "presets"
-        preset_dir.mkdir()
-        for toml in sorted(presets.glob("*.toml")):
-            shutil.copyfile(toml, preset_dir / toml.name)
-        files.append(preset_dir)
-    return files
+        plain.update({f"aerodamage/{k}": v for k, v in _package_entries(LIB).items()})
+        plain.update({f"presets/{p.name}": p.read_bytes()
+                      for p in sorted(presets.glob("*.toml"))})
+    suffix = bundle_suffix(plain)
+    renames = {"aerodamage": f"aerodamage_{suffix}", "fmi_support": f"fmi_support_{suffix}"}
+    out: dict[str, bytes] = {}
+    for rel, data in plain.items():
+        top, _, rest = rel.partition("/")
+        if rel == f"{name}.py":
+            text = _rename_imports(data.decode("utf-8"), renames, str(model))
+            out[f"{name}_model_{suffix}.py"] = text.encode("utf-8")
+        elif rel == "fmi_support.py":
+            out[f"fmi_support_{suffix}.py"] = data
+        elif top == "aerodamage":
+            if rel.endswith(".py"):  # importlib.resources names the package absolutely
+                data = data.replace(b'resources.files("aerodamage.',
+                                    f'resources.files("aerodamage_{suffix}.'.encode())
+            out[f"aerodamage_{suffix}/{rest}"] = data
+        else:
+            out[rel] = data
+    return suffix, out
+
+
+def stage(name: str, src: Path, presets: Path, stage_dir: Path) -> tuple[str, list[Path]]:
+    """Stage the project files of FMU ``name`` in ``stage_dir`` (:func:`stage_entries`);
+    return the suffix of its module names and the top-level files and folders."""
+    suffix, entries = stage_entries(name, src, presets)
+    tops: dict[str, Path] = {}
+    for rel, data in entries.items():
+        target = stage_dir / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+        top = rel.split("/")[0]
+        tops[top] = stage_dir / top
+    return suffix, [tops[k] for k in sorted(tops)]
+
+
+def shim_script(name: str, suffix: str, folder: Path, *, variant: str | None = None,
+                start_values: Mapping[str, float | int] | None = None) -> Path:
+    """Write the slave script of FMU ``name`` into ``folder``: ``<name>_<suffix>.py`` (a
+    start-value variant: ``<name>_<variant>.py``, next to the plain one), the balancing line
+    :data:`SHIM_FIRST_LINE`, then an import of the class from its bundled module
+    ``<name>_model_<suffix>`` (a variant: the class made by
+    ``fmi_support.start_value_variant``), executed once per process however often the FMU is
+    instantiated.
+
+    pythonfmu 0.7.0 imports the slave script as a module by its name (``slavemodule.txt``),
+    executes the file again into a fresh namespace at every fmi2Instantiate, then takes the
+    class *from the module imported first under that name*: the script's name is what
+    decides whose code runs, hence the suffix. The script's namespace holds exactly one
+    slave class (pythonfmu's loader takes the deepest Fmi2Slave subclass it finds there)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    head = (f"{SHIM_FIRST_LINE}  # noqa: E702, I001  (first line: see build_fmu.py)\n"
+            f"# The slave script of {name}, written by build_fmu.py: pythonfmu executes it at\n"
+            f"# every fmi2Instantiate; the model lives in the bundled module\n"
+            f"# {name}_model_{suffix} (imported once per process), so instantiating leaks\n"
+            f"# nothing.\n"
+)
+    if variant is None:
+        path = folder / f"{name}_{suffix}.py"
+        path.write_text(head + f"from {name}_model_{suffix} import {name}\n", encoding="utf-8")
+        return path
+    for key, value in (start_values or {}).items():
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise BuildError(f"{key}: a start value must be an int or a float, got {value!r}")
+    module = f"{name}_{variant}"
+    if not module.isidentifier():
+        raise BuildError(f"variant: letters, digits and _ only, got {variant!r}")
+    path = folder / f"{module}.py"
+    path.write_text(
+        head + f"# This variant: the same model with the start values of {variant}.\n"
+        f"import fmi_support_{suffix} as _support\n"
+        f"import {name}_model_{suffix} as _model\n\n"
+        f"{name} = _support.start_value_variant(_model.{name}, {variant!r}, "
+        f"{dict(start_values or {})!r})\n", encoding="utf-8")
+    return path
 
 
 def _guid(entries: dict[str, bytes], md_without_guid: bytes) -> str:
@@ -151,8 +265,6 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     them. A name that is not a variable fails the build; the built model description is
     checked against the values.
     """
-    from pythonfmu import FmuBuilder
-
     script = src / f"{name}.py"
     if not script.is_file():
         raise BuildError(f"{script}: no such slave script")
@@ -161,14 +273,13 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     out_dir.mkdir(parents=True, exist_ok=True)
     dest = out_dir / (f"{name}.fmu" if variant is None else f"{name}-{variant}.fmu")
     with tempfile.TemporaryDirectory(prefix=f"stage_{name}_") as tmp:
-        files = stage(name, src, presets, Path(tmp))
-        if start_values is not None and variant is not None:
-            files.append(script)
-            script = _variant_script(name, variant, start_values, Path(tmp) / "script")
-        if str(src) not in sys.path:
-            sys.path.insert(0, str(src))
-        built = FmuBuilder.build_FMU(script, dest=dest, project_files=files,
-                                     canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        stage_dir = Path(tmp) / "resources"
+        suffix, files = stage(name, src, presets, stage_dir)
+        if variant is not None:
+            files.append(shim_script(name, suffix, stage_dir))
+        script = shim_script(name, suffix, Path(tmp) / "script", variant=variant,
+                             start_values=start_values)
+        built = _run_builder(script, dest, files, stage_dir)
     built = Path(built)
     if built != dest:
         shutil.move(built, dest)
@@ -178,44 +289,28 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     return dest
 
 
-def _variant_script(name: str, variant: str, start_values: Mapping[str, float | int],
-                    folder: Path) -> Path:
-    """Write the slave script of a start-value variant of FMU ``name`` into ``folder``.
+def _run_builder(script: Path, dest: Path, files: list[Path], stage_dir: Path) -> Path:
+    """Run pythonfmu's builder on ``script`` with the staged ``files``; the modules it
+    imports from the (temporary) staging folder are forgotten afterwards, so that an FMU of
+    the same build run later in this process imports its own copy."""
+    from pythonfmu import FmuBuilder
 
-    The script subclasses the slave of ``<name>.py`` (bundled next to it) under the same
-    class name, so the model identifier stays; pythonfmu's loader finds the class by the
-    pattern ``class X(Fmi2Slave):``, hence the alias. Its module has its own name, so a
-    process running both FMUs imports both.
-    """
-    for key, value in start_values.items():
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise BuildError(f"{key}: a start value must be an int or a float, got {value!r}")
-    module = f"{name}_{variant}"
-    if not module.isidentifier():
-        raise BuildError(f"variant: letters, digits and _ only, got {variant!r}")
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{module}.py"
-    path.write_text(
-        f'"""{name} with the start values of {variant} (written by build_fmu.py).\n\n'
-        f"The model of {name}.py, unchanged; only the start values in START_VALUES\n"
-        f"differ, in the model description and in the running slave, so that a host\n"
-        f"which sets nothing (e.g. an SSP importer that ignores parameter bindings)\n"
-        f'runs with them.\n"""\n\n'
-        f"from {name} import {name} as Fmi2Slave\n\n"
-        f"START_VALUES = {dict(start_values)!r}\n\n\n"
-        f"class {name}(Fmi2Slave):\n"
-        f'    """{name} with the start values START_VALUES."""\n\n'
-        f"    description = ((Fmi2Slave.description or \"{name}\")\n"
-        f'                   + " (start values of {variant}: " + ", ".join(\n'
-        f'                       f"{{k}} = {{v!r}}" for k, v in START_VALUES.items()) + ")")\n\n'
-        f"    def __init__(self, **kwargs):\n"
-        f"        super().__init__(**kwargs)\n"
-        f"        for key, value in START_VALUES.items():\n"
-        f"            if key not in self.values:\n"
-        f'                raise KeyError(f"{{key}}: not a variable of {name}")\n'
-        f"            self.values[key] = type(self.values[key])(value)\n",
-        encoding="utf-8")
-    return path
+    before = set(sys.modules)
+    added = [str(stage_dir), str(script.parent)]
+    sys.path[:0] = added
+    sys.modules.pop(script.stem, None)
+    try:
+        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=files,
+                                         canGetAndSetFMUstate=True,
+                                         canSerializeFMUstate=True))
+    finally:
+        for path in added:
+            while path in sys.path:
+                sys.path.remove(path)
+        for mod in set(sys.modules) - before:
+            file = getattr(sys.modules[mod], "__file__", None) or ""
+            if mod == script.stem or file.startswith(str(stage_dir.parent)):
+                del sys.modules[mod]
 
 
 def _check_start_values(fmu: Path, start_values: Mapping[str, float | int]) -> None:

@@ -105,7 +105,7 @@ class DamagedCompositePlate(Fmi2Slave):
     #: communication steps per period of the 120 rad/s gust
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=0.002)
     #: the packages this FMU bundles in resources/ (checked against modelDescription.xml)
-    bundled_modules = ("fmi_support", "aerodamage")
+    bundled_modules = (Fmi2Slave.__module__, Simulator.__module__.partition(".")[0])
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)

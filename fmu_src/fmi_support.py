@@ -460,6 +460,40 @@ def _foreign_modules(resources: str, names: Iterable[str]) -> list[str]:
     return out
 
 
+#: (base class, variant, start values) -> the class made by :func:`start_value_variant`
+_VARIANTS: dict[tuple[type, str, tuple[tuple[str, float | int], ...]], type] = {}
+
+
+def start_value_variant(base: type[GuardedSlave], variant: str,
+                        start_values: Mapping[str, float | int]) -> type[GuardedSlave]:
+    """The slave class ``base`` with the start values ``start_values`` (named ``variant``):
+    the same model and class name (so the same model identifier), only these start values
+    differ, in the model description and in the running slave, so that a host which sets
+    nothing (e.g. an SSP importer that ignores parameter bindings) runs with them. Made once
+    per process: the slave script that calls this runs at every fmi2Instantiate."""
+    key = (base, variant, tuple(sorted(start_values.items())))
+    cls = _VARIANTS.get(key)
+    if cls is not None:
+        return cls
+    values = dict(start_values)
+
+    def __init__(self: GuardedSlave, **kwargs: Any) -> None:
+        base.__init__(self, **kwargs)
+        for name, value in values.items():
+            if name not in self.values:
+                raise KeyError(f"{name}: not a variable of {base.__name__}")
+            self.values[name] = type(self.values[name])(value)
+
+    description = ((base.description or base.__name__) + f" (start values of {variant}: "
+                   + ", ".join(f"{k} = {v!r}" for k, v in values.items()) + ")")
+    cls = type(base.__name__, (base,), {
+        "__init__": __init__, "description": description, "START_VALUES": values,
+        "__module__": base.__module__, "__qualname__": base.__qualname__,
+        "__doc__": f"{base.__name__} with the start values of {variant} (START_VALUES)."})
+    _VARIANTS[key] = cls
+    return cls
+
+
 class GuardedSlave(Fmi2Slave):
     """Base class of the project's FMUs (see the module docstring).
 
@@ -687,8 +721,9 @@ class GuardedSlave(Fmi2Slave):
         """``t`` is the FMU's time to a few ulps (relative 1e-9, absolute near 0)."""
         return abs(t - self.current_time) <= 1e-9 * max(1.0, abs(self.current_time))
 
-    #: modules the FMU bundles in resources/ (a subclass adds its own packages)
-    bundled_modules: tuple[str, ...] = ("fmi_support",)
+    #: modules the FMU bundles in resources/ (a subclass adds its own packages); the names
+    #: as imported: build_fmu.py bundles them as ``fmi_support_<hash>`` etc.
+    bundled_modules: tuple[str, ...] = (__name__,)
 
     def model_description_mismatch(self) -> str | None:
         """Why the variables this code declares are not those of the FMU's

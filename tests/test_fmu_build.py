@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -130,12 +131,45 @@ def test_plate_bundles_resources(plate_fmu: Path) -> None:
     with zipfile.ZipFile(plate_fmu) as z:
         names = set(z.namelist())
         req = z.read("resources/requirements.txt").decode()
-    assert "resources/fmi_support.py" in names
-    assert "resources/aerodamage/__init__.py" in names
-    assert "resources/aerodamage/analysis/evolution.py" in names
+        suffix = _suffix(names, "fmi_support")
+        shim = z.read(f"resources/DamagedCompositePlate_{suffix}.py").decode()
+        assert z.read("resources/slavemodule.txt").decode().strip() == \
+            f"DamagedCompositePlate_{suffix}"
+    assert f"resources/DamagedCompositePlate_model_{suffix}.py" in names
+    assert f"resources/aerodamage_{suffix}/__init__.py" in names
+    assert f"resources/aerodamage_{suffix}/analysis/evolution.py" in names
     assert "resources/presets/paper-cantilever.toml" in names
+    assert not [n for n in names if n.startswith(("resources/aerodamage/",
+                                                  "resources/fmi_support.py"))]
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
     assert "numpy" in req and "scipy" in req
+    # the slave script is the shim: the balancing line first, then the bundled class
+    lines = shim.splitlines()
+    assert lines[0].startswith("import ctypes; ctypes.pythonapi.Py_IncRef("
+                               "ctypes.py_object(globals()))")
+    assert lines[-1] == \
+        f"from DamagedCompositePlate_model_{suffix} import DamagedCompositePlate"
+
+
+def _suffix(names: set[str], module: str) -> str:
+    """The build suffix of ``resources/<module>_<suffix>.py`` among ``names``."""
+    found = {m.group(1) for n in names
+             if (m := re.fullmatch(rf"resources/{module}_([0-9a-f]{{10}})\.py", n))}
+    assert len(found) == 1, found
+    return found.pop()
+
+
+def test_builds_of_other_sources_bundle_other_module_names(fmu_dir: Path) -> None:
+    """The plate and the gust generator bundle fmi_support and their slave scripts under
+    different names (each build's modules are named after a hash of its content), and
+    nothing under a plain name a host or another FMU could have imported."""
+    suffixes = []
+    for name in ("DamagedCompositePlate", "AerodamageGustGenerator"):
+        with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+            names = set(z.namelist())
+        suffixes.append(_suffix(names, "fmi_support"))
+        assert _suffix(names, name) == suffixes[-1]
+    assert suffixes[0] != suffixes[1]
 
 
 def test_unit_definitions_precede_log_categories(plate_fmu: Path) -> None:
