@@ -673,7 +673,8 @@ def main() -> None:
         mesh = (f"{int(md['mesh.nx'].start)}x{int(md['mesh.ny'].start)} elements, "
                 f"{int(md['mesh.n_modes_dynamics'].start)} dynamic modes")
         built = time.strftime("%Y-%m-%d %H:%M", time.localtime(plate_path.stat().st_mtime))
-        print(f"plate FMU: {plate_path.relative_to(ROOT)} (built {built}, guid "
+        shown = plate_path.relative_to(ROOT) if plate_path.is_relative_to(ROOT) else plate_path
+        print(f"plate FMU: {shown} (built {built}, guid "
               f"{plate.md.guid}), start values (mesh {mesh}, "
               f"q_inf = {q18:.1f} Pa i.e. lambda_bar = 18, built-in paper gust on, damage "
               f"update every {float(md['flutter_update_interval'].start):g} s); empty FMU "

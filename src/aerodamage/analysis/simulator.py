@@ -85,7 +85,7 @@ from numpy.typing import NDArray
 
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
-from ..checks import check_choice, check_number, fail
+from ..checks import InvalidValueError, check_choice, check_number, fail
 from ..kernels import aero, damage, dynamics
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
@@ -275,7 +275,48 @@ class _Cache:
 
 
 def _stream_count(law: DamageLaw, seq: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """One block of a streaming rainflow count of many signals.
+    """:func:`_stream_count_dense`, bit for bit, at about half its cost: one pass over the
+    block finds every signal's reversals, and the rainflow kernel counts only those
+    (the block's first and last rows and the samples where the differences change sign:
+    what the kernel would reduce the block to itself), packed into a short dense array
+    padded with each signal's last value (a trailing plateau, which the kernel drops).
+    Signals with a plateau in the block (zero differences) are counted from the block."""
+    m, n_sig = seq.shape
+    up = seq[1:] > seq[:-1]
+    zero = seq[1:] == seq[:-1]
+    flat = np.flatnonzero(zero.any(axis=0)) if np.count_nonzero(zero) else \
+        np.zeros(0, dtype=np.intp)
+    row, col = np.divmod(np.flatnonzero(up[:-1] != up[1:]), n_sig)  # reversal at row + 1
+    order = np.argsort(col, kind="stable")  # by signal, in time order
+    row, col = row[order], col[order]
+    n_rev = np.bincount(col, minlength=n_sig)  # inner reversals of every signal
+    end = np.cumsum(n_rev)
+    pos = np.arange(col.size) - (end - n_rev)[col]
+    # one kernel call: the packed block, then the history up to row 1 (padded likewise)
+    packed = np.empty((int(n_rev.max(initial=0)) + 2, 2 * n_sig))
+    packed[0, :n_sig] = seq[0]
+    packed[1:, :n_sig] = seq[m - 1]
+    packed[1 + pos, col] = seq[row + 1, col]
+    packed[0, n_sig:] = seq[0]
+    packed[1:, n_sig:] = seq[1]
+    both = damage.block_damage_sum(law, packed)
+    damage_sum, before = both[:n_sig], both[n_sig:]
+    last = np.zeros(n_sig, dtype=np.intp)
+    has = n_rev > 0
+    last[has] = row[end[has] - 1] + 1
+    ranges = n_rev + 1.0
+    if flat.size:
+        damage_sum[flat] = damage.block_damage_sum(law, seq[:, flat])
+        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
+    added = damage_sum - before
+    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
+    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), seq[last, np.arange(n_sig)]
+
+
+def _stream_count_dense(law: DamageLaw,
+                        seq: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One block of a streaming rainflow count of many signals (the reference of
+    :func:`_stream_count`, which the Simulator uses).
 
     ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
     last sample of the previous block (or the first sample), then the block. Returns what
@@ -369,6 +410,7 @@ class Simulator:
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache = _Cache(CACHE_BYTES)
         self._work = np.empty((0, 0))
+        self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
@@ -476,14 +518,38 @@ class Simulator:
             kr = self._cache.put(key, reduced_stiffness(s.plant, s.xi_ops))
         return kr
 
-    def _system(self, s: SimulatorState) -> tuple[dynamics.ModalSystem, bool]:
-        """The operating system at the held q∞ and whether it has a growing root."""
+    def _system(self, s: SimulatorState) -> dynamics.ModalSystem:
+        """The operating system at the held q∞."""
         key = ("sys", s.token, s.q)
         hit = self._cache.get(key)
         if hit is None:
-            sys_ = operating_system(s.plant, self._kr(s), s.q * self._lam_per_q)
-            hit = self._cache.put(key, (sys_, grows(dynamics.eigenvalues(sys_))))
+            hit = self._cache.put(key, operating_system(s.plant, self._kr(s),
+                                                        s.q * self._lam_per_q))
         return hit
+
+    def _grows(self, s: SimulatorState, h: float | None = None, rows: int = 1) -> bool:
+        """Whether the operating system at the held q∞ has a growing root.
+
+        With a sub-step ``h`` [s], first from the chunk operator the step needs anyway:
+        ``dynamics.certainly_decays`` of its last power e^{A h̄ rows} proves decay with a few
+        GEMMs (the usual case, e.g. a q∞ that changes every step); only what it cannot
+        prove (growing, marginal, barely decaying) takes the eigenvalues. The answer is the
+        eigenvalues' either way (a proof of decay is one), so it does not depend on the
+        cache or on h."""
+        key = ("grows", s.token, s.q)
+        hit = self._cache.get(key)
+        if hit is None:
+            decays = False
+            if h is not None:
+                try:
+                    op = self._operator(s, h, rows)
+                except (InvalidValueError, np.linalg.LinAlgError):  # overflow: growing fast
+                    op = None
+                n2 = 2 * s.plant.n
+                decays = op is not None and dynamics.certainly_decays(op[-1][:, :n2])
+            hit = self._cache.put(key, False if decays else
+                                  grows(dynamics.eigenvalues(self._system(s))))
+        return bool(hit)
 
     def _operator(self, s: SimulatorState, h: float, rows: int) -> FloatArray:
         """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
@@ -494,7 +560,7 @@ class Simulator:
             if hit is not None:
                 return hit
             r *= 2
-        sys_ = self._system(s)[0]
+        sys_ = self._system(s)
         op = dynamics.held_harmonic_operator(sys_, self.case.omega0 * h, s.plant.load,
                                              self.case.gust.omega / self.case.omega0, rows)
         return self._cache.put(("op", s.token, s.q, h, rows), op)
@@ -520,9 +586,9 @@ class Simulator:
             n = s.plant.n
             eta = np.zeros(n, dtype=complex)
             static: FloatArray = np.zeros(n)
-            stable = s.q * self._lam_per_q < s.flutter.lam_fl and not self._system(s)[1]
+            stable = s.q * self._lam_per_q < s.flutter.lam_fl and not self._grows(s)
             if stable:
-                sys_ = self._system(s)[0]
+                sys_ = self._system(s)
                 om = self.case.gust.omega / self.case.omega0
                 with contextlib.suppress(np.linalg.LinAlgError):  # exactly at an undamped
                     # resonance there is no periodic state; sin(om t̄) = Re(-i e^{i om t̄})
@@ -621,14 +687,14 @@ class Simulator:
                               f"damage state (lambda_bar = {lam:.6g} >= lambda_fl = "
                               f"{s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the plate has "
                               "failed (flutter)")
-        if self._system(s)[1]:
+        n_sub = max(1, math.ceil((tb - ta) / self.max_substep * (1.0 - _TIME_RTOL)))
+        h = float(f"{(tb - ta) / n_sub:.12e}")  # one operator for steps equal to round-off
+        if self._grows(s, h, _chunk_rows(min(CHUNK, n_sub))):
             return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {s.plant.n}-mode time-response "
                               "system a growing root below q_flutter = "
                               f"{s.flutter.q_flutter:.6g} Pa (lambda_bar = {lam:.6g}, lambda_fl "
                               f"= {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the response grows "
                               "without bound, the plate has failed (flutter)")
-        n_sub = max(1, math.ceil((tb - ta) / self.max_substep * (1.0 - _TIME_RTOL)))
-        h = float(f"{(tb - ta) / n_sub:.12e}")  # one operator for steps equal to round-off
         amp = self._gust_amplitude(s.q)
         om = self.case.gust.omega
         z_in = [self._held_pressure(s), 0.0, 0.0]
@@ -766,14 +832,16 @@ class Simulator:
         w_le = float(self.plant.tip_le @ eta)
         ops = self._ops(s)[0]
         lam_fl = s.flutter.lam_fl
+        if self._xi_stats[0] is not s.xi:  # ξ changes only at updates (never in place)
+            self._xi_stats = (s.xi, float(s.xi.max()), float(s.xi.mean()))
         return {
             "time": s.time,
             "tip_displacement": w_te,
             "tip_twist": (w_le - w_te) / self.case.geometry.chord,
             "midpoint_stress": float(ops.mid_sigma_y @ eta),
             "max_sigma2": s.max_sigma2,
-            "xi_max": float(s.xi.max()),
-            "xi_mean": float(s.xi.mean()),
+            "xi_max": self._xi_stats[1],
+            "xi_mean": self._xi_stats[2],
             "lambda_bar": lam,
             "lambda_fl": lam_fl,
             "q_flutter": s.flutter.q_flutter,

@@ -134,6 +134,7 @@ __all__ = [
     "Discretisation",
     "ModalSystem",
     "UnstableSystemError",
+    "certainly_decays",
     "discretise",
     "eigenvalues",
     "growth_rate",
@@ -219,6 +220,18 @@ class ModalSystem:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "C", C)
 
+    @classmethod
+    def of_checked(cls, K: NDArray[np.float64], C: NDArray[np.float64]) -> ModalSystem:
+        """A system of arrays the caller has already checked (float64, finite, both
+        (n, n)), without the checks or copies of the constructor: the per-step systems of
+        a time loop. The arrays are made read-only and must not be modified after."""
+        self = object.__new__(cls)
+        K.setflags(write=False)
+        C.setflags(write=False)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "C", C)
+        return self
+
     @property
     def n(self) -> int:
         """Number of modes n."""
@@ -250,6 +263,31 @@ def eigenvalues(system: ModalSystem) -> NDArray[np.inexact[Any]]:
     """
     s = np.linalg.eigvals(system.A)
     return s[np.argsort(-s.real, kind="stable")]
+
+
+def certainly_decays(power: ArrayLike, max_squarings: int = 16) -> bool:
+    """True if ``power`` = e^{A t̄} (square; any t̄ > 0) proves that every free motion of
+    ``x' = A x`` decays (all Re s < 0), without an eigensolution.
+
+    The spectral radius is at most any norm of any power: ρ(e^{A t̄}) <= ||e^{A t̄ 2^k}||^(1/2^k).
+    ``power`` is squared up to ``max_squarings`` times; as soon as a Frobenius norm is below
+    1/2 (a margin far beyond the round-off of the products) ρ < 1, i.e. max Re s < 0: True.
+    False means "not proven" (a growing, marginal or slowly decaying system, or a transient
+    growth of a non-normal A beyond the horizon t̄ 2^max_squarings): decide with
+    :func:`eigenvalues`. Cost: a few GEMMs of the size of A (the certificate of a decaying
+    system is reached once t̄ 2^k is a few decay times).
+    """
+    p = np.array(power, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(max_squarings + 1):
+            flat = p.ravel()
+            norm2 = float(flat @ flat)
+            if not norm2 < 1e200:  # growing (or NaN): not proven
+                return False
+            if norm2 < 0.25:
+                return True
+            p = p @ p
+    return False
 
 
 def growth_rate(system: ModalSystem) -> float:

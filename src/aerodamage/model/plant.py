@@ -25,6 +25,7 @@ displacements in metres, see ``assembly.py``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -95,9 +96,9 @@ class Plant:
     def n_gp(self) -> int:
         return int(self.psi.shape[1])
 
-    @property
+    @functools.cached_property
     def damping_per_lambda(self) -> float:
-        """ḡ²/λ̄ of the case (Eq. 6)."""
+        """ḡ²/λ̄ of the case (Eq. 6; computed once: every operating system needs it)."""
         return damping_per_lambda(self.model.case)
 
 
@@ -252,7 +253,11 @@ def operating_system(plant: Plant, kr: FloatArray, lam: float) -> dynamics.Modal
     reduced structural stiffness K_r = ``reduced_stiffness(plant, ξ)`` (n, n) and ḡ of
     Eq. 6 at λ̄ = ``lam``."""
     g = math.sqrt(max(lam, 0.0) * plant.damping_per_lambda)
-    return dynamics.ModalSystem(kr + lam * plant.KAr, g * np.eye(plant.n))
+    K = kr + lam * plant.KAr
+    if not (math.isfinite(g) and np.isfinite(K).all()):
+        return dynamics.ModalSystem(K, g * np.eye(plant.n))  # the checks name the bad value
+    # built from the plant's checked matrices: no per-step re-validation or copies
+    return dynamics.ModalSystem.of_checked(K, g * np.eye(plant.n))
 
 
 @dataclass(frozen=True)
