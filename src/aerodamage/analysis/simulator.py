@@ -411,6 +411,7 @@ class Simulator:
         self._cache = _Cache(CACHE_BYTES)
         self._work = np.empty((0, 0))
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
+        self._sigma_end: tuple[FloatArray | None, int, FloatArray] = (None, -1, np.zeros(0))
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
@@ -654,7 +655,10 @@ class Simulator:
         new = copy.copy(s)
         ok = self._run(new, dtv)
         new.started = True
-        new.max_sigma2 = float((self._ops(new)[1] @ new.x[: new.plant.n]).max())
+        memo = self._sigma_end
+        sigma = memo[2] if memo[0] is new.x and memo[1] == new.token else \
+            self._ops(new)[1] @ new.x[: new.plant.n]  # the operators changed at the end
+        new.max_sigma2 = float(sigma.max())
         self._s = new
         return ok
 
@@ -716,6 +720,7 @@ class Simulator:
         if not (np.all(np.isfinite(x)) and float(np.max(np.abs(sigma))) <= SIGMA_LIMIT):
             self._too_large(s)
         s.x = x.copy()
+        self._sigma_end = (s.x, s.token, sigma)  # σ2 at the end, for advance's max_sigma2
         return True
 
     def _too_large(self, s: SimulatorState) -> None:
