@@ -20,15 +20,9 @@ finer ``mesh.nx``).
 
 from __future__ import annotations
 
-import os
-
-# Before numpy loads: single-threaded OpenBLAS. With OpenBLAS worker threads alive, a host
-# that unloads a pythonfmu FMU (FMPy's simulate_fmu does) can abort at interpreter exit
-# ("corrupted double-linked list").
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -184,9 +178,12 @@ if __name__ == "__main__":
         if isinstance(exc.code, str):
             print(exc.code, file=sys.stderr)
         code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-    # Skip interpreter finalisation: after FMPy has unloaded the pythonfmu binary, its
-    # exit-time clean-up can still abort the process (see the note at the top and the
-    # README, "Known limitations"); every result is written and flushed by now.
+    # Skip the exit handlers: pythonfmu 0.7.0's library destructor (finalizePythonInterpreter)
+    # reads memory the C++ exit handlers have already freed and can abort the process
+    # (README, "Known limitations"). This process is a throwaway and every result is written,
+    # so it flushes and leaves with os._exit (simulate_fmu unpacks the FMU itself, so the
+    # second-handle workaround of the sweep's backend does not apply). The FMU runs its own
+    # BLAS single-threaded; the host's threads are left at their default.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

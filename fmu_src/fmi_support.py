@@ -64,6 +64,7 @@ folder after a run while the module stays cached).
 
 from __future__ import annotations
 
+import atexit
 import copy
 import ctypes
 import math
@@ -460,6 +461,40 @@ def _foreign_modules(resources: str, names: Iterable[str]) -> list[str]:
     return out
 
 
+#: binaries whose pythonfmu state this module releases at interpreter exit: path -> handle
+_RELEASED_AT_EXIT: dict[str, Any] = {}
+
+
+def release_at_exit(resources: str | None, model_identifier: str) -> bool:
+    """In a Python host, have the interpreter's exit call ``finalizePythonInterpreter`` of
+    this FMU's binary (found next to ``resources``), once per binary; True if registered.
+
+    pythonfmu 0.7.0's library destructor resets a static ``shared_ptr`` that the C++ exit
+    handlers have already destroyed (a read of freed memory that aborts some processes at
+    exit, after all results are written). Released earlier -- by the Python exit handlers,
+    which run before the C++ ones -- that destructor finds nothing to do. A second handle
+    on the binary keeps it loaded until then. Only where the host started the interpreter
+    (``sys.orig_argv`` is set): where pythonfmu started it (C hosts), its own
+    ``Py_Finalize`` runs inside that function, which must not call itself.
+    """
+    if not resources or not getattr(sys, "orig_argv", None) or \
+            not sys.platform.startswith("linux"):
+        return False
+    lib = os.path.realpath(os.path.join(os.path.dirname(os.path.abspath(resources)),
+                                        "binaries", "linux64", f"{model_identifier}.so"))
+    if lib in _RELEASED_AT_EXIT or not os.path.isfile(lib):
+        return lib in _RELEASED_AT_EXIT
+    try:
+        handle = ctypes.CDLL(lib)
+        func = handle.finalizePythonInterpreter
+    except (OSError, AttributeError):
+        return False
+    func.restype = None
+    _RELEASED_AT_EXIT[lib] = handle
+    atexit.register(func)
+    return True
+
+
 #: (base class, variant, start values) -> the class made by :func:`start_value_variant`
 _VARIANTS: dict[tuple[type, str, tuple[tuple[str, float | int], ...]], type] = {}
 
@@ -532,6 +567,7 @@ class GuardedSlave(Fmi2Slave):
         self.stopped: str | None = None  # set once the model cannot continue (e.g. failed)
         self.start_time = 0.0
         self.current_time = 0.0
+        release_at_exit(self.resources, type(self).__name__)
         self._host = _HostLogger.attach(kwargs.get("logger"), self.instance_name,
                                         type(self).__name__)
 

@@ -222,17 +222,24 @@ class FmuInstance:
 def fmu_instance(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     """Factory: ``fmu_instance(path, name="instance")`` -> an initialised-able FmuInstance.
 
-    Each FMU is unpacked once per test; instances are freed after the test.
+    Each FMU is unpacked once per test; instances are freed after the test, and then each
+    binary's ``finalizePythonInterpreter`` is called through a second handle, the host-side
+    workaround of pythonfmu's exit-time read of freed memory (README, "Known limitations").
     """
     from fmpy import extract
 
+    from aerodamage.frontends.sweep.backends import finalize_pythonfmu, hold_pythonfmu_binary
+
     made: list[FmuInstance] = []
     unpacked: dict[Path, str] = {}
+    binaries: list[Any] = []
 
     def make(path: Path, name: str = "instance") -> FmuInstance:
         if path not in unpacked:
             unpacked[path] = extract(str(path), str(tmp_path_factory.mktemp(path.stem)))
         inst = FmuInstance(path, unpacked[path], name)
+        binaries.append(hold_pythonfmu_binary(unpacked[path],
+                                              inst.md.coSimulation.modelIdentifier))
         made.append(inst)
         return inst
 
@@ -242,4 +249,6 @@ def fmu_instance(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
             inst.free()
         except Exception:
             pass
+    for binary in binaries:
+        finalize_pythonfmu(binary)
 # ============================================================================ end FMU build

@@ -56,6 +56,42 @@ def ecos_plate(fmu: str, n: int, dt: float, values: dict[str, Any]) -> list[list
     return rows
 
 
+def proxy_uri(fmu: str) -> str:
+    """Ecos's URI of an FMU run out of process by its ``proxyfmu`` (one process per
+    instance)."""
+    return f"proxyfmu://localhost?file={fmu}"
+
+
+def ecos_proxy_system(paths: str, n: int, dt: float, values: dict[str, Any]
+                      ) -> dict[str, Any]:
+    """The gust generator driving the plate under Ecos, each FMU out of process through
+    ``proxyfmu`` when ``values["proxy"]``, else in process. ``paths`` = "GUST.fmu,PLATE.fmu";
+    after ``n`` steps: the plate's RECORDED outputs, and the FMU modules that entered this
+    (the host's) process."""
+    from ecospy import EcosLib, EcosSimulation, EcosSimulationStructure
+
+    gust, plate = paths.split(",")
+    proxy = bool(values.pop("proxy"))
+    EcosLib.set_log_level("warn")
+    structure = EcosSimulationStructure()
+    structure.add_model("gust", proxy_uri(gust) if proxy else gust)
+    structure.add_model("plate", proxy_uri(plate) if proxy else plate)
+    for name in ("gust_velocity", "gust_pressure"):
+        structure.make_real_connection(f"gust::{name}", f"plate::{name}")
+    structure.add_parameter_set("values", values)
+    sim = EcosSimulation(structure=structure, step_size=dt)
+    assert sim.init(parameter_set="values")
+    sim.step(n)
+    out: dict[str, Any] = {k: sim.get_real(f"plate::{k}") for k in RECORDED}
+    out["gust_velocity"] = sim.get_real("plate::gust_velocity")
+    sim.terminate()
+    sim.free()
+    out["modules"] = sorted(m for m in sys.modules
+                            if m.startswith(("aerodamage_", "fmi_support_",
+                                             "DamagedCompositePlate", "AerodamageGust")))
+    return out
+
+
 def ecos_ssp(ssp: str, n: int, dt: float) -> dict[str, float]:
     """The SSP under Ecos, as it is (nothing set): the plate's outputs after ``n`` steps."""
     from ecospy import EcosLib, EcosSimulation
@@ -107,6 +143,10 @@ def main(argv: list[str]) -> int:
     runners = {"ecos-ssp": ecos_ssp, "libcosim-ssp": libcosim_ssp, "fmpy-ssp": fmpy_ssp}
     if kind == "ecos-plate":
         result: Any = ecos_plate(path, n, dt, json.loads(argv[4]))
+    elif kind == "ecos-proxy-plate":
+        result = ecos_plate(proxy_uri(path), n, dt, json.loads(argv[4]))
+    elif kind == "ecos-system":
+        result = ecos_proxy_system(path, n, dt, json.loads(argv[4]))
     else:
         result = runners[kind](path, n, dt)
     print(json.dumps(result))
@@ -119,13 +159,14 @@ def _cap() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY, MEMORY))
 
 
-def start(kind: str, path: Path, n: int, dt: float, values: dict[str, Any] | None = None
+def start(kind: str, path: Path | str, n: int, dt: float,
+          values: dict[str, Any] | None = None, env: dict[str, str] | None = None
           ) -> subprocess.Popen[str]:
     """Start one importer run in a subprocess (single-threaded BLAS, as the README says)."""
     args = [sys.executable, str(THIS), kind, str(path), str(n), repr(dt)]
     if values is not None:
         args.append(json.dumps(values))
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env = {**(env or os.environ), "OPENBLAS_NUM_THREADS": "1"}
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env, preexec_fn=_cap)
 
@@ -153,6 +194,88 @@ def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> No
         ref.append([inst.time] + [inst.get(k) for k in RECORDED])
     np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
     assert np.ptp(got[:, 1]) > 0.0
+
+
+# ------------------------------------------------ out of process: Ecos's proxyfmu
+def proxy_environment(folder: Path) -> dict[str, str]:
+    """The environment under which Ecos runs FMUs out of process with its ``proxyfmu``: the
+    wheel's binary (shipped without its run bit) copied into ``folder`` and made executable,
+    that folder first on PATH (where Ecos looks for it), and libpython preloaded
+    (``LD_PRELOAD``) for the child, which loads the pythonfmu binary into a process that
+    has no Python of its own. Without the preload the child cannot bind and Ecos reads
+    zeros."""
+    import sysconfig
+
+    import ecospy
+
+    exe = Path(ecospy.__file__).parent / "binaries" / "proxyfmu"
+    if not exe.is_file():
+        pytest.skip(f"{exe}: the ecospy wheel has no proxyfmu binary")
+    folder.mkdir(parents=True, exist_ok=True)
+    copy = folder / "proxyfmu"
+    copy.write_bytes(exe.read_bytes())
+    copy.chmod(0o755)
+    libpython = Path(str(sysconfig.get_config_var("LIBDIR")),
+                     str(sysconfig.get_config_var("INSTSONAME")))
+    if not libpython.is_file():
+        pytest.skip(f"{libpython}: no shared libpython to preload for proxyfmu's child")
+    env = dict(os.environ)
+    env["PATH"] = f"{folder}{os.pathsep}{env.get('PATH', '')}"
+    env["LD_PRELOAD"] = " ".join(p for p in (str(libpython), env.get("LD_PRELOAD", "")) if p)
+    return env
+
+
+#: how often a proxyfmu run is started when its child could not bind its port
+PROXY_ATTEMPTS = 3
+
+
+def run_proxied(kind: str, path: Path | str, n: int, dt: float, values: dict[str, Any],
+                env: dict[str, str]) -> Any:
+    """:func:`start` + :func:`finish` of a proxyfmu run, started again (up to
+    PROXY_ATTEMPTS times) when proxyfmu's child reported "Unable to bind" (Ecos 0.7.2's
+    proxyfmu fails so in about 1 run of 6 here, and Ecos then crashes); any other failure
+    fails the test."""
+    for _ in range(PROXY_ATTEMPTS - 1):
+        proc = start(kind, path, n, dt, dict(values), env=env)
+        out, err = proc.communicate(timeout=TIMEOUT)
+        if proc.returncode == 0:
+            return json.loads(out.strip().splitlines()[-1])
+        assert "Unable to bind" in out + err, f"{kind}: exit {proc.returncode}\n{err[-3000:]}"
+    return finish(start(kind, path, n, dt, dict(values), env=env))
+
+
+def test_ecos_proxyfmu_runs_the_plate_out_of_process_like_fmpy(
+        plate_fmu: Path, fmu_instance: Any, tmp_path: Path) -> None:
+    env = proxy_environment(tmp_path / "bin")
+    got = np.array(run_proxied("ecos-proxy-plate", plate_fmu, N, DT, {**SMALL, **INPUTS},
+                               env))
+    inst = fmu_instance(plate_fmu)
+    assert inst.initialize(**SMALL) == 0
+    inst.set(**INPUTS)
+    ref = []
+    for _ in range(N):
+        assert inst.step(DT) == 0
+        ref.append([inst.time] + [inst.get(k) for k in RECORDED])
+    np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
+    assert np.ptp(got[:, 1]) > 0.0
+
+
+@pytest.mark.slow
+def test_ecos_proxyfmu_isolates_the_gust_plate_system(fmu_dir: Path, tmp_path: Path) -> None:
+    """The gust generator driving the plate, both FMUs through proxyfmu (each instance in
+    its own process): the numbers of the same system in process, and no FMU module ever
+    enters the host's process."""
+    env = proxy_environment(tmp_path / "bin")
+    paths = f"{fmu_dir / 'AerodamageGustGenerator.fmu'},{fmu_dir / 'DamagedCompositePlate.fmu'}"
+    values = {**{f"plate::{k}": v for k, v in SMALL.items()},
+              "gust::velocity_amplitude": 2.0, "gust::velocity_frequency": 19.1,
+              "gust::sigma_w": 0.0, "gust::U": 498.4886}
+    inproc = finish(start("ecos-system", paths, 40, DT, {**values, "proxy": False}, env=env))
+    out = run_proxied("ecos-system", paths, 40, DT, {**values, "proxy": True}, env)
+    assert out["modules"] == [] and inproc["modules"], (out["modules"], inproc["modules"])
+    assert out["gust_velocity"] != 0.0
+    for key in (*RECORDED, "gust_velocity"):
+        assert out[key] == pytest.approx(inproc[key], rel=1e-9, abs=0), key
 
 
 @pytest.mark.slow

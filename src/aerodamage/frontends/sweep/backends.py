@@ -117,7 +117,12 @@ def _local_fmu(opts: FmuOptions) -> Path:
 
 
 def _unpacked(opts: FmuOptions) -> tuple[str, Any]:
-    """(unzip directory, model description) of the FMU, unpacked once per process."""
+    """(unzip directory, model description) of the FMU, unpacked once per process.
+
+    The FMU's binary is also held open here (:func:`hold_pythonfmu_binary`) and its
+    ``finalizePythonInterpreter`` is called when the process exits, after the last instance
+    was freed (every point frees its instance), so that a Dask worker leaves cleanly (README,
+    "Known limitations")."""
     hit = _UNPACKED.get(opts.sha256)
     if hit is not None and Path(hit[0]).is_dir():
         return hit
@@ -127,9 +132,45 @@ def _unpacked(opts: FmuOptions) -> tuple[str, Any]:
     target = tempfile.mkdtemp(prefix="aerodamage-fmu-")
     atexit.register(shutil.rmtree, target, True)
     unzip = extract(str(path), target)
-    hit = (unzip, read_model_description(str(path)))
+    md = read_model_description(str(path))
+    binary = hold_pythonfmu_binary(unzip, md.coSimulation.modelIdentifier)
+    if binary is not None:  # atexit is last-in first-out: before the folder is removed
+        atexit.register(finalize_pythonfmu, binary)
+    hit = (unzip, md)
     _UNPACKED[opts.sha256] = hit
     return hit
+
+
+def hold_pythonfmu_binary(unzip: str, model_identifier: str) -> Any:
+    """A second handle (``ctypes.CDLL``) on the FMU binary in ``unzip``, or None if it has
+    no ``finalizePythonInterpreter`` (not a pythonfmu FMU) or is not there.
+
+    pythonfmu 0.7.0's binary sets a static ``shared_ptr`` to null in a library destructor
+    (``finalizePythonInterpreter``) that runs at process exit *after* the C++ exit handlers
+    have destroyed that ``shared_ptr``: a read of freed memory, which with some heap layouts
+    (scipy's libgfortran, OpenBLAS threads) aborts the process after all results are written
+    ("corrupted double-linked list"). A master holds this handle while it runs the FMU (so
+    the library stays loaded after the host frees its own handle) and calls
+    :func:`finalize_pythonfmu` after the last fmi2FreeInstance: the destructor then finds
+    nothing to release."""
+    import ctypes
+
+    lib = Path(unzip) / "binaries" / "linux64" / f"{model_identifier}.so"
+    if os.name != "posix" or not lib.is_file():
+        return None
+    handle = ctypes.CDLL(str(lib))
+    if not hasattr(handle, "finalizePythonInterpreter"):
+        return None
+    return handle
+
+
+def finalize_pythonfmu(handle: Any) -> None:
+    """Call ``finalizePythonInterpreter`` of a binary held by :func:`hold_pythonfmu_binary`
+    (after the last instance of that FMU was freed; harmless when called twice)."""
+    if handle is not None:
+        func = handle.finalizePythonInterpreter
+        func.restype = None
+        func()
 
 
 def fmu_start_values(case: Case, opts: FmuOptions) -> dict[str, Any]:
