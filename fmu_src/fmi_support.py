@@ -461,38 +461,51 @@ def _foreign_modules(resources: str, names: Iterable[str]) -> list[str]:
     return out
 
 
-#: binaries whose pythonfmu state this module releases at interpreter exit: path -> handle
-_RELEASED_AT_EXIT: dict[str, Any] = {}
+#: binaries whose pythonfmu state this module releases at interpreter exit (their paths)
+_RELEASED_AT_EXIT: set[str] = set()
 
 
 def release_at_exit(resources: str | None, model_identifier: str) -> bool:
     """In a Python host, have the interpreter's exit call ``finalizePythonInterpreter`` of
-    this FMU's binary (found next to ``resources``), once per binary; True if registered.
+    this FMU's binary (found next to ``resources``) if the binary is still loaded then;
+    registered once per binary; True if registered.
 
     pythonfmu 0.7.0's library destructor resets a static ``shared_ptr`` that the C++ exit
-    handlers have already destroyed (a read of freed memory that aborts some processes at
-    exit, after all results are written). Released earlier -- by the Python exit handlers,
-    which run before the C++ ones -- that destructor finds nothing to do. A second handle
-    on the binary keeps it loaded until then. Only where the host started the interpreter
-    (``sys.orig_argv`` is set): where pythonfmu started it (C hosts), its own
-    ``Py_Finalize`` runs inside that function, which must not call itself.
+    handlers have already destroyed when the library is still loaded at process exit (a
+    read of freed memory that aborts some processes after all results are written; a host
+    that unloads the library earlier is not affected). Released earlier -- by the Python
+    exit handlers, which run before the C++ ones -- that destructor finds nothing to do. No
+    handle is kept meanwhile (``RTLD_NOLOAD`` at exit), so a host that unloads and reloads
+    FMUs keeps unloading them. Only where the host started the interpreter
+    (``sys.orig_argv`` is set): where pythonfmu started it (C hosts), its own ``Py_Finalize``
+    runs inside that function, which must not call itself.
     """
     if not resources or not getattr(sys, "orig_argv", None) or \
             not sys.platform.startswith("linux"):
         return False
-    lib = os.path.realpath(os.path.join(os.path.dirname(os.path.abspath(resources)),
-                                        "binaries", "linux64", f"{model_identifier}.so"))
-    if lib in _RELEASED_AT_EXIT or not os.path.isfile(lib):
-        return lib in _RELEASED_AT_EXIT
-    try:
-        handle = ctypes.CDLL(lib)
-        func = handle.finalizePythonInterpreter
-    except (OSError, AttributeError):
+    lib = os.path.join(os.path.dirname(os.path.abspath(resources)), "binaries", "linux64",
+                       f"{model_identifier}.so")
+    if lib in _RELEASED_AT_EXIT:
+        return True
+    if not os.path.isfile(lib) or len(_RELEASED_AT_EXIT) >= 4096:
         return False
-    func.restype = None
-    _RELEASED_AT_EXIT[lib] = handle
-    atexit.register(func)
+    _RELEASED_AT_EXIT.add(lib)
+    atexit.register(_release_if_loaded, lib)
     return True
+
+
+def _release_if_loaded(lib: str) -> None:
+    """``finalizePythonInterpreter()`` of the binary ``lib`` if it is still loaded."""
+    mode = getattr(os, "RTLD_NOLOAD", 4) | getattr(os, "RTLD_LAZY", 1)
+    for name in dict.fromkeys((lib, os.path.realpath(lib))):
+        try:
+            handle = ctypes.CDLL(name, mode=mode)
+            func = handle.finalizePythonInterpreter
+        except (OSError, AttributeError):
+            continue
+        func.restype = None
+        func()
+        return
 
 
 #: (base class, variant, start values) -> the class made by :func:`start_value_variant`
