@@ -7,10 +7,14 @@
 
 For each FMU this
 
-1. stages the resources: the slave script, ``fmi_support.py``, a clean copy of the
-   ``aerodamage`` package from ``src/`` (plate only: sources and data files, no caches), its
-   presets ``src/aerodamage/case/presets/*.toml`` also as ``resources/presets/``, and
-   ``resources/requirements.txt`` (numpy, scipy, threadpoolctl) for ``pythonfmu deploy``;
+1. stages the resources under names unique to the build (:func:`stage_entries`: a hash of
+   the content as suffix): the model's module ``fmu_src/<FMU>.py`` as
+   ``<FMU>_model_<hash>.py``, ``fmi_support_<hash>.py``, a clean copy of the ``aerodamage``
+   package from ``src/`` as ``aerodamage_<hash>/`` (plate only: sources and data files, no
+   caches), its presets ``src/aerodamage/case/presets/*.toml`` as ``resources/presets/``,
+   ``resources/requirements.txt`` (numpy, scipy, threadpoolctl) for ``pythonfmu deploy``,
+   and the slave script ``<FMU>_<hash>.py``, a shim (:func:`shim_script`) that imports the
+   class, so that instantiating executes the model's module once per process;
 2. runs pythonfmu's builder with ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``;
 3. rewrites the archive reproducibly: the GUID is derived from a SHA-256 hash of the
    content (every file, and modelDescription.xml with the GUID left out), the XML is
