@@ -148,10 +148,7 @@ def stage_entries(name: str, src: Path, presets: Path) -> tuple[str, dict[str, b
             out[f"{name}_model_{suffix}.py"] = text.encode("utf-8")
         elif rel == "fmi_support.py":
             out[f"fmi_support_{suffix}.py"] = data
-        elif top == "aerodamage":
-            if rel.endswith(".py"):  # importlib.resources names the package absolutely
-                data = data.replace(b'resources.files("aerodamage.',
-                                    f'resources.files("aerodamage_{suffix}.'.encode())
+        elif top == "aerodamage":  # relative imports and __package__ inside: renaming works
             out[f"aerodamage_{suffix}/{rest}"] = data
         else:
             out[rel] = data

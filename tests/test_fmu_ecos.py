@@ -14,6 +14,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -167,8 +168,9 @@ def start(kind: str, path: Path | str, n: int, dt: float,
     if values is not None:
         args.append(json.dumps(values))
     env = {**(env or os.environ), "OPENBLAS_NUM_THREADS": "1"}
+    # in a folder of its own: Ecos's proxyfmu writes logs/ into the working directory
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env, preexec_fn=_cap)
+                            env=env, preexec_fn=_cap, cwd=tempfile.mkdtemp(prefix="ecos_"))
 
 
 def finish(proc: subprocess.Popen[str]) -> Any:

@@ -268,7 +268,7 @@ def preset_dirs() -> list[Path]:
     env = os.environ.get("AERODAMAGE_PRESETS")
     if env:
         dirs.extend(Path(p) for p in env.split(os.pathsep) if p)
-    dirs.append(Path(str(resources.files("aerodamage.case") / "presets")))
+    dirs.append(Path(str(resources.files(__package__ or "aerodamage.case") / "presets")))
     return dirs
 
 
