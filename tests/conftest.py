@@ -99,6 +99,24 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def plate_slave_module() -> Any:
+    """fmu_src/DamagedCompositePlate.py imported under a private name (the slave class in
+    process, without building an FMU)."""
+    import importlib.util
+
+    pytest.importorskip("pythonfmu")
+    src = FMU_ROOT / "fmu_src"
+    if str(src) not in sys.path:
+        sys.path.append(str(src))
+    spec = importlib.util.spec_from_file_location("_plate_under_test",
+                                                  src / "DamagedCompositePlate.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
 def plate_fmu(fmu_dir: Path) -> Path:
     """Path of DamagedCompositePlate.fmu."""
     return fmu_dir / "DamagedCompositePlate.fmu"

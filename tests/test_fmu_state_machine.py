@@ -12,11 +12,9 @@ conftest.py); the second runs the plate slave in process, to inject failures ins
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import pickle
 import struct
-import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -235,18 +233,9 @@ def test_gust_generator_refuses_a_second_initialisation(gust_fmu: Path,
 
 # ===================================================== the plate slave in process (no FMU)
 @pytest.fixture(scope="module")
-def plate_module() -> ModuleType:
+def plate_module(plate_slave_module: ModuleType) -> ModuleType:
     """fmu_src/DamagedCompositePlate.py imported under a private name."""
-    pytest.importorskip("pythonfmu")
-    src = ROOT / "fmu_src"
-    if str(src) not in sys.path:
-        sys.path.append(str(src))
-    spec = importlib.util.spec_from_file_location("_plate_under_test",
-                                                  src / "DamagedCompositePlate.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return plate_slave_module
 
 
 def set_values(slave: Any, values: dict[str, Any]) -> None:

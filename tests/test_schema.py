@@ -6,7 +6,6 @@ SimulatorSettings()'s."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 import re
 import shutil
@@ -215,18 +214,9 @@ def test_fmu_cross_key_rules_name_the_parameter() -> None:
 
 # ------------------------------------------------------------------------------ the slave
 @pytest.fixture(scope="module")
-def slave_class() -> type:
+def slave_class(plate_slave_module: ModuleType) -> type:
     """fmu_src/DamagedCompositePlate.py's slave class (imported, not built)."""
-    pytest.importorskip("pythonfmu")
-    src = ROOT / "fmu_src"
-    if str(src) not in sys.path:
-        sys.path.append(str(src))
-    spec = importlib.util.spec_from_file_location("_plate_under_test",
-                                                  src / "DamagedCompositePlate.py")
-    assert spec is not None and spec.loader is not None
-    mod: ModuleType = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.DamagedCompositePlate  # type: ignore[no-any-return]
+    return plate_slave_module.DamagedCompositePlate  # type: ignore[no-any-return]
 
 
 @pytest.fixture
