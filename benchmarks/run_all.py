@@ -40,6 +40,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 RESULTS = HERE / "RESULTS.md"
 BENCHMARKS = ("bench_flutter.py", "bench_evolve.py", "bench_fmu.py", "bench_sweep.py")
+#: arguments of each benchmark: the FMU benchmark rebuilds models/ from the sources first, so
+#: that it never measures an FMU left over from an older build
+ARGS: dict[str, tuple[str, ...]] = {"bench_fmu.py": ("--rebuild",)}
 #: the issue's targets (also in the benchmarks' docstrings)
 TARGETS = {"lambda_fl_ms": 20.0, "cli_s": 0.5, "step_ratio": 3.0, "sine_over_held": 1.5,
            "mem_growth_mb": 20.0, "evolve18_s": 60.0}
@@ -131,7 +134,8 @@ def run(name: str) -> tuple[int, float, str, str]:
     """Run one benchmark; (exit status, wall seconds, stdout, stderr)."""
     t0 = time.perf_counter()
     try:
-        res = subprocess.run([sys.executable, str(HERE / name)], capture_output=True, text=True,
+        res = subprocess.run([sys.executable, str(HERE / name), *ARGS.get(name, ())],
+                             capture_output=True, text=True,
                              cwd=ROOT, timeout=TIMEOUT_S, check=False)
         code, out, err = res.returncode, res.stdout, res.stderr
     except subprocess.TimeoutExpired as exc:
