@@ -98,22 +98,32 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(scope="session")
-def plate_slave_module() -> Any:
-    """fmu_src/DamagedCompositePlate.py imported under a private name (the slave class in
-    process, without building an FMU)."""
+def import_slave_script(name: str) -> Any:
+    """fmu_src/<name>.py imported under a private name (``_<name>_under_test``): a slave's
+    class and math in process, without building an FMU."""
     import importlib.util
 
     pytest.importorskip("pythonfmu")
     src = FMU_ROOT / "fmu_src"
     if str(src) not in sys.path:
         sys.path.append(str(src))
-    spec = importlib.util.spec_from_file_location("_plate_under_test",
-                                                  src / "DamagedCompositePlate.py")
+    spec = importlib.util.spec_from_file_location(f"_{name}_under_test", src / f"{name}.py")
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture(scope="session")
+def plate_slave_module() -> Any:
+    """fmu_src/DamagedCompositePlate.py imported in process (:func:`import_slave_script`)."""
+    return import_slave_script("DamagedCompositePlate")
+
+
+@pytest.fixture(scope="session")
+def gust_slave_module() -> Any:
+    """fmu_src/AerodamageGustGenerator.py imported in process (:func:`import_slave_script`)."""
+    return import_slave_script("AerodamageGustGenerator")
 
 
 @pytest.fixture(scope="session")

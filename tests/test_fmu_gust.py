@@ -4,7 +4,6 @@ generator coupled to the plate FMU."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import sys
 from pathlib import Path
@@ -23,18 +22,9 @@ SMALL_PLATE = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dyna
 
 
 @pytest.fixture(scope="module")
-def gust_module() -> ModuleType:
+def gust_module(gust_slave_module: ModuleType) -> ModuleType:
     """fmu_src/AerodamageGustGenerator.py imported under a private name (its math)."""
-    pytest.importorskip("pythonfmu")
-    src = ROOT / "fmu_src"
-    if str(src) not in sys.path:
-        sys.path.append(str(src))
-    spec = importlib.util.spec_from_file_location("_gust_under_test",
-                                                  src / "AerodamageGustGenerator.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return gust_slave_module
 
 
 def test_dryden_filter_has_the_dryden_spectrum(gust_module: ModuleType) -> None:
