@@ -185,8 +185,9 @@ def finish(proc: subprocess.Popen[str]) -> Any:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> None:
-    got = np.array(finish(start("ecos-plate", plate_fmu, N, DT, {**SMALL, **INPUTS})))
+def fmpy_reference(fmu_instance: Any, plate_fmu: Path) -> np.ndarray:
+    """The plate alone under the FMPy master (conftest's FmuInstance): N steps of DT with
+    SMALL and INPUTS; rows [time, *RECORDED]."""
     inst = fmu_instance(plate_fmu)
     assert inst.initialize(**SMALL) == 0
     inst.set(**INPUTS)
@@ -194,7 +195,13 @@ def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> No
     for _ in range(N):
         assert inst.step(DT) == 0
         ref.append([inst.time] + [inst.get(k) for k in RECORDED])
-    np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
+    return np.array(ref)
+
+
+def test_ecos_runs_the_plate_like_fmpy(plate_fmu: Path, fmu_instance: Any) -> None:
+    got = np.array(finish(start("ecos-plate", plate_fmu, N, DT, {**SMALL, **INPUTS})))
+    np.testing.assert_allclose(got, fmpy_reference(fmu_instance, plate_fmu), rtol=1e-9,
+                               atol=0)
     assert np.ptp(got[:, 1]) > 0.0
 
 
@@ -251,14 +258,8 @@ def test_ecos_proxyfmu_runs_the_plate_out_of_process_like_fmpy(
     env = proxy_environment(tmp_path / "bin")
     got = np.array(run_proxied("ecos-proxy-plate", plate_fmu, N, DT, {**SMALL, **INPUTS},
                                env))
-    inst = fmu_instance(plate_fmu)
-    assert inst.initialize(**SMALL) == 0
-    inst.set(**INPUTS)
-    ref = []
-    for _ in range(N):
-        assert inst.step(DT) == 0
-        ref.append([inst.time] + [inst.get(k) for k in RECORDED])
-    np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
+    np.testing.assert_allclose(got, fmpy_reference(fmu_instance, plate_fmu), rtol=1e-9,
+                               atol=0)
     assert np.ptp(got[:, 1]) > 0.0
 
 
