@@ -58,7 +58,8 @@ PRESETS = LIB / "case" / "presets"
 MODELS = ROOT / "models"
 FMUS = ("DamagedCompositePlate", "AerodamageGustGenerator")
 #: which staged resources each FMU needs besides its script and fmi_support.py
-NEEDS_PHYSICS = {"DamagedCompositePlate": True, "AerodamageGustGenerator": False}
+NEEDS_PHYSICS = {"DamagedCompositePlate": True, "AerodamageGustGenerator": False,
+                 "DamagedCompositePlate_fmi3": True}
 REQUIREMENTS = "numpy>=1.24\nscipy>=1.10\nthreadpoolctl>=3.5\n"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _SKIP_DIRS = {"__pycache__", ".mypy_cache", ".pytest_cache", ".ruff_cache"}
@@ -120,34 +121,48 @@ def _rename_imports(text: str, renames: Mapping[str, str], where: str) -> str:
     return text
 
 
+#: the adapter modules of fmu_src/ that each FMU bundles besides its own script: the
+#: FMI-version-neutral ones (fmu_common, and for the plate plate_core) and the support
+#: module of its FMI version
+SUPPORT = {"DamagedCompositePlate": ("fmu_common", "plate_core", "fmi_support"),
+           "AerodamageGustGenerator": ("fmu_common", "fmi_support"),
+           "DamagedCompositePlate_fmi3": ("fmu_common", "plate_core", "fmi3_support")}
+
+
 def stage_entries(name: str, src: Path, presets: Path) -> tuple[str, dict[str, bytes]]:
     """The resources of FMU ``name`` with unique module names: (suffix, {path: content}).
 
-    The model's class (``src/<name>.py``), ``fmi_support.py`` and (plate) the ``aerodamage``
-    package are bundled as ``<name>_model_<suffix>.py``, ``fmi_support_<suffix>.py`` and
-    ``aerodamage_<suffix>/``, the suffix a hash of their content (:func:`bundle_suffix`), with
-    the class module's imports renamed to match (the package imports itself relatively).
-    Python imports a module by name once per process, so FMUs built from other sources, or
-    a host that imported its own ``aerodamage``, can never hand this FMU their copy.
+    The model's class (``src/<name>.py``), the adapter modules it needs (:data:`SUPPORT`:
+    ``fmu_common.py``, ``plate_core.py``, ``fmi_support.py`` or ``fmi3_support.py``) and
+    (plate) the ``aerodamage`` package are bundled as ``<name>_model_<suffix>.py``,
+    ``<module>_<suffix>.py`` and ``aerodamage_<suffix>/``, the suffix a hash of their
+    content (:func:`bundle_suffix`), with the modules' imports of each other renamed to
+    match (the package imports itself relatively). Python imports a module by name once per
+    process, so FMUs built from other sources, or a host that imported its own
+    ``aerodamage``, can never hand this FMU their copy.
     """
     model = src / f"{name}.py"
+    support = SUPPORT[name]
     plain: dict[str, bytes] = {f"{name}.py": model.read_bytes(),
-                               "fmi_support.py": (src / "fmi_support.py").read_bytes(),
                                "requirements.txt": REQUIREMENTS.encode("utf-8")}
+    plain.update({f"{m}.py": (src / f"{m}.py").read_bytes() for m in support})
     if NEEDS_PHYSICS[name]:
         plain.update({f"aerodamage/{k}": v for k, v in _package_entries(LIB).items()})
         plain.update({f"presets/{p.name}": p.read_bytes()
                       for p in sorted(presets.glob("*.toml"))})
     suffix = bundle_suffix(plain)
-    renames = {"aerodamage": f"aerodamage_{suffix}", "fmi_support": f"fmi_support_{suffix}"}
+    renames = {"aerodamage": f"aerodamage_{suffix}"}
+    renames.update({m: f"{m}_{suffix}" for m in support})
     out: dict[str, bytes] = {}
     for rel, data in plain.items():
         top, _, rest = rel.partition("/")
+        stem = rel.removesuffix(".py")
         if rel == f"{name}.py":
             text = _rename_imports(data.decode("utf-8"), renames, str(model))
             out[f"{name}_model_{suffix}.py"] = text.encode("utf-8")
-        elif rel == "fmi_support.py":
-            out[f"fmi_support_{suffix}.py"] = data
+        elif stem in support:
+            text = _rename_imports(data.decode("utf-8"), renames, str(src / rel))
+            out[f"{stem}_{suffix}.py"] = text.encode("utf-8")
         elif top == "aerodamage":  # relative imports and __package__ inside: renaming works
             out[f"aerodamage_{suffix}/{rest}"] = data
         else:

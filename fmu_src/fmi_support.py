@@ -81,6 +81,16 @@ from xml.etree.ElementTree import Element, SubElement, parse
 from pythonfmu import Boolean, Fmi2Slave, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
+from fmu_common import (
+    BLAS,
+    UNITS,
+    InputError,
+    ParameterError,
+    check_finite,
+    check_range,
+    split_step,
+)
+
 __all__ = [
     "BLAS",
     "ERROR",
@@ -98,22 +108,6 @@ __all__ = [
     "split_step",
 ]
 
-# Units used by the project's FMUs: name -> (SI base-unit exponents, factor, offset).
-# FMI 2.0: value_in_base_units = factor * value + offset.
-UNITS: dict[str, tuple[dict[str, int], float, float]] = {
-    "1": ({}, 1.0, 0.0),
-    "m": ({"m": 1}, 1.0, 0.0),
-    "s": ({"s": 1}, 1.0, 0.0),
-    "Hz": ({"s": -1}, 1.0, 0.0),
-    "rad": ({"rad": 1}, 1.0, 0.0),
-    "rad/s": ({"s": -1, "rad": 1}, 1.0, 0.0),
-    "deg": ({"rad": 1}, math.pi / 180.0, 0.0),
-    "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0, 0.0),
-    "m/s": ({"m": 1, "s": -1}, 1.0, 0.0),
-    "kg/m3": ({"kg": 1, "m": -3}, 1.0, 0.0),
-    "m3": ({"m": 3}, 1.0, 0.0),
-    "1/(Pa.m2)": ({"kg": -1, "m": -1, "s": 2}, 1.0, 0.0),
-}
 _BASE_UNIT_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
@@ -134,76 +128,6 @@ _LEGAL_INITIAL = {
     "output": ("calculated", "exact", "approx"),
     "local": ("calculated", "exact", "approx"),
 }
-
-
-class ParameterError(ValueError):
-    """A parameter value outside its allowed range; the message names the parameter."""
-
-
-class InputError(ValueError):
-    """An input value (NaN, inf, out of range); the message names the input."""
-
-
-# The message style of the project's one validation policy, ``aerodamage.checks``:
-# ``<name>: <what is allowed>, got <value>``. The gust generator's FMU bundles no aerodamage
-# package, so this module writes the same messages itself; tests/test_checks.py checks that
-# check_range and aerodamage.checks.check_number give identical messages.
-def _g(x: float) -> str:
-    return f"{x:.6g}"
-
-
-def _show(value: float) -> str:
-    return _g(value) if math.isfinite(value) else repr(value)
-
-
-def _allowed(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool,
-             unit: str) -> str:
-    if lo is None and hi is None:
-        text = "a finite number"
-    elif hi is None:
-        assert lo is not None
-        text = f"a number {'>' if lo_open else '>='} {_g(lo)}"
-    elif lo is None:
-        text = f"a number {'<' if hi_open else '<='} {_g(hi)}"
-    else:
-        text = (f"a number in {'(' if lo_open else '['}{_g(lo)}, {_g(hi)}"
-                f"{')' if hi_open else ']'}")
-    return f"{text} {unit}" if unit else text
-
-
-def check_finite(name: str, value: float, *, error: type[ValueError] = InputError) -> float:
-    """``value`` as a float, or ``error`` (default :class:`InputError`) naming ``name`` if it
-    is NaN or inf: ``gust_velocity: a finite number, got nan``."""
-    return check_range(name, value, error=error)
-
-
-def check_range(name: str, value: float, lo: float | None = None, hi: float | None = None,
-                *, lo_open: bool = False, hi_open: bool = False, unit: str = "",
-                error: type[ValueError] = ParameterError) -> float:
-    """``value`` as a finite float within [lo, hi] (``*_open``: the end excluded).
-
-    Raises ``error`` (default :class:`ParameterError`) with the message
-    ``<name>: <allowed interval> [unit], got <value>``, e.g. ``L_w: a number > 0 m, got 0``.
-    """
-    v = float(value)
-    bad = (not math.isfinite(v)
-           or (lo is not None and (v <= lo if lo_open else v < lo))
-           or (hi is not None and (v >= hi if hi_open else v > hi)))
-    if bad:
-        raise error(f"{name}: {_allowed(lo, hi, lo_open, hi_open, unit)}, got {_show(v)}")
-    return v
-
-
-def split_step(dt: float, h: float) -> tuple[int, float]:
-    """Split a communication step ``dt`` into ``n = max(1, round(dt / h))`` equal sub-steps.
-
-    Returns ``(n, dt / n)``. ``round`` (not ``ceil``) keeps a step such as
-    0.010000000000000009 with h = 0.01 a single sub-step.
-    """
-    check_range("communication step size", dt, 0.0, lo_open=True, unit="s", error=InputError)
-    check_range("internal step", h, 0.0, lo_open=True, unit="s")
-    n = max(1, round(dt / h))
-    return n, dt / n
 
 
 @dataclass
@@ -353,75 +277,6 @@ class _HostLogger:
         self._logger(self._env, self._name, int(status), category.encode("utf-8"),
                      message.encode("utf-8", "replace"))
 
-
-# ================================================================= the FMU's BLAS threads
-class _BlasThreads:
-    """Single-threaded BLAS during the FMU's calls; the host's setting restored after.
-
-    ``with BLAS:`` around a call sets every loaded BLAS library (threadpoolctl) that runs
-    more than one thread to one, and sets it back on leaving; nested and interleaved calls
-    (several instances in one process) restore only when the outermost call ends. The
-    libraries are found once (:meth:`refresh`, ~0.2 ms, at each initialisation); a call then
-    costs a get_num_threads per library (plus two set_num_threads in a threaded host).
-    Without threadpoolctl nothing is limited and :attr:`missing` says why.
-    """
-
-    def __init__(self) -> None:
-        self._libs: list[Any] | None = None
-        self._depth = 0
-        self._saved: list[tuple[Any, int]] = []
-        self.missing: str | None = None
-
-    def refresh(self) -> None:
-        """Find the BLAS libraries loaded now (numpy's and scipy's are loaded first)."""
-        try:
-            import numpy  # noqa: F401  (loads numpy's BLAS)
-            import scipy.linalg  # noqa: F401  (loads scipy's BLAS)
-        except ImportError:
-            pass
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:
-            self._libs = []
-            self.missing = ("threadpoolctl is not installed where the FMU runs: BLAS runs "
-                            "with the host's threads and results may differ in the last "
-                            "digits between hosts (pip install threadpoolctl)")
-            return
-        try:
-            libs = ThreadpoolController().lib_controllers
-            self._libs = [lib for lib in libs if lib.user_api == "blas"]
-        except BaseException as exc:
-            self._libs = []
-            self.missing = f"threadpoolctl could not inspect the BLAS libraries: {exc}"
-
-    def __enter__(self) -> _BlasThreads:
-        self._depth += 1
-        if self._depth == 1:
-            try:
-                if self._libs is None:
-                    self.refresh()
-                for lib in self._libs or ():
-                    n = lib.get_num_threads()
-                    if n is not None and n != 1:
-                        lib.set_num_threads(1)
-                        self._saved.append((lib, n))
-            except BaseException:
-                pass
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._depth -= 1
-        if self._depth == 0:
-            saved, self._saved = self._saved, []
-            for lib, n in saved:
-                try:
-                    lib.set_num_threads(n)
-                except BaseException:
-                    pass
-
-
-#: the process-wide BLAS thread control shared by every instance
-BLAS = _BlasThreads()
 
 #: states of the FMI 2.0 co-simulation state machine (FMI 2.0.4 section 4.2.4)
 INSTANTIATED = "instantiated"

@@ -94,7 +94,7 @@ def other_plate(fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     src = tmp_path_factory.mktemp("fmu_src_copy")
     for f in (ROOT / "fmu_src").glob("*.py"):
         shutil.copyfile(f, src / f.name)
-    script = src / "DamagedCompositePlate.py"
+    script = src / "plate_core.py"  # the plate's adapter logic, shared by both FMI versions
     text = script.read_text(encoding="utf-8")
     assert "PAPER_LAMBDA = 18.0" in text
     script.write_text(text.replace("PAPER_LAMBDA = 18.0", "PAPER_LAMBDA = 17.0"),
@@ -109,7 +109,8 @@ def other_plate(fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 
 
 #: the project's bundled modules, by name (the slave scripts and their _<hash> modules)
-PROJECT = ("fmi_support", "aerodamage", "DamagedCompositePlate", "AerodamageGustGenerator")
+PROJECT = ("fmi_support", "fmu_common", "plate_core", "aerodamage", "DamagedCompositePlate",
+           "AerodamageGustGenerator")
 
 
 def _project_modules(row: dict[str, Any]) -> dict[str, bool]:

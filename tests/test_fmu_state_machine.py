@@ -303,7 +303,7 @@ def test_a_step_that_raises_leaves_the_whole_state_bit_identical(
     for k in range(5):
         assert step(slave, k)
     before, values, t = snapshot(slave), dict(slave.values), slave.current_time
-    sim = slave._sim
+    sim = slave.core.sim
 
     def fail(dt: float) -> bool:
         raise MemoryError("injected")
@@ -371,7 +371,7 @@ def test_outputs_lost_after_a_step_put_the_fmu_in_the_error_state(
     def broken(self: Any) -> Any:
         raise MemoryError("injected in outputs")
 
-    monkeypatch.setattr(type(slave._sim), "outputs", property(broken))
+    monkeypatch.setattr(type(slave.core.sim), "outputs", property(broken))
     assert not step(slave, 1)
     monkeypatch.undo()
     assert slave.state == "error" and "outputs could not be read" in errors(slave)[-1]
