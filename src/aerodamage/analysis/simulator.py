@@ -859,3 +859,31 @@ class Simulator:
     def xi(self) -> FloatArray:
         """Current damage field (n_elem, n_ply) (a copy)."""
         return self._s.xi.copy()
+
+    def field_arrays(self) -> dict[str, FloatArray]:
+        """The fields of the current state per element (copies, elements in mesh order:
+        plate element e = j nx + i, i along the chord, j along the span).
+
+        * ``xi`` (n_elem, n_ply): the damage parameter ξ of each ply (Eqs. 15-20);
+        * ``peak_sigma2`` (n_elem, n_ply) [Pa]: the largest transverse ply stress σ2 (material
+          axes) over the element's stress points (its 2 x 2 Gauss points) at the current
+          time, from the same σ2 as ``outputs["max_sigma2"]``, which is its maximum;
+        * ``centroids`` (n_elem, 2) [m]: element centroids (x along the chord from the
+          leading edge, y along the span from the root; a beam: x along its axis, y = 0).
+        """
+        from ..kernels.plate import PlateMesh, element_centroids  # (this method's only use)
+
+        s = self._s
+        pm = s.plant.model
+        memo = self._sigma_end
+        sigma = memo[2] if memo[0] is s.x and memo[1] == s.token else \
+            self._ops(s)[1] @ s.x[: s.plant.n]
+        peak = sigma.reshape(pm.n_elem, -1, pm.n_ply).max(axis=1)
+        mesh = pm.mesh
+        if isinstance(mesh, PlateMesh):
+            xy = element_centroids(mesh)
+        else:
+            xy = np.zeros((pm.n_elem, 2))
+            xy[:, 0] = 0.5 * (mesh.nodes[:-1] + mesh.nodes[1:])
+        return {"xi": s.xi.copy(), "peak_sigma2": peak,
+                "centroids": xy * self.case.geometry.chord}
