@@ -57,6 +57,10 @@ LIB = ROOT / "src" / "aerodamage"
 PRESETS = LIB / "case" / "presets"
 MODELS = ROOT / "models"
 FMUS = ("DamagedCompositePlate", "AerodamageGustGenerator")
+#: the FMI 3.0 FMUs (pythonfmu3): FMU name (= model identifier) -> source script in fmu_src/;
+#: built into ``<out>/fmi3/<name>.fmu`` (``--only DamagedCompositePlate_fmi3``)
+FMUS3 = {"DamagedCompositePlate": "DamagedCompositePlate_fmi3"}
+FMI3_DIR = "fmi3"
 #: which staged resources each FMU needs besides its script and fmi_support.py
 NEEDS_PHYSICS = {"DamagedCompositePlate": True, "AerodamageGustGenerator": False,
                  "DamagedCompositePlate_fmi3": True}
@@ -240,16 +244,18 @@ def _serialise(root: ET.Element) -> bytes:
 
 
 def make_reproducible(fmu: Path) -> str:
-    """Rewrite ``fmu`` in place: content-hash GUID, fixed XML layout, sorted zip; -> GUID."""
+    """Rewrite ``fmu`` in place: content-hash GUID (FMI 3.0: instantiationToken), fixed XML
+    layout, no generation time stamp, sorted zip; -> GUID."""
     with zipfile.ZipFile(fmu) as z:
         entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
     entries = {k: v for k, v in entries.items()
                if not (set(Path(k).parts) & _SKIP_DIRS) and Path(k).suffix != ".pyc"}
     root = ET.fromstring(entries["modelDescription.xml"])
-    root.set("guid", "")
+    token = "instantiationToken" if root.get("fmiVersion", "").startswith("3") else "guid"
+    root.set(token, "")
     root.attrib.pop("generationDateAndTime", None)
     guid = _guid(entries, _serialise(root))
-    root.set("guid", guid)
+    root.set(token, guid)
     entries["modelDescription.xml"] = _serialise(root)
     _write_zip(fmu, entries)
     return guid
@@ -305,17 +311,57 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     return dest
 
 
-def _run_builder(script: Path, dest: Path, files: list[Path], stage_dir: Path) -> Path:
-    """Run pythonfmu's builder on ``script`` with the staged ``files``; the modules it
-    imports from the (temporary) staging folder are forgotten afterwards, so that an FMU of
-    the same build run later in this process imports its own copy."""
-    from pythonfmu import FmuBuilder
+def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS) -> Path:
+    """Build the FMI 3.0 FMU ``out_dir/fmi3/<name>.fmu`` from ``src/<FMUS3[name]>.py`` with
+    pythonfmu3; return its path.
+
+    The resources are staged as for FMI 2.0 (:func:`stage_entries`: hash-suffixed module
+    names, the same ``aerodamage`` package, presets and ``plate_core``/``fmu_common``), with
+    ``fmi3_support`` instead of ``fmi_support``. The slave script is the model's module
+    itself (``<source>_model_<suffix>.py``): pythonfmu3 imports it once per process (it
+    does not re-execute the script at each instantiation as pythonfmu 0.7.0 does, so no
+    shim is needed) and finds the class by the line ``class <name>(Fmi3Slave):``. The
+    archive is then made reproducible (:func:`make_reproducible`: the instantiationToken a
+    hash of the content, no time stamp, sorted zip).
+    """
+    stem = FMUS3[name]
+    if not (src / f"{stem}.py").is_file():
+        raise BuildError(f"{src / stem}.py: no such slave script")
+    dest_dir = out_dir / FMI3_DIR
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    dest = dest_dir / f"{name}.fmu"
+    with tempfile.TemporaryDirectory(prefix=f"stage_{stem}_") as tmp:
+        stage_dir = Path(tmp) / "resources"
+        suffix, files = stage(stem, src, presets, stage_dir)
+        script = stage_dir / f"{stem}_model_{suffix}.py"
+        files = [f for f in files if f != script]
+        built = _run_builder(script, Path(tmp) / "built", files, stage_dir, suffix, fmi3=True)
+        shutil.move(built, dest)
+    make_reproducible(dest)
+    return dest
+
+
+def _run_builder(script: Path, dest: Path, files: list[Path], stage_dir: Path,
+                 suffix: str | None = None, fmi3: bool = False) -> Path:
+    """Run pythonfmu's builder (``fmi3``: pythonfmu3's, which writes into the folder
+    ``dest``) on ``script`` with the staged ``files``; the modules it imports from the
+    (temporary) staging folder, or named with the build's ``suffix``, are forgotten
+    afterwards, so that an FMU of the same build run later in this process imports its own
+    copy."""
+    if fmi3:
+        from pythonfmu3 import FmuBuilder
+    else:
+        from pythonfmu import FmuBuilder
 
     before = set(sys.modules)
     added = [str(stage_dir), str(script.parent)]
     sys.path[:0] = added
     sys.modules.pop(script.stem, None)
     try:
+        if fmi3:
+            return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=files,
+                                             canGetAndSetFMUState=True,
+                                             canSerializeFMUState=True))
         return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=files,
                                          canGetAndSetFMUstate=True,
                                          canSerializeFMUstate=True))
@@ -325,7 +371,9 @@ def _run_builder(script: Path, dest: Path, files: list[Path], stage_dir: Path) -
                 sys.path.remove(path)
         for mod in set(sys.modules) - before:
             file = getattr(sys.modules[mod], "__file__", None) or ""
-            if mod == script.stem or file.startswith(str(stage_dir.parent)):
+            top = mod.partition(".")[0]
+            if (mod == script.stem or file.startswith(str(stage_dir.parent))
+                    or (suffix is not None and top.endswith(f"_{suffix}"))):
                 del sys.modules[mod]
 
 
@@ -497,17 +545,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--presets", type=Path, default=PRESETS,
                         help="folder of the *.toml presets to bundle "
                              "(src/aerodamage/case/presets/)")
-    parser.add_argument("--only", choices=FMUS, action="append",
-                        help="build only this FMU (repeatable)")
+    fmi3_choices = [FMUS3[n] for n in FMUS3]
+    parser.add_argument("--only", choices=[*FMUS, *fmi3_choices], action="append",
+                        help="build only this FMU (repeatable; DamagedCompositePlate_fmi3: "
+                             "the FMI 3.0 plate, fmi3/DamagedCompositePlate.fmu)")
     parser.add_argument("--no-fmutool", action="store_true",
                         help="skip the fmutool check even when it is installed")
     args = parser.parse_args(argv)
     out, src, presets = args.out.resolve(), args.src.resolve(), args.presets.resolve()
-    names = args.only or list(FMUS)
+    names = args.only or [*FMUS, *fmi3_choices]
     built = [_build_and_validate(name, out, src, presets, not args.no_fmutool)
              for name in names]
     failed = None in built
-    if not failed and set(names) == set(FMUS):
+    if not failed and set(FMUS) <= set(names):
         with tempfile.TemporaryDirectory(prefix="system_fmus_") as tmp:
             system = [_build_and_validate(fmu, Path(tmp), src, presets, not args.no_fmutool,
                                           start_values=params, variant=SYSTEM_NAME)
@@ -528,7 +578,9 @@ def _build_and_validate(name: str, out: Path, src: Path, presets: Path, use_fmut
     """Build and validate one FMU (:func:`build_one` with ``variant``), printing the
     outcome; its path, or None if the build failed or a validator found a problem."""
     try:
-        fmu = build_one(name, out, src, presets, **variant)
+        fmi3 = {stem: fmu for fmu, stem in FMUS3.items()}.get(name)
+        fmu = (build_fmi3(fmi3, out, src, presets) if fmi3 is not None
+               else build_one(name, out, src, presets, **variant))
     except Exception as exc:  # report and go on with the next FMU
         print(f"{name}: build failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None
@@ -539,7 +591,8 @@ def _build_and_validate(name: str, out: Path, src: Path, presets: Path, use_fmut
             print(f"  - {p}", file=sys.stderr)
         return None
     with zipfile.ZipFile(fmu) as z:
-        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
+        root = ET.fromstring(z.read("modelDescription.xml"))
+        guid = root.get("guid") or root.get("instantiationToken")
     where = fmu if not variant else f"{fmu.name} (for {SYSTEM_NAME}.ssp)"
     print(f"{where}: built and validated, guid {guid}")
     return fmu
