@@ -5,9 +5,9 @@ Tiers (markers registered in pyproject.toml, ``--strict-markers``):
 * ``kernel`` -- the fast tier, given here to whole modules (:data:`KERNEL_MODULES`): the
   kernels, the case files, the checks against published values and the repository rules.
   Seconds in all; no FMU, no Dask, no subprocess (but ``git ls-files``). ``pytest -m kernel``.
-* ``fmu`` -- given here to ``tests/test_fmu_*.py`` and to every test that uses the
-  ``fmu_dir`` fixture (directly or through ``plate_fmu`` / ``gust_fmu``): builds or runs the
-  FMUs. ``pytest -m fmu``.
+* ``fmu`` -- given here to ``tests/test_fmu_*.py`` and ``tests/test_fmu3*.py`` and to every
+  test that uses the ``fmu_dir`` fixture (directly or through ``plate_fmu`` / ``gust_fmu`` /
+  ``plate_fmu3``): builds or runs the FMUs. ``pytest -m fmu``.
 * ``slow`` -- set by the tests themselves (more than about 5 s each). ``pytest -m "not slow"``.
 
 A test marked ``slow`` is never in the ``kernel`` tier.
@@ -33,7 +33,7 @@ KERNEL_MODULES = frozenset({
     "test_rainflow", "test_repository", "test_schema", "test_verification",
 })
 #: Fixtures that build the FMUs; a test using one (even indirectly) is marked ``fmu``.
-FMU_FIXTURES = frozenset({"fmu_dir", "plate_fmu", "gust_fmu"})
+FMU_FIXTURES = frozenset({"fmu_dir", "plate_fmu", "gust_fmu", "plate_fmu3"})
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -47,7 +47,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.conformance)
         module = item.path.stem
         uses = set(getattr(item, "fixturenames", ()))
-        if module.startswith("test_fmu_") or uses & FMU_FIXTURES:
+        if module.startswith(("test_fmu_", "test_fmu3")) or uses & FMU_FIXTURES:
             item.add_marker(pytest.mark.fmu)
         elif module in KERNEL_MODULES and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.kernel)
@@ -65,6 +65,8 @@ from typing import Any
 
 FMU_ROOT = Path(__file__).resolve().parent.parent
 FMU_NAMES = ("DamagedCompositePlate", "AerodamageGustGenerator")
+#: the FMI 3.0 FMUs, built into <fmu_dir>/fmi3/
+FMU3_NAMES = ("DamagedCompositePlate",)
 #: address-space cap of build_fmu.py and the validators it runs [bytes]
 FMU_BUILD_MEMORY = 3 * 1024**3
 
@@ -81,6 +83,7 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     instead (e.g. ``models/``).
     """
     pytest.importorskip("pythonfmu")
+    pytest.importorskip("pythonfmu3")
     pytest.importorskip("fmpy")
     prebuilt = os.environ.get("AERODAMAGE_TEST_FMU_DIR")
     if prebuilt:
@@ -95,6 +98,8 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
             pytest.fail(f"build_fmu.py failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
     for name in FMU_NAMES:
         assert (out / f"{name}.fmu").is_file(), f"{name}.fmu was not built"
+    for name in FMU3_NAMES:
+        assert (out / "fmi3" / f"{name}.fmu").is_file(), f"fmi3/{name}.fmu was not built"
     return out
 
 
@@ -136,6 +141,12 @@ def plate_fmu(fmu_dir: Path) -> Path:
 def gust_fmu(fmu_dir: Path) -> Path:
     """Path of AerodamageGustGenerator.fmu."""
     return fmu_dir / "AerodamageGustGenerator.fmu"
+
+
+@pytest.fixture(scope="session")
+def plate_fmu3(fmu_dir: Path) -> Path:
+    """Path of the FMI 3.0 plate, fmi3/DamagedCompositePlate.fmu."""
+    return fmu_dir / "fmi3" / "DamagedCompositePlate.fmu"
 
 
 class FmuInstance:
@@ -279,4 +290,156 @@ def fmu_instance(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
             pass
     for binary in binaries:
         finalize_pythonfmu(binary)
+
+class Fmu3Instance:
+    """A step-by-step FMPy master for one FMI 3.0 co-simulation instance.
+
+    Statuses are returned, not raised; log messages are collected in ``self.messages`` as
+    (status, text); ``terminate_requested`` is the last fmi3DoStep's terminateSimulation.
+    """
+
+    def __init__(self, path: Path, unzip_dir: str, instance_name: str = "instance") -> None:
+        from fmpy import read_model_description
+        from fmpy.fmi3 import FMU3Slave
+
+        self.md = read_model_description(str(path))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.by_vr = {v.valueReference: v for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+        self.terminate_requested = False
+
+        def logger(env: Any, status: int, category: Any, message: bytes) -> None:
+            self.messages.append((int(status), message.decode("utf-8", "replace")))
+
+        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=unzip_dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.fmu.instantiate(loggingOn=False, logMessage=logger)
+        self.time = 0.0
+
+    # ---------------------------------------------------------------- values
+    def size(self, name: str) -> int:
+        """The number of values of variable ``name`` (its dimensions' current values)."""
+        n = 1
+        for dim in self.vars[name].dimensions:
+            if dim.valueReference is not None:
+                n *= int(self.get(self.by_vr[dim.valueReference].name))
+            else:
+                n *= int(dim.start)
+        return n
+
+    def set(self, **values: Any) -> int:
+        """Set variables by name; the worst status."""
+        return max([self.set_value(k, v) for k, v in values.items()] or [0])
+
+    def set_value(self, name: str, value: Any) -> int:
+        """Set one variable by name (the type from the model description); the status."""
+        v = self.vars[name]
+        setter = getattr(self.fmu, f"set{v.type}")
+        if v.type == "String":
+            value = str(value)
+        return self._status(setter, [v.valueReference], [value])
+
+    def get(self, name: str) -> Any:
+        """Get one variable by name (an array: a list, row-major)."""
+        v = self.vars[name]
+        n = self.size(name) if v.dimensions else 1
+        values = getattr(self.fmu, f"get{v.type}")([v.valueReference], nValues=n) \
+            if v.type != "String" else self.fmu.getString([v.valueReference])
+        if v.type == "String":
+            values = [s.decode("utf-8") if isinstance(s, bytes) else s for s in values]
+        return list(values) if v.dimensions else values[0]
+
+    def outputs(self, arrays: bool = False) -> dict[str, Any]:
+        """The scalar outputs (``arrays``: and the array ones) by name."""
+        return {n: self.get(n) for n, v in self.vars.items()
+                if v.causality == "output" and (arrays or not v.dimensions)}
+
+    # ---------------------------------------------------------------- life cycle
+    def initialize(self, start_time: float = 0.0, **parameters: Any) -> int:
+        """Structural parameters (while instantiated), enter initialisation, the other
+        parameters, exit; the worst status."""
+        structural = {k: v for k, v in parameters.items()
+                      if self.vars[k].causality == "structuralParameter"}
+        rest = {k: v for k, v in parameters.items() if k not in structural}
+        status = self.set(**structural)
+        status = max(status, self._status(self.fmu.enterInitializationMode,
+                                          None, start_time))
+        status = max(status, self.set(**rest))
+        self.time = start_time
+        return max(status, self._status(self.fmu.exitInitializationMode))
+
+    def step(self, dt: float) -> int:
+        """One fmi3DoStep from the current time; the status (0 ok, 2 discard, 3 error)."""
+        from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+        flags = [fmi3Boolean() for _ in range(3)]
+        last = fmi3Float64()
+        func = self.fmu.dll.fmi3DoStep  # the raw call: a status, terminateSimulation with it
+        func.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, fmi3Boolean,
+                         *[ctypes.POINTER(fmi3Boolean)] * 3, ctypes.POINTER(fmi3Float64)]
+        func.restype = ctypes.c_int
+        status = int(func(self.fmu.component, self.time, dt, fmi3Boolean(True),
+                          *map(ctypes.byref, flags), ctypes.byref(last)))
+        self.terminate_requested = bool(flags[1].value)
+        if status == 0:
+            self.time += dt
+        return status
+
+    @staticmethod
+    def _status(func: Any, *args: Any) -> int:
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            func(*args)
+        except FMICallException as exc:
+            return int(exc.status)
+        return 0
+
+    def errors(self) -> list[str]:
+        """Messages logged with status error."""
+        return [m for s, m in self.messages if s == 3]
+
+    def free(self) -> None:
+        """Terminate and free the instance."""
+        self._status(self.fmu.terminate)
+        self.fmu.freeInstance()
+
+
+@pytest.fixture
+def fmu3_instance(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """Factory: ``fmu3_instance(path, name="instance")`` -> an Fmu3Instance (FMI 3.0).
+
+    As :func:`fmu_instance`: each FMU unpacked once per test, instances freed after the
+    test, then each binary's ``finalizePythonInterpreter`` called through a second handle
+    (pythonfmu3 0.3.4 has pythonfmu's exit-time read of freed memory too)."""
+    import ctypes as _ctypes
+
+    from fmpy import extract
+
+    made: list[Fmu3Instance] = []
+    unpacked: dict[Path, str] = {}
+    binaries: list[Any] = []
+
+    def make(path: Path, name: str = "instance") -> Fmu3Instance:
+        if path not in unpacked:
+            unpacked[path] = extract(str(path), str(tmp_path_factory.mktemp(path.stem)))
+        inst = Fmu3Instance(path, unpacked[path], name)
+        lib = (Path(unpacked[path]) / "binaries" / "x86_64-linux"
+               / f"{inst.md.coSimulation.modelIdentifier}.so")
+        if lib.is_file():
+            binaries.append(_ctypes.CDLL(str(lib)))
+        made.append(inst)
+        return inst
+
+    yield make
+    for inst in made:
+        try:
+            inst.free()
+        except Exception:
+            pass
+    for binary in binaries:
+        func = binary.finalizePythonInterpreter
+        func.restype = None
+        func()
 # ============================================================================ end FMU build
