@@ -10,6 +10,14 @@ with a damage time-scale factor so that a few seconds of co-simulation stand for
 service life, and writes ``paper-case-fmu.png`` (tip displacement, damage ξ and the flutter
 boundary λ̄_FL over time) and ``paper-case-fmu-lambda<λ̄>.csv``.
 
+Then it runs the FMI 3.0 twin ``models/fmi3/DamagedCompositePlate.fmu`` step by step
+(FMPy's ``FMU3Slave``) at λ̄ = 18 with the same settings, reads its array outputs at the end
+-- ξ per element and ply, the peak transverse ply stress σ2 per element and ply, the element
+centroids -- and draws the damage field from them, ``paper-case-fmu3-damage-field.png``
+(ξ of each ply over the planform, and σ2 of the most damaged ply), checking that the arrays
+agree with the scalar outputs (max ξ = xi_max, max σ2 = max_sigma2) and that its scalars are
+those of the FMI 2.0 run.
+
 A run that the FMU cuts short is an error, not a short result: if a step is discarded or
 the result ends before ``--stop-time`` without the plate having failed (``failed``, a
 legitimate end: the flutter boundary was reached), the script prints one line,
@@ -31,6 +39,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent
 FMU = ROOT / "models" / "DamagedCompositePlate.fmu"
+FMU3 = ROOT / "models" / "fmi3" / "DamagedCompositePlate.fmu"
 OUTPUTS = ["tip_displacement", "midpoint_stress", "xi_max", "xi_mean", "lambda_bar",
            "lambda_fl", "q_flutter", "flutter_margin", "cycles", "failed"]
 
@@ -88,6 +97,119 @@ def run(fmu: Path, lam: float, stop_time: float, time_scale: float, step: float,
     return result
 
 
+def run_fields(fmu3: Path, lam: float, stop_time: float, time_scale: float, step: float,
+               start_values: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the FMI 3.0 FMU ``fmu3`` step by step at λ̄ = ``lam``; its scalar and array
+    outputs at ``stop_time`` (arrays reshaped to (ny, nx[, n_ply])). RunError if a step
+    does not return fmi3OK."""
+    import ctypes
+    import tempfile
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+
+    md = read_model_description(str(fmu3))
+    var = {v.name: v for v in md.modelVariables}
+    messages: list[tuple[int, str]] = []
+
+    def logger(env: Any, status: int, category: Any, message: bytes) -> None:
+        messages.append((int(status), message.decode("utf-8", "replace")))
+
+    where = f"FMI 3.0, lambda = {lam:g}"
+    values = {"time_scale": time_scale, "flutter_update_interval": 0.05,
+              **(start_values or {})}
+    with tempfile.TemporaryDirectory(prefix="paper_case_fmu3_") as tmp:
+        unzip = extract(str(fmu3), tmp)
+        fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip,
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plate")
+        # a second handle: finalizePythonInterpreter after the free (README "Known
+        # limitations"; pythonfmu3 0.3.4 has pythonfmu's exit-time bug too)
+        lib = ctypes.CDLL(str(Path(unzip) / "binaries" / "x86_64-linux"
+                              / f"{md.coSimulation.modelIdentifier}.so"))
+
+        def put(name: str, value: Any) -> None:
+            v = var[name]
+            getattr(fmu, f"set{v.type}")([v.valueReference],
+                                         [str(value) if v.type == "String" else value])
+
+        def get(name: str) -> Any:
+            v = var[name]
+            n = 1
+            for d in v.dimensions:
+                n *= int(fmu.getUInt64([d.valueReference])[0])
+            return getattr(fmu, f"get{v.type}")([v.valueReference], nValues=n)
+
+        try:
+            fmu.instantiate(loggingOn=False, logMessage=logger)
+            for name in ("mesh.nx", "mesh.ny"):  # structural: before initialisation
+                if name in values:
+                    put(name, int(values.pop(name)))
+            fmu.enterInitializationMode()
+            for name, value in values.items():
+                put(name, value)
+            put("q_inf", q_of_lambda(lam))
+            fmu.exitInitializationMode()
+            n = round(stop_time / step)
+            for k in range(n):
+                fmu.doStep(k * step, step)
+            out = {name: (list(get(name)) if v.dimensions else get(name)[0])
+                   for name, v in var.items() if v.causality == "output"}
+            out["time"] = get("time")[0]
+            fmu.terminate()
+            fmu.freeInstance()
+        except Exception as exc:  # FMPy raises for fmi3Discard/Error/Fatal
+            raise RunError(f"{where}: FMPy: {' '.join(str(exc).split())}; FMU log: "
+                           f"{log_text(messages)}") from None
+        finally:
+            func = lib.finalizePythonInterpreter
+            func.restype = None
+            func()
+    ny = int(var["mesh.ny"].start) if "mesh.ny" not in (start_values or {}) else \
+        int((start_values or {})["mesh.ny"])
+    nx = len(out["centroid_x"]) // ny
+    out["xi"] = np.reshape(out["xi"], (ny, nx, -1))
+    out["peak_sigma2"] = np.reshape(out["peak_sigma2"], (ny, nx, -1))
+    out["centroid_x"] = np.reshape(out["centroid_x"], (ny, nx))
+    out["centroid_y"] = np.reshape(out["centroid_y"], (ny, nx))
+    return out
+
+
+def plot_fields(fields: dict[str, Any], lam: float, time_scale: float, png: Path) -> None:
+    """The damage field of the FMI 3.0 FMU's array outputs: ξ of each ply over the planform
+    (element centroids, mm) and the peak σ2 [MPa] of the most damaged ply."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xi, sig = fields["xi"], fields["peak_sigma2"]
+    x, y = fields["centroid_x"] * 1e3, fields["centroid_y"] * 1e3
+    n_ply = xi.shape[2]
+    worst = int(np.argmax(xi.reshape(-1, n_ply).max(axis=0)))
+    fig, axes = plt.subplots(1, n_ply + 1, figsize=(3.0 * (n_ply + 1), 4.2), sharey=True)
+    vmax = float(xi.max()) or 1.0
+    for k in range(n_ply):
+        ax = axes[k]
+        mesh = ax.pcolormesh(x, y, xi[:, :, k], shading="nearest", vmin=0.0, vmax=vmax,
+                             cmap="magma")
+        ax.set_title(f"ply {k + 1}: " + r"$\xi$", fontsize=9)
+        ax.set_xlabel("x (chord) [mm]")
+        ax.set_aspect("equal")
+    fig.colorbar(mesh, ax=axes[:n_ply], shrink=0.8, label=r"damage $\xi$")
+    ax = axes[n_ply]
+    m2 = ax.pcolormesh(x, y, sig[:, :, worst] * 1e-6, shading="nearest", cmap="viridis")
+    ax.set_title(rf"ply {worst + 1}: peak $\sigma_2$ [MPa]", fontsize=9)
+    ax.set_xlabel("x (chord) [mm]")
+    ax.set_aspect("equal")
+    fig.colorbar(m2, ax=ax, shrink=0.8)
+    axes[0].set_ylabel("y (span, from the root) [mm]")
+    fig.suptitle(rf"damage field from the FMI 3.0 FMU's array outputs, $\bar\lambda$ = "
+                 rf"{lam:g}, t = {fields['time']:.3g} s (time scale {time_scale:g})",
+                 fontsize=10)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
 def parse_start(items: list[str]) -> dict[str, Any]:
     """``NAME=VALUE`` strings -> start values (int, float or string)."""
     out: dict[str, Any] = {}
@@ -112,11 +234,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stop-time", type=float, default=4.0, help="simulated time [s]")
     parser.add_argument("--fmu", type=Path, default=FMU,
                         help="the plate FMU (default models/DamagedCompositePlate.fmu)")
+    parser.add_argument("--fmu3", type=Path, default=FMU3,
+                        help="the FMI 3.0 plate FMU (default models/fmi3/DamagedCompositePlate"
+                             ".fmu) whose array outputs draw the damage field")
     parser.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                         help="an extra start value of the FMU (repeatable)")
     args = parser.parse_args(argv)
-    if not args.fmu.is_file():
-        raise SystemExit(f"{args.fmu} not found: run `python build_fmu.py` first")
+    for fmu in (args.fmu, args.fmu3):
+        if not fmu.is_file():
+            raise SystemExit(f"{fmu} not found: run `python build_fmu.py` first")
     start = parse_start(args.start)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -124,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         results = {lam: run(args.fmu, lam, args.stop_time, ts, 0.002, start)
                    for lam, ts in runs.items()}
+        fields = run_fields(args.fmu3, 18.0, args.stop_time, runs[18.0], 0.002, start)
     except RunError as exc:
         print(f"run_paper_case.py: error: {exc}", file=sys.stderr)
         return 1
@@ -168,6 +295,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lambda = {lam:g}: xi_max = {last['xi_max']:.4f}, lambda_FL = "
               f"{last['lambda_fl']:.4f}, cycles = {last['cycles']:.4g}, {when}")
     print(f"plot written to {png}")
+    last2 = results[18.0][-1]
+    checks = {"max(xi) == xi_max": float(fields["xi"].max()) == fields["xi_max"],
+              "max(peak_sigma2) == max_sigma2":
+                  float(fields["peak_sigma2"].max()) == fields["max_sigma2"],
+              "FMI 3.0 xi_max == FMI 2.0 xi_max": fields["xi_max"] == float(last2["xi_max"]),
+              "FMI 3.0 lambda_fl == FMI 2.0 lambda_fl":
+                  fields["lambda_fl"] == float(last2["lambda_fl"])}
+    png3 = out / "paper-case-fmu3-damage-field.png"
+    plot_fields(fields, 18.0, runs[18.0], png3)
+    print(f"FMI 3.0 arrays at t = {fields['time']:g} s: " + ", ".join(
+        f"{k}: {'yes' if v else 'NO'}" for k, v in checks.items()))
+    print(f"damage field written to {png3}")
+    if not all(checks.values()):
+        print("run_paper_case.py: error: the FMI 3.0 FMU's arrays or scalars disagree (see "
+              "above)", file=sys.stderr)
+        return 1
     return 0 if all(math.isfinite(float(r["lambda_fl"][-1])) for r in results.values()) else 1
 
 

@@ -351,7 +351,9 @@ PARTS = (
      "_refresh_operators"),
     ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
     ("    plant.stress_operators (after a damage change)", "simulator", "stress_operators"),
-    ("  DamagedCompositePlate._outputs (Simulator.outputs)", "slave", "_outputs"),
+    ("  PlateCore.advance (input checks, held inputs, Simulator.advance, outputs)", "core",
+     "advance"),
+    ("    PlateCore.outputs (Simulator.outputs)", "core", "outputs"),
     ("aero.lambda_bar + dynamic_pressure + gust_pressure (all callers)", "aero",
      "lambda_bar dynamic_pressure gust_pressure"),
 )
@@ -359,14 +361,22 @@ PARTS = (
 
 def _live_slave(class_name: str) -> Any:
     """The one live slave object of the running plate FMU, found by its type's name (the
-    model identifier, or a per-build name starting with it) and a live ``_sim``: it does
-    not matter which module the FMU's slave class is defined in."""
+    model identifier, or a per-build name starting with it) and a live simulator
+    (:func:`_simulator`): it does not matter which module the FMU's slave class is defined
+    in."""
     gc.collect()  # freed instances sit in reference cycles until the next collection
     found = [o for o in gc.get_objects() if type(o).__name__.startswith(class_name)
-             and getattr(o, "_sim", None) is not None]
+             and _simulator(o) is not None]
     if len(found) != 1:
         raise RuntimeError(f"expected one live {class_name}, found {len(found)}")
     return found[0]
+
+
+def _simulator(slave: Any) -> Any:
+    """The slave's Simulator: ``slave.core.sim`` (the adapter core, plate_core.PlateCore),
+    or ``slave._sim`` of FMUs built before the core was factored out (to compare)."""
+    core = getattr(slave, "core", None)
+    return getattr(core, "sim", None) if core is not None else getattr(slave, "_sim", None)
 
 
 def _timed(fn: Callable[..., Any], acc: dict[str, float], label: str) -> Callable[..., Any]:
@@ -389,14 +399,16 @@ def breakdown(f: Fmu, u: Inputs) -> dict[str, float]:
     acc = {label: 0.0 for label, _, _ in PARTS}
     try:
         slave = _live_slave(f.md.coSimulation.modelIdentifier)
-        sim = slave._sim
+        sim = _simulator(slave)
         mod = sys.modules[type(sim).__module__]
+        core = getattr(slave, "core", None)
         owners = {"slave": type(slave), "sim": type(sim), "simulator": mod,
-                  "dynamics": mod.dynamics, "damage": mod.damage, "aero": mod.aero}
+                  "dynamics": mod.dynamics, "damage": mod.damage, "aero": mod.aero,
+                  "core": None if core is None else type(core)}
         for label, where, names in PARTS:
             owner = owners[where]
             for name in names.split():
-                if not hasattr(owner, name):  # not in this build of the FMU: reported as -
+                if owner is None or not hasattr(owner, name):  # not in this build: -
                     acc[label] = math.nan
                     continue
                 # a class attribute defined on the class itself is restored; one inherited
