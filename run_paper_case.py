@@ -15,8 +15,9 @@ Then it runs the FMI 3.0 twin ``models/fmi3/DamagedCompositePlate.fmu`` step by 
 -- ξ per element and ply, the peak transverse ply stress σ2 per element and ply, the element
 centroids -- and draws the damage field from them, ``paper-case-fmu3-damage-field.png``
 (ξ of each ply over the planform, and σ2 of the most damaged ply), checking that the arrays
-agree with the scalar outputs (max ξ = xi_max, max σ2 = max_sigma2) and that its scalars are
-those of the FMI 2.0 run.
+agree with the scalar outputs (max ξ = xi_max, max σ2 = max_sigma2, exactly) and that its
+scalars are those of the FMI 2.0 run (to 1e-9: simulate_fmu's interpolation of the input
+table moves the constant q_inf by an ulp at some steps).
 
 A run that the FMU cuts short is an error, not a short result: if a step is discarded or
 the result ends before ``--stop-time`` without the plate having failed (``failed``, a
@@ -149,9 +150,11 @@ def run_fields(fmu3: Path, lam: float, stop_time: float, time_scale: float, step
                 put(name, value)
             put("q_inf", q_of_lambda(lam))
             fmu.exitInitializationMode()
-            n = round(stop_time / step)
-            for k in range(n):
-                fmu.doStep(k * step, step)
+            t = 0.0
+            for k in range(round(stop_time / step)):  # FMPy simulate_fmu's points and steps
+                t_next = (k + 1) * step
+                fmu.doStep(t, t_next - t)
+                t = t_next
             out = {name: (list(get(name)) if v.dimensions else get(name)[0])
                    for name, v in var.items() if v.causality == "output"}
             out["time"] = get("time")[0]
@@ -299,9 +302,13 @@ def main(argv: list[str] | None = None) -> int:
     checks = {"max(xi) == xi_max": float(fields["xi"].max()) == fields["xi_max"],
               "max(peak_sigma2) == max_sigma2":
                   float(fields["peak_sigma2"].max()) == fields["max_sigma2"],
-              "FMI 3.0 xi_max == FMI 2.0 xi_max": fields["xi_max"] == float(last2["xi_max"]),
-              "FMI 3.0 lambda_fl == FMI 2.0 lambda_fl":
-                  fields["lambda_fl"] == float(last2["lambda_fl"])}
+              # to 1e-9, not bit for bit: simulate_fmu interpolates the constant q_inf of its
+              # input table, which moves it by an ulp at some steps (bit-identical outputs for
+              # identical inputs: tests/test_fmu3.py)
+              "FMI 3.0 xi_max = FMI 2.0 xi_max": math.isclose(
+                  fields["xi_max"], float(last2["xi_max"]), rel_tol=1e-9),
+              "FMI 3.0 lambda_fl = FMI 2.0 lambda_fl": math.isclose(
+                  fields["lambda_fl"], float(last2["lambda_fl"]), rel_tol=1e-9)}
     png3 = out / "paper-case-fmu3-damage-field.png"
     plot_fields(fields, 18.0, runs[18.0], png3)
     print(f"FMI 3.0 arrays at t = {fields['time']:g} s: " + ", ".join(
