@@ -1,15 +1,16 @@
 """Every README route works as written.
 
 The README's section "Running the FMU" gives one bash block per importer, each after a
-marker ``<!-- route: NAME -->``: FMPy and the C host on the plate, fmpy.ssp, libcosim (SSP
-and OSP file) and Ecos on the system ``AerodamageGustPlate.ssp``. Each block runs here
-exactly as written, in bash (``-e -o pipefail``), in a temporary folder with the
-repository's layout (``models/`` holding the FMUs built for this session,
-``tests/c_host/host.c``, ``run_paper_case.py``, ``.venv`` the environment running the
-tests), with the environment a user's shell has (no BLAS thread settings of the test
-session), capped in memory and time. The numbers must agree: the plate alone under FMPy and
-the C host to 1e-9; the system under fmpy.ssp, libcosim (both files) and Ecos to 1e-9. The
-main job's last command, ``.venv/bin/python run_paper_case.py --out out``, runs too, and
+marker ``<!-- route: NAME -->``: FMPy (FMI 2.0 and FMI 3.0) and the C host on the plate,
+fmpy.ssp, libcosim (SSP and OSP file) and Ecos on the system ``AerodamageGustPlate.ssp``.
+Each block runs here exactly as written, in bash (``-e -o pipefail``), in a temporary folder
+with the repository's layout (``models/`` holding the FMUs built for this session,
+``models/fmi3/``, ``tests/c_host/host.c``, ``run_paper_case.py``, ``.venv`` the environment
+running the tests), with the environment a user's shell has (no BLAS thread settings of the
+test session), capped in memory and time. The numbers must agree: the plate alone under
+FMPy and the C host to 1e-9, the FMI 3.0 plate under FMPy bit for bit with the FMI 2.0 one;
+the system under fmpy.ssp, libcosim (both files) and Ecos to 1e-9. The main job's last
+command, ``.venv/bin/python run_paper_case.py --out out``, runs too (both figures), and
 with a bad start value it fails with one line naming it.
 """
 
@@ -27,7 +28,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-ROUTES = ("fmpy", "c-host", "fmpy-ssp", "libcosim", "ecos")
+ROUTES = ("fmpy", "fmpy-fmi3", "c-host", "fmpy-ssp", "libcosim", "ecos")
 SYSTEM_FILES = ("DamagedCompositePlate.fmu", "AerodamageGustGenerator.fmu",
                 "AerodamageGustPlate.ssp", "OspSystemStructure.xml")
 #: address-space cap [bytes] and time limit [s] of one block (bash and what it starts)
@@ -60,6 +61,9 @@ def layout(fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     (root / "models").mkdir()
     for name in SYSTEM_FILES:
         shutil.copyfile(fmu_dir / name, root / "models" / name)
+    (root / "models" / "fmi3").mkdir()
+    shutil.copyfile(fmu_dir / "fmi3" / "DamagedCompositePlate.fmu",
+                    root / "models" / "fmi3" / "DamagedCompositePlate.fmu")
     (root / "tests" / "c_host").mkdir(parents=True)
     shutil.copyfile(ROOT / "tests" / "c_host" / "host.c", root / "tests" / "c_host" / "host.c")
     shutil.copyfile(ROOT / "run_paper_case.py", root / "run_paper_case.py")
@@ -127,6 +131,20 @@ def test_the_readme_c_host_command_runs_as_written(layout: Path) -> None:
     assert (layout / "out" / "host").is_file()
 
 
+def test_the_fmi3_route_gives_the_fmi2_numbers(layout: Path) -> None:
+    """The FMI 3.0 plate over its DefaultExperiment: the FMI 2.0 plate's numbers, bit for
+    bit, and its array output xi (mesh.ny x mesh.nx x plies) whose maximum is xi_max."""
+    blocks = routes()
+    procs = {name: start(blocks[name], layout) for name in ("fmpy", "fmpy-fmi3")}
+    out = {name: finish(proc)[0] for name, proc in procs.items()}
+    pattern = rf"t = ([0-9.]+) s: tip_displacement = {NUMBER} m, xi_max = {NUMBER}"
+    two, three = (re.search(pattern, out[name]) for name in ("fmpy", "fmpy-fmi3"))
+    assert two and three, out
+    assert three.groups() == two.groups()
+    match = re.search(rf"xi \(11, 10, 4\), max {NUMBER}", out["fmpy-fmi3"])
+    assert match and float(match.group(1)) == float(three.group(3)), out["fmpy-fmi3"]
+
+
 def test_system_routes_agree(layout: Path) -> None:
     """fmpy.ssp, libcosim (SSP and OSP file) and Ecos on the system, each given nothing but
     the file: the same system (the SSP's FMUs start with its values)."""
@@ -149,6 +167,9 @@ def test_main_job_runs_as_written(layout: Path) -> None:
     png = layout / "out" / "paper-case-fmu.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     assert (layout / "out" / "paper-case-fmu-lambda18.csv").is_file()
+    field = layout / "out" / "paper-case-fmu3-damage-field.png"
+    assert field.stat().st_size > 10_000 and field.read_bytes()[:4] == b"\x89PNG"
+    assert "max(xi) == xi_max: yes, max(peak_sigma2) == max_sigma2: yes" in out
 
 
 @pytest.mark.parametrize(("extra", "named"), [
