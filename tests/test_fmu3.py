@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import ast
 import math
 import subprocess
 import sys
@@ -292,3 +293,39 @@ def test_failure_beyond_flutter_discards_and_asks_to_terminate(plate_fmu3: Path,
     assert all(math.isfinite(float(v)) for k, v in out.items() if not isinstance(v, list))
     assert "q_flutter" in inst.errors()[-1]
     assert inst.step(DT) == DISCARD  # no further step
+
+
+# ---------------------------------------------------------------------- Ecos
+ECOS_CHILD = """
+import os, sys
+from ecospy import EcosLib, EcosSimulation, EcosSimulationStructure
+EcosLib.set_log_level("warn")
+s = EcosSimulationStructure()
+s.add_model("plate", sys.argv[1])
+s.add_parameter_set("small", {"plate::flutter_update_interval": 0.02})
+sim = EcosSimulation(structure=s, step_size=0.005)
+assert sim.init(parameter_set="small")
+sim.step(40)
+print(repr([sim.get_time()] + [sim.get_real("plate::" + k) for k in
+            ("tip_displacement", "max_sigma2", "xi_max", "lambda_fl", "cycles")]))
+sim.terminate()
+sim.free()
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_ecos_runs_the_fmi3_fmu_with_the_fmi2_numbers(plate_fmu: Path, plate_fmu3: Path,
+                                                       tmp_path: Path) -> None:
+    """Ecos (ecospy, in process) loads FMI 3.0 co-simulation FMUs: the FMI 3.0 plate (start
+    values: the paper's gust on) gives the FMI 2.0 plate's numbers there too, bit for bit."""
+    pytest.importorskip("ecospy")
+    rows = []
+    for fmu in (plate_fmu, plate_fmu3):
+        res = subprocess.run([sys.executable, "-c", ECOS_CHILD, str(fmu)], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=300, check=False)
+        assert res.returncode == 0, res.stdout + res.stderr
+        rows.append(res.stdout.strip().splitlines()[-1])
+    assert rows[0] == rows[1]
+    values = ast.literal_eval(rows[1])
+    assert values[0] == pytest.approx(0.2) and values[1] != 0.0 and values[5] > 0
