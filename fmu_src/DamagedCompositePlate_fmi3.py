@@ -186,6 +186,14 @@ class DamagedCompositePlate(Fmi3Slave):
                                  f"({plies}), got {self.values[N_PLIES]}")
         if unused:
             self.log_warning(f"fmi3ExitInitializationMode: {unused}")
+        moved = [f"{n} = {self.values[n]} (start value {self.var_info[n].start})"
+                 for n in (*STRUCTURAL, N_PLIES) if self.values[n] != self.var_info[n].start]
+        if moved:
+            self.log_warning(f"fmi3ExitInitializationMode: the array outputs have the sizes "
+                             f"of {', '.join(moved)}: read them with the current dimensions "
+                             f"(fmi3GetUInt64 of the structural parameters); a host that "
+                             f"sizes arrays from the model description's start values "
+                             f"(FMPy's simulate_fmu) must not record them")
         self.values.update(outputs)
 
     def step(self, current_time: float, step_size: float) -> Fmi3Status:

@@ -41,7 +41,10 @@ terms, over pythonfmu3 0.3.4. :class:`GuardedSlave` adds
   the start time (every later one must match the FMU's time).
 * **FMU state** (get/set/serialize): a deep copy of the *whole* Python state (values, state
   machine, time, model), pickled: a restored state continues bit-identically.
-* **its own BLAS threads** (:data:`fmu_common.BLAS`), as the FMI 2.0 FMUs.
+* **its own BLAS threads** (:data:`fmu_common.BLAS`), as the FMI 2.0 FMUs;
+* **no exit-time abort in Python hosts**: pythonfmu3 0.3.4's binary has pythonfmu's
+  exit-time read of freed memory; the slave has the interpreter's exit release it first
+  (:func:`fmu_common.release_binary_at_exit`), as the FMI 2.0 FMUs do.
 
 Resources are found through ``self.resources`` (never ``__file__``).
 """
@@ -51,6 +54,7 @@ from __future__ import annotations
 import copy
 import ctypes
 import math
+import os
 import pickle
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -61,7 +65,7 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu3 import Fmi3Slave, Fmi3Status, Fmi3StepResult
 from pythonfmu3 import __version__ as PYTHONFMU3_VERSION
 
-from fmu_common import BLAS, DISPLAY_UNITS, UNITS, InputError
+from fmu_common import BLAS, DISPLAY_UNITS, UNITS, InputError, release_binary_at_exit
 
 __all__ = [
     "ERROR",
@@ -164,6 +168,10 @@ class GuardedSlave(Fmi3Slave):
         self.current_time = 0.0
         self.declare("time", 0.0, causality="independent", variability="continuous",
                      unit="s", description="simulation time")
+        if self.resources:
+            release_binary_at_exit(os.path.join(
+                os.path.dirname(os.path.abspath(self.resources)), "binaries", "x86_64-linux",
+                f"{type(self).__name__}.so"))
 
     # ------------------------------------------------------------------ declarations
     def declare(self, name: str, start: Any, *, causality: str, type: str = "Float64",

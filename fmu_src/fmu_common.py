@@ -11,12 +11,19 @@ adapter core ``plate_core``.
   (the gust generator's FMU bundles no aerodamage, so the same messages are written here;
   tests/test_checks.py checks that they are identical to ``aerodamage.checks``);
 * :func:`split_step`: sub-steps with ``round(dt / h)``;
-* :data:`BLAS`: single-threaded BLAS during the FMU's calls, the host's setting restored.
+* :data:`BLAS`: single-threaded BLAS during the FMU's calls, the host's setting restored;
+* :func:`release_binary_at_exit`: pythonfmu's (and pythonfmu3's) exit-time read of freed
+  memory avoided in Python hosts (used by ``fmi3_support``; ``fmi_support`` keeps its own
+  FMI 2.0 version, ``release_at_exit``).
 """
 
 from __future__ import annotations
 
+import atexit
+import ctypes
 import math
+import os
+import sys
 from typing import Any
 
 __all__ = [
@@ -27,6 +34,7 @@ __all__ = [
     "ParameterError",
     "check_finite",
     "check_range",
+    "release_binary_at_exit",
     "split_step",
 ]
 
@@ -196,3 +204,46 @@ class _BlasThreads:
 
 #: the process-wide BLAS thread control shared by every instance
 BLAS = _BlasThreads()
+
+
+#: binaries whose pythonfmu state this module releases at interpreter exit (their paths)
+_RELEASED_AT_EXIT: set[str] = set()
+
+
+def release_binary_at_exit(lib: str) -> bool:
+    """In a Python host, have the interpreter's exit call ``finalizePythonInterpreter`` of
+    the FMU binary ``lib`` if it is still loaded then; registered once per binary; True if
+    registered.
+
+    pythonfmu's and pythonfmu3's library destructor resets a static ``shared_ptr`` that the
+    C++ exit handlers have already destroyed when the library is still loaded at process
+    exit (a read of freed memory that aborts some processes after all results are
+    written). Released earlier -- by the Python exit handlers, which run before the C++
+    ones -- that destructor finds nothing to do. No handle is kept meanwhile
+    (``RTLD_NOLOAD`` at exit), so a host that unloads FMUs still does. Only where the host
+    started the interpreter (``sys.orig_argv`` is set): where the FMU started it (C hosts),
+    its own ``Py_Finalize`` runs inside that function, which must not call itself.
+    """
+    if not getattr(sys, "orig_argv", None) or not sys.platform.startswith("linux"):
+        return False
+    if lib in _RELEASED_AT_EXIT:
+        return True
+    if not os.path.isfile(lib) or len(_RELEASED_AT_EXIT) >= 4096:
+        return False
+    _RELEASED_AT_EXIT.add(lib)
+    atexit.register(_release_if_loaded, lib)
+    return True
+
+
+def _release_if_loaded(lib: str) -> None:
+    """``finalizePythonInterpreter()`` of the binary ``lib`` if it is still loaded."""
+    mode = getattr(os, "RTLD_NOLOAD", 4) | getattr(os, "RTLD_LAZY", 1)
+    for name in dict.fromkeys((lib, os.path.realpath(lib))):
+        try:
+            handle = ctypes.CDLL(name, mode=mode)
+            func = handle.finalizePythonInterpreter
+        except (OSError, AttributeError):
+            continue
+        func.restype = None
+        func()
+        return

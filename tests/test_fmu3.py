@@ -329,3 +329,24 @@ def test_ecos_runs_the_fmi3_fmu_with_the_fmi2_numbers(plate_fmu: Path, plate_fmu
     assert rows[0] == rows[1]
     values = ast.literal_eval(rows[1])
     assert values[0] == pytest.approx(0.2) and values[1] != 0.0 and values[5] > 0
+
+
+EXIT_CHILD = """
+import sys
+import fmpy
+r = fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, output_interval=0.005,
+                      start_values={"mesh.nx": 3, "mesh.ny": 2, "mesh.n_modes": 6,
+                                    "mesh.n_modes_dynamics": 6}, output=["xi_max"])
+mods = [m for name, m in sys.modules.items() if name.startswith("fmu_common_")]
+print(len(r), sorted(p for m in mods for p in m._RELEASED_AT_EXIT))
+"""
+
+
+def test_a_python_host_exits_cleanly(plate_fmu3: Path, tmp_path: Path) -> None:
+    """The FMI 3.0 FMU registers the release of pythonfmu3's interpreter state at the host's
+    exit (pythonfmu3 0.3.4 has pythonfmu's exit-time read of freed memory), and a host that
+    leaves normally exits with status 0."""
+    res = subprocess.run([sys.executable, "-c", EXIT_CHILD, str(plate_fmu3)], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "binaries/x86_64-linux/DamagedCompositePlate.so" in res.stdout, res.stdout
