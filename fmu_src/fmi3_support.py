@@ -56,11 +56,12 @@ import ctypes
 import math
 import os
 import pickle
+import sys
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
-from xml.etree.ElementTree import Element, SubElement
+from xml.etree.ElementTree import Element, SubElement, parse
 
 from pythonfmu3 import Fmi3Slave, Fmi3Status, Fmi3StepResult
 from pythonfmu3 import __version__ as PYTHONFMU3_VERSION
@@ -332,6 +333,39 @@ class GuardedSlave(Fmi3Slave):
             self.state = ERROR
         self.log_error(why)
 
+    # ------------------------------------------------------------------ self-check
+    #: modules the FMU bundles in resources/ (a subclass adds its own), named in a mismatch
+    bundled_modules: tuple[str, ...] = (__name__,)
+
+    def model_description_mismatch(self) -> str | None:
+        """Why the variables this code declares are not those of the FMU's
+        modelDescription.xml (names, value references, types), or None if they are (or
+        there is none next to the resources): a host that had imported another version of a
+        bundled module would otherwise send every value to the wrong variable."""
+        if not self.resources:
+            return None
+        path = os.path.join(os.path.dirname(os.path.abspath(self.resources)),
+                            "modelDescription.xml")
+        if not os.path.isfile(path):
+            return None
+        variables = parse(path).getroot().find("ModelVariables")
+        described = {v.get("name", ""): (int(v.get("valueReference", "-1")), v.tag)
+                     for v in (variables if variables is not None else ())}
+        mine = {n: (v.value_reference, v.type) for n, v in self.var_info.items()}
+        if described == mine:
+            return None
+        diff = sorted(set(described.items()) ^ set(mine.items()))[:4]
+        root = os.path.realpath(self.resources)
+        foreign = [f"{m} from {f}" for m in self.bundled_modules
+                   if (f := getattr(sys.modules.get(m), "__file__", None))
+                   and not os.path.realpath(f).startswith(root + os.sep)]
+        return (f"the FMU's Python code does not declare the variables of its "
+                f"modelDescription.xml (first differences, name and (value reference, "
+                f"type): {diff}); "
+                + (f"the host had already imported {', '.join(foreign)} instead of the FMU's "
+                   f"own copy: run the FMU in a process that has not imported them"
+                   if foreign else "rebuild the FMU"))
+
     # ------------------------------------------------------------------ subclass hooks
     def initialize(self) -> None:
         """Validate the parameters and build the model (override)."""
@@ -377,6 +411,11 @@ class GuardedSlave(Fmi3Slave):
             BLAS.refresh()
             if BLAS.missing:
                 self.log_warning(f"fmi3ExitInitializationMode: {BLAS.missing}")
+            mismatch = self.model_description_mismatch()
+            if mismatch:
+                self.enter_error(f"fmi3ExitInitializationMode: the FMU is not initialised: "
+                                 f"{mismatch}")
+                return
             with BLAS:
                 self.stopped = None
                 self.initialize()

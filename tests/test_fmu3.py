@@ -350,3 +350,37 @@ def test_a_python_host_exits_cleanly(plate_fmu3: Path, tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=300, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "binaries/x86_64-linux/DamagedCompositePlate.so" in res.stdout, res.stdout
+
+
+def test_code_that_does_not_match_the_model_description_is_refused(plate_fmu3: Path,
+                                                                     tmp_path: Path) -> None:
+    """In process: the slave checks at initialisation that it declares exactly the
+    variables of the modelDescription.xml next to its resources (a host that had imported
+    another version of a bundled module would otherwise get values on wrong variables)."""
+    from conftest import import_slave_script
+
+    mod = import_slave_script("DamagedCompositePlate_fmi3")
+    res = tmp_path / "resources"
+    (res / "presets").mkdir(parents=True)
+    preset = ROOT / "src" / "aerodamage" / "case" / "presets" / "paper-cantilever.toml"
+    (res / "presets" / preset.name).write_bytes(preset.read_bytes())
+    root = _md(plate_fmu3)
+
+    def initialised(tree: ET.Element) -> Any:
+        (tmp_path / "modelDescription.xml").write_bytes(ET.tostring(tree))
+        slave = mod.DamagedCompositePlate(instance_name="in-process", resources=str(res))
+        for k, v in SMALL.items():
+            slave.values[k] = v
+        slave.enter_initialization_mode()
+        slave.exit_initialization_mode()
+        return slave
+
+    assert initialised(root).state == "stepMode"
+    for v in root.find("ModelVariables") or ():
+        if v.get("name") == "q_inf":
+            v.set("valueReference", "999")
+    slave = initialised(root)
+    assert slave.state == "error"
+    text = " ".join(m.msg for m in slave.log_queue)
+    assert "does not declare the variables of its modelDescription.xml" in text
+    assert "q_inf" in text
