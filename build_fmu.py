@@ -1,15 +1,23 @@
-"""Build the project's FMI 2.0 co-simulation FMUs with pythonfmu, then validate them.
+"""Build the project's FMUs (FMI 2.0 with pythonfmu, FMI 3.0 with pythonfmu3), then
+validate them.
 
     python build_fmu.py                 # -> models/DamagedCompositePlate.fmu,
-                                        #    models/AerodamageGustGenerator.fmu
+                                        #    models/AerodamageGustGenerator.fmu,
+                                        #    models/fmi3/DamagedCompositePlate.fmu
     python build_fmu.py --out DIR       # somewhere else (the tests build into a temp dir)
     python build_fmu.py --only DamagedCompositePlate
+    python build_fmu.py --only DamagedCompositePlate_fmi3   # the FMI 3.0 plate only
 
-For each FMU this
+The FMI 3.0 plate (:func:`build_fmi3`, source ``fmu_src/DamagedCompositePlate_fmi3.py``) is
+staged, made reproducible and validated like the FMI 2.0 FMUs below; its slave script is
+its bundled model module itself (pythonfmu3 imports it once per process: no shim).
+
+For each FMI 2.0 FMU this
 
 1. stages the resources under names unique to the build (:func:`stage_entries`: a hash of
    the content as suffix): the model's module ``fmu_src/<FMU>.py`` as
-   ``<FMU>_model_<hash>.py``, ``fmi_support_<hash>.py``, a clean copy of the ``aerodamage``
+   ``<FMU>_model_<hash>.py``, its adapter modules (:data:`SUPPORT`: ``fmu_common``,
+   ``plate_core``, ``fmi_support``) as ``<module>_<hash>.py``, a clean copy of the ``aerodamage``
    package from ``src/`` as ``aerodamage_<hash>/`` (plate only: sources and data files, no
    caches), its presets ``src/aerodamage/case/presets/*.toml`` as ``resources/presets/``,
    ``resources/requirements.txt`` (numpy, scipy, threadpoolctl) for ``pythonfmu deploy``,
