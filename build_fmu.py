@@ -69,6 +69,14 @@ FMUS = ("DamagedCompositePlate", "AerodamageGustGenerator")
 #: built into ``<out>/fmi3/<name>.fmu`` (``--only DamagedCompositePlate_fmi3``)
 FMUS3 = {"DamagedCompositePlate": "DamagedCompositePlate_fmi3"}
 FMI3_DIR = "fmi3"
+#: the pythonfmu3 version whose C++ wrapper the patches of :data:`WRAPPER_PATCHES` apply to:
+#: another version fails the build (the patches are checked line by line, never fuzzily)
+PATCHED_PYTHONFMU3 = "0.3.4"
+#: the patches of pythonfmu3's C++ wrapper (unified diffs against ``pythonfmu-export/``,
+#: ``patch -p1`` / ``git apply`` format), applied in name order; see their headers
+WRAPPER_PATCHES = SRC / "pythonfmu3_patches"
+#: where the compiled wrapper is cached, by the hash of its sources, compiler and Python
+WRAPPER_CACHE = ROOT / "build" / "pythonfmu3-wrapper"
 #: which staged resources each FMU needs besides its script and fmi_support.py
 NEEDS_PHYSICS = {"DamagedCompositePlate": True, "AerodamageGustGenerator": False,
                  "DamagedCompositePlate_fmi3": True}
@@ -319,7 +327,8 @@ def build_one(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS
     return dest
 
 
-def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS) -> Path:
+def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESETS, *,
+               wrapper_cache: Path = WRAPPER_CACHE) -> Path:
     """Build the FMI 3.0 FMU ``out_dir/fmi3/<name>.fmu`` from ``src/<FMUS3[name]>.py`` with
     pythonfmu3; return its path.
 
@@ -345,8 +354,219 @@ def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESET
         files = [f for f in files if f != script]
         built = _run_builder(script, Path(tmp) / "built", files, stage_dir, suffix, fmi3=True)
         shutil.move(built, dest)
+    install_patched_wrapper(dest, name, patched_wrapper(wrapper_cache))
     make_reproducible(dest)
     return dest
+
+
+# ---------------------------------------------------------------------- pythonfmu3's wrapper
+_WRAPPER_LIB = "libpythonfmu-export.so"
+_HUNK = re.compile(r"^@@ -(\d+)(?:,(\d+))? \+(\d+)(?:,(\d+))? @@")
+
+
+def parse_patch(patch: str, where: str) -> list[tuple[str, list[tuple[int, list[str],
+                                                                      list[str]]]]]:
+    """The files and hunks of the unified diff ``patch``: [(path after ``b/``, [(first old
+    line, old lines, new lines), ...]), ...]; BuildError naming ``where`` if malformed."""
+    files: list[tuple[str, list[tuple[int, list[str], list[str]]]]] = []
+    lines = patch.splitlines(keepends=True)
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.startswith("--- "):
+            new = lines[i + 1] if i + 1 < len(lines) else ""
+            if not new.startswith("+++ b/"):
+                raise BuildError(f"{where}: '+++ b/<path>' expected after line {i + 1}")
+            files.append((new[len("+++ b/"):].split("\t")[0].strip(), []))
+            i += 2
+            continue
+        m = _HUNK.match(line)
+        i += 1
+        if m is None:
+            continue
+        if not files:
+            raise BuildError(f"{where}: a hunk before any '--- a/' header (line {i})")
+        n_old = int(m.group(2) or 1)
+        n_new = int(m.group(4) or 1)
+        old: list[str] = []
+        new_lines: list[str] = []
+        while (len(old) < n_old or len(new_lines) < n_new) and i < len(lines):
+            kind, body = lines[i][:1], lines[i][1:]
+            i += 1
+            if kind not in " -+":  # a '\\' line: "No newline at end of file"
+                continue
+            if kind in " -":
+                old.append(body)
+            if kind in " +":
+                new_lines.append(body)
+        if (len(old), len(new_lines)) != (n_old, n_new):
+            raise BuildError(f"{where}: a hunk ends early (line {i})")
+        files[-1][1].append((int(m.group(1)), old, new_lines))
+    if not files or not all(hunks for _, hunks in files):
+        raise BuildError(f"{where}: not a unified diff")
+    return files
+
+
+def apply_patch(files: Mapping[str, bytes], patch: str, where: str) -> dict[str, bytes]:
+    """``files`` (relative path -> content) with the unified diff ``patch`` applied.
+
+    Strict: every hunk's old lines (context and removed) must be found exactly, at the line
+    the hunk names, in the file the diff names; anything else is a BuildError naming
+    ``where`` -- a patch made for one pythonfmu3 version never lands elsewhere by fuzz."""
+    out = dict(files)
+    for target, hunks in parse_patch(patch, where):
+        if target not in out:
+            raise BuildError(f"{where}: {target}: no such file in pythonfmu3's wrapper")
+        text = out[target].decode("utf-8").splitlines(keepends=True)
+        offset = 0
+        for old_start, old, new in hunks:
+            at = old_start - 1 + offset
+            if text[at:at + len(old)] != old:
+                raise BuildError(f"{where}: the hunk at line {old_start} of {target} does not "
+                                 f"match pythonfmu3's source (another pythonfmu3 version? the "
+                                 f"patches are for {PATCHED_PYTHONFMU3})")
+            text[at:at + len(old)] = new
+            offset += len(new) - len(old)
+        out[target] = "".join(text).encode("utf-8")
+    return out
+
+
+def wrapper_sources(patches: Path = WRAPPER_PATCHES) -> dict[str, bytes]:
+    """The sources of pythonfmu3's C++ wrapper (the installed package's
+    ``pythonfmu-export/``: relative path -> content) with the patches applied; BuildError if
+    the installed pythonfmu3 is not :data:`PATCHED_PYTHONFMU3` or a patch does not apply."""
+    import pythonfmu3
+
+    version = getattr(pythonfmu3, "__version__", "?")
+    if version != PATCHED_PYTHONFMU3:
+        raise BuildError(f"pythonfmu3 {version} is installed; the wrapper patches in "
+                         f"{patches} are for {PATCHED_PYTHONFMU3} (install it: pip install -c "
+                         f"constraints.txt -e '.[fmu]', or port the patches)")
+    export = Path(pythonfmu3.__file__).parent / "pythonfmu-export"
+    files = {p.relative_to(export).as_posix(): p.read_bytes()
+             for p in sorted(export.rglob("*")) if p.is_file()
+             and not (set(p.relative_to(export).parts) & {"build", "__pycache__"})}
+    found = sorted(patches.glob("*.patch"))
+    if not found:
+        raise BuildError(f"{patches}: no *.patch file")
+    for patch in found:
+        files = apply_patch(files, patch.read_text(encoding="utf-8"), str(patch))
+    return files
+
+
+def wrapper_tools() -> dict[str, str]:
+    """The tools that compile the wrapper: cmake, make, a C and a C++ compiler (``CC``,
+    ``CXX`` or gcc/g++), and the Python headers; BuildError naming each one missing."""
+    import sysconfig
+
+    found = {"cmake": shutil.which("cmake"), "make": shutil.which("make"),
+             "C compiler": shutil.which(os.environ.get("CC", "")) if os.environ.get("CC")
+             else shutil.which("gcc") or shutil.which("cc"),
+             "C++ compiler": shutil.which(os.environ.get("CXX", "")) if os.environ.get("CXX")
+             else shutil.which("g++") or shutil.which("c++")}
+    missing = [k for k, v in found.items() if v is None]
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        missing.append(f"the Python headers ({include}/Python.h; Debian: python3-dev)")
+    if missing:
+        raise BuildError("the FMI 3.0 FMU carries a patched pythonfmu3 wrapper compiled from "
+                         "source, and these tools are missing: " + ", ".join(missing)
+                         + " (Debian: apt-get install cmake make g++)")
+    return {k: str(v) for k, v in found.items()}
+
+
+def _tool_version(exe: str) -> str:
+    res = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60,
+                         check=False)
+    return res.stdout.strip()
+
+
+def wrapper_key(sources: Mapping[str, bytes], tools: Mapping[str, str]) -> str:
+    """The cache key of the compiled wrapper: a SHA-256 of the patched sources, the
+    versions of the compilers and cmake, and the Python version (its headers)."""
+    h = hashlib.sha256(bundle_suffix(sources).encode("ascii"))
+    for name in sorted(tools):
+        h.update(f"{name}\0{_tool_version(tools[name])}\0".encode())
+    h.update(f"python\0{sys.version}\0{sys.implementation.cache_tag}".encode())
+    return h.hexdigest()
+
+
+def patched_wrapper(cache: Path = WRAPPER_CACHE, patches: Path = WRAPPER_PATCHES) -> bytes:
+    """The patched pythonfmu3 wrapper, ``libpythonfmu-export.so`` (x86_64 Linux), compiled
+    with pythonfmu3's own CMakeLists.txt from :func:`wrapper_sources` -- or taken from
+    ``cache/<key>/`` (:func:`wrapper_key`) when it was compiled before.
+
+    Reproducible: the sources are compiled in a temporary folder whose path is mapped away
+    (``-ffile-prefix-map``), in Release mode, the library stripped (``-s``), no RPATH; the
+    sources use no ``__DATE__``/``__TIME__``. The same sources, compiler and Python give a
+    byte-identical library, wherever the clone lives."""
+    sources = wrapper_sources(patches)
+    tools = wrapper_tools()
+    key = wrapper_key(sources, tools)
+    cached = cache / key[:24] / _WRAPPER_LIB
+    if cached.is_file():
+        return cached.read_bytes()
+    with tempfile.TemporaryDirectory(prefix="pythonfmu3_wrapper_") as tmp:
+        top = Path(tmp).resolve()
+        export = top / "pythonfmu-export"
+        for rel, data in sources.items():
+            (export / rel).parent.mkdir(parents=True, exist_ok=True)
+            (export / rel).write_bytes(data)
+        flags = f"-ffile-prefix-map={top}=/pythonfmu3"
+        configure = [tools["cmake"], "-S", str(export), "-B", str(export / "build"),
+                     "-DCMAKE_BUILD_TYPE=Release", f"-DPython3_EXECUTABLE={sys.executable}",
+                     f"-DCMAKE_C_COMPILER={tools['C compiler']}",
+                     f"-DCMAKE_CXX_COMPILER={tools['C++ compiler']}",
+                     f"-DCMAKE_MAKE_PROGRAM={tools['make']}",
+                     f"-DCMAKE_CXX_FLAGS={flags}", f"-DCMAKE_C_FLAGS={flags}",
+                     "-DCMAKE_SHARED_LINKER_FLAGS=-s", "-DCMAKE_SKIP_RPATH=ON",
+                     "-G", "Unix Makefiles"]
+        env = {**os.environ, "SOURCE_DATE_EPOCH": "0", "LC_ALL": "C"}
+        for cmd in (configure, [tools["cmake"], "--build", str(export / "build")]):
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
+                                 check=False, env=env, cwd=top)
+            if res.returncode != 0:
+                raise BuildError(f"compiling the patched pythonfmu3 wrapper failed "
+                                 f"({' '.join(cmd[:2])}):\n{res.stdout[-3000:]}\n"
+                                 f"{res.stderr[-3000:]}")
+        lib = top / "resources" / "binaries" / "x86_64-linux" / _WRAPPER_LIB
+        if not lib.is_file():
+            raise BuildError(f"compiling the patched pythonfmu3 wrapper made no {_WRAPPER_LIB}")
+        data = lib.read_bytes()
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    part = cached.with_name(f"{_WRAPPER_LIB}.{os.getpid()}.tmp")
+    part.write_bytes(data)
+    os.replace(part, cached)
+    return data
+
+
+def install_patched_wrapper(fmu: Path, name: str, library: bytes,
+                            patches: Path = WRAPPER_PATCHES) -> None:
+    """Put the patched wrapper into the FMI 3.0 FMU ``fmu`` (model identifier ``name``):
+    ``binaries/x86_64-linux/<name>.so`` is ``library`` (:func:`patched_wrapper`), the
+    wrapper's sources in ``sources/`` get the same patches (they are what the binary was
+    compiled from), and pythonfmu3's stock Windows binary is left out (it would behave
+    differently: no status from initialisation). The modelDescription's ``generationTool``
+    says so. The archive is then made reproducible by :func:`make_reproducible`."""
+    with zipfile.ZipFile(fmu) as z:
+        entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
+    so = f"binaries/x86_64-linux/{name}.so"
+    if so not in entries:
+        raise BuildError(f"{fmu}: no {so} to replace")
+    entries[so] = library
+    for key in [k for k in entries if k.startswith("binaries/") and k != so]:
+        del entries[key]
+    sources = {k.removeprefix("sources/"): v for k, v in entries.items()
+               if k.startswith("sources/")}
+    for patch in sorted(patches.glob("*.patch")):
+        sources = apply_patch(sources, patch.read_text(encoding="utf-8"), str(patch))
+    entries.update({f"sources/{k}": v for k, v in sources.items()})
+    root = ET.fromstring(entries["modelDescription.xml"])
+    names = ", ".join(p.stem for p in sorted(patches.glob("*.patch")))
+    root.set("generationTool", f"PythonFMU3 {PATCHED_PYTHONFMU3} with its C++ wrapper patched "
+             f"({names}; aerodamage build_fmu.py)")
+    entries["modelDescription.xml"] = _serialise(root)
+    _write_zip(fmu, entries)
 
 
 def _run_builder(script: Path, dest: Path, files: list[Path], stage_dir: Path,
@@ -557,12 +777,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--only", choices=[*FMUS, *fmi3_choices], action="append",
                         help="build only this FMU (repeatable; DamagedCompositePlate_fmi3: "
                              "the FMI 3.0 plate, fmi3/DamagedCompositePlate.fmu)")
+    parser.add_argument("--wrapper-cache", type=Path, default=WRAPPER_CACHE,
+                        help="where the compiled pythonfmu3 wrapper of the FMI 3.0 FMU is "
+                             "cached (build/pythonfmu3-wrapper/)")
     parser.add_argument("--no-fmutool", action="store_true",
                         help="skip the fmutool check even when it is installed")
     args = parser.parse_args(argv)
     out, src, presets = args.out.resolve(), args.src.resolve(), args.presets.resolve()
     names = args.only or [*FMUS, *fmi3_choices]
-    built = [_build_and_validate(name, out, src, presets, not args.no_fmutool)
+    built = [_build_and_validate(name, out, src, presets, not args.no_fmutool,
+                                 wrapper_cache=args.wrapper_cache.resolve())
              for name in names]
     failed = None in built
     if not failed and set(FMUS) <= set(names):
@@ -582,12 +806,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _build_and_validate(name: str, out: Path, src: Path, presets: Path, use_fmutool: bool,
-                        **variant: Any) -> Path | None:
+                        wrapper_cache: Path = WRAPPER_CACHE, **variant: Any) -> Path | None:
     """Build and validate one FMU (:func:`build_one` with ``variant``), printing the
     outcome; its path, or None if the build failed or a validator found a problem."""
     try:
         fmi3 = {stem: fmu for fmu, stem in FMUS3.items()}.get(name)
-        fmu = (build_fmi3(fmi3, out, src, presets) if fmi3 is not None
+        fmu = (build_fmi3(fmi3, out, src, presets, wrapper_cache=wrapper_cache)
+               if fmi3 is not None
                else build_one(name, out, src, presets, **variant))
     except Exception as exc:  # report and go on with the next FMU
         print(f"{name}: build failed: {type(exc).__name__}: {exc}", file=sys.stderr)

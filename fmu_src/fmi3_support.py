@@ -29,13 +29,20 @@ terms, over pythonfmu3 0.3.4. :class:`GuardedSlave` adds
   fmi3DoStep returns it (fmi3OK, fmi3Discard with the state unchanged -- e.g. an input
   outside its range, so the importer may retry --, fmi3Error) and ``terminateSimulation``
   when the model cannot go on.
-* **what pythonfmu3 0.3.4 cannot report**: its C++ wrapper returns fmi3OK from every function
-  except fmi3DoStep, whatever the Python code does, and turns an exception into
-  **fmi3Fatal** (after which it has released the Python instance). So a bad parameter is
-  logged at error level (status fmi3Error, reaching the host whether logging is on or off)
-  in fmi3ExitInitializationMode, the slave goes to ``error``, and the first fmi3DoStep
-  returns fmi3Error with the same message; an illegal setter call likewise. Nothing ever
-  escapes as an exception (every entry point catches everything).
+* **real statuses from initialisation, termination and the setters**: fmi3EnterInitializationMode,
+  fmi3ExitInitializationMode, fmi3Terminate and the fmi3Set* functions return
+  ``Fmi3Status.error`` from Python when they refuse the call (a bad parameter, an illegal
+  call, an unknown value reference), ``None`` when they accept it. pythonfmu3 0.3.4's stock
+  C++ wrapper ignores that value (fmi3OK whatever Python does) and turns an exception into
+  **fmi3Fatal** (after which it has released the Python instance); the FMU therefore carries
+  a *patched* wrapper (build_fmu.py, ``fmu_src/pythonfmu3_patches/``) that passes the
+  messages on and returns **fmi3Error** for such a status. The message, logged at error
+  level, names the parameter and its range; the slave goes to ``error`` and every
+  fmi3DoStep returns fmi3Error with the same message too (also under a stock wrapper).
+  Nothing ever escapes as an exception (every entry point catches everything), so nothing
+  becomes fmi3Fatal. The getters cannot report a status (pythonfmu3 calls them for a list
+  of values): an unknown value reference there is logged at error level and puts the slave
+  in ``error``.
 * **the start time**: pythonfmu3 0.3.4 does not pass fmi3EnterInitializationMode's
   ``startTime`` to Python; the first fmi3DoStep's ``currentCommunicationPoint`` is taken as
   the start time (every later one must match the FMU's time).
@@ -309,22 +316,24 @@ class GuardedSlave(Fmi3Slave):
             self.log_error(f"{where}: unexpected {type(exc).__name__}: {exc}\n{tb}")
 
     # ------------------------------------------------------------------ state machine
-    def illegal(self, call: str, allowed: Sequence[str], detail: str = "") -> None:
+    def illegal(self, call: str, allowed: Sequence[str], detail: str = "") -> Fmi3Status:
         """Refuse an illegal call: log it at error level naming the call, the state and the
         states it is allowed in, and go to ERROR (fmi3DoStep then returns fmi3Error until
-        fmi3Reset or fmi3SetFMUState). Nothing else changes."""
+        fmi3Reset or fmi3SetFMUState). Nothing else changes. -> ``Fmi3Status.error``, the
+        status the call returns (FMI 3.0 section 2.2.4: an illegal call is an error)."""
         what = (f"{call}: illegal in state {self.state} (allowed in {' or '.join(allowed)})"
                 + (f": {detail}" if detail else ""))
         if self.state == TERMINATED:
             self.log_error(f"{what}; ignored (the FMU is terminated: call fmi3Reset to start "
                            f"again)")
-            return
+            return Fmi3Status.error
         if self.state != ERROR:
             self.error = what
         self.state = ERROR
         self.log_error(f"{what}; ignored, nothing changed. The FMU is now in the error state: "
                        f"every fmi3DoStep returns fmi3Error until fmi3Reset (or "
                        f"fmi3SetFMUState)")
+        return Fmi3Status.error
 
     def enter_error(self, why: str) -> None:
         """Go to ERROR for a reason that is not an illegal call; log ``why``."""
@@ -389,25 +398,27 @@ class GuardedSlave(Fmi3Slave):
     def setup_experiment(self, start_time: float) -> None:
         """Not called by pythonfmu3 0.3.4 for co-simulation (kept harmless)."""
 
-    def enter_initialization_mode(self) -> None:
-        """fmi3EnterInitializationMode: instantiated -> initializationMode."""
+    def enter_initialization_mode(self) -> Fmi3Status | None:
+        """fmi3EnterInitializationMode: instantiated -> initializationMode; an illegal call
+        -> ``Fmi3Status.error`` (fmi3Error under the FMU's patched wrapper)."""
         try:
             if self.state != INSTANTIATED:
-                self.illegal("fmi3EnterInitializationMode", (INSTANTIATED,))
-                return
+                return self.illegal("fmi3EnterInitializationMode", (INSTANTIATED,))
             self.state = INITIALIZATION_MODE
         except BaseException as exc:
             self._log_exception("fmi3EnterInitializationMode", exc)
+            return Fmi3Status.error
+        return None
 
-    def exit_initialization_mode(self) -> None:
+    def exit_initialization_mode(self) -> Fmi3Status | None:
         """fmi3ExitInitializationMode: validate the parameters and build the model; a bad
-        parameter is logged with status fmi3Error naming it, and the first fmi3DoStep
-        returns fmi3Error (see the module docstring)."""
+        parameter is logged with status fmi3Error naming it and its range, and the call
+        returns ``Fmi3Status.error`` (fmi3Error under the FMU's patched wrapper; every
+        fmi3DoStep returns fmi3Error too, see the module docstring)."""
         try:
             if self.state != INITIALIZATION_MODE:
-                self.illegal("fmi3ExitInitializationMode", (INITIALIZATION_MODE,),
-                             "the FMU is not re-initialised")
-                return
+                return self.illegal("fmi3ExitInitializationMode", (INITIALIZATION_MODE,),
+                                    "the FMU is not re-initialised")
             BLAS.refresh()
             if BLAS.missing:
                 self.log_warning(f"fmi3ExitInitializationMode: {BLAS.missing}")
@@ -415,7 +426,7 @@ class GuardedSlave(Fmi3Slave):
             if mismatch:
                 self.enter_error(f"fmi3ExitInitializationMode: the FMU is not initialised: "
                                  f"{mismatch}")
-                return
+                return Fmi3Status.error
             with BLAS:
                 self.stopped = None
                 self.initialize()
@@ -428,6 +439,8 @@ class GuardedSlave(Fmi3Slave):
             self.error = (f"the FMU is not initialised ({exc}); fix the parameter and reset "
                           f"the FMU")
             self._log_exception("fmi3ExitInitializationMode: invalid parameter", exc)
+            return Fmi3Status.error
+        return None
 
     def do_step(self, current_time: float, step_size: float) -> Fmi3StepResult:
         """fmi3DoStep: guarded, transactional call of :meth:`step` -> its status."""
@@ -483,15 +496,17 @@ class GuardedSlave(Fmi3Slave):
             self.current_time = self.values["time"] = t + dt
         return status
 
-    def terminate(self) -> None:
-        """fmi3Terminate: stepMode (or error) -> terminated."""
+    def terminate(self) -> Fmi3Status | None:
+        """fmi3Terminate: stepMode (or error) -> terminated; an illegal call ->
+        ``Fmi3Status.error``."""
         try:
             if self.state not in (STEP_MODE, ERROR):
-                self.illegal("fmi3Terminate", (STEP_MODE, ERROR))
-                return
+                return self.illegal("fmi3Terminate", (STEP_MODE, ERROR))
             self.state = TERMINATED
         except BaseException as exc:
             self._log_exception("fmi3Terminate", exc)
+            return Fmi3Status.error
+        return None
 
     # ------------------------------------------------------------------ getters / setters
     def _get(self, call: str, vrs: Sequence[int], type_: str, default: Any) -> list[Any]:
@@ -535,12 +550,17 @@ class GuardedSlave(Fmi3Slave):
             return False
         return True
 
-    def _set(self, call: str, vrs: Sequence[int], values: Sequence[Any], type_: str) -> None:
+    def _set(self, call: str, vrs: Sequence[int], values: Sequence[Any],
+             type_: str) -> Fmi3Status | None:
+        """Set the values of ``vrs`` (arrays flattened row-major); each refused one is
+        logged and left unchanged, the others set. -> ``Fmi3Status.error`` if one was
+        refused (an illegal call, a value of the wrong type), else None."""
+        refused = False
         try:
             pairs = list(zip(vrs, values, strict=False))
         except BaseException as exc:
             self._log_exception(call, exc)
-            return
+            return Fmi3Status.error
         for vr, value in pairs:
             try:
                 var = self._by_vr.get(vr)
@@ -548,6 +568,7 @@ class GuardedSlave(Fmi3Slave):
                     what = "unknown" if var is None else f"{var.type} variable {var.name!r}"
                     self.illegal(call, (f"every state before fmi3Terminate, for a {type_} "
                                         f"variable",), f"value reference {vr} is {what}")
+                    refused = True
                     continue
                 coerced = self._coerce(type_, value)
                 if (var.causality in ("parameter", "structuralParameter")
@@ -555,8 +576,12 @@ class GuardedSlave(Fmi3Slave):
                     continue  # the value it has: nothing to do, in any state
                 if self._settable(call, var):
                     self.values[var.name] = coerced
+                else:
+                    refused = True
             except BaseException as exc:
                 self._log_exception(call, exc)
+                refused = True
+        return Fmi3Status.error if refused else None
 
     def get_float64(self, vrs: list[int]) -> list[float]:
         """fmi3GetFloat64 (arrays flattened row-major)."""
@@ -578,34 +603,34 @@ class GuardedSlave(Fmi3Slave):
         """fmi3GetString."""
         return self._get("fmi3GetString", vrs, "String", "")
 
-    def set_float64(self, vrs: list[int], values: list[float]) -> None:
+    def set_float64(self, vrs: list[int], values: list[float]) -> Fmi3Status | None:
         """fmi3SetFloat64 (a NaN, infinite or out-of-range input is stored and refused by
         the next step, naming it)."""
-        self._set("fmi3SetFloat64", vrs, values, "Float64")
+        return self._set("fmi3SetFloat64", vrs, values, "Float64")
 
-    def set_int32(self, vrs: list[int], values: list[int]) -> None:
+    def set_int32(self, vrs: list[int], values: list[int]) -> Fmi3Status | None:
         """fmi3SetInt32."""
-        self._set("fmi3SetInt32", vrs, values, "Int32")
+        return self._set("fmi3SetInt32", vrs, values, "Int32")
 
-    def set_int64(self, vrs: list[int], values: list[int]) -> None:
+    def set_int64(self, vrs: list[int], values: list[int]) -> Fmi3Status | None:
         """fmi3SetInt64: this FMU has no Int64 variable (an illegal call)."""
-        self._set("fmi3SetInt64", vrs, values, "Int64")
+        return self._set("fmi3SetInt64", vrs, values, "Int64")
 
     def get_int64(self, vrs: list[int]) -> list[int]:
         """fmi3GetInt64: this FMU has no Int64 variable (an illegal call)."""
         return self._get("fmi3GetInt64", vrs, "Int64", 0)
 
-    def set_uint64(self, vrs: list[int], values: list[int]) -> None:
+    def set_uint64(self, vrs: list[int], values: list[int]) -> Fmi3Status | None:
         """fmi3SetUInt64 (the structural parameters: only before initialisation)."""
-        self._set("fmi3SetUInt64", vrs, values, "UInt64")
+        return self._set("fmi3SetUInt64", vrs, values, "UInt64")
 
-    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> Fmi3Status | None:
         """fmi3SetBoolean."""
-        self._set("fmi3SetBoolean", vrs, values, "Boolean")
+        return self._set("fmi3SetBoolean", vrs, values, "Boolean")
 
-    def set_string(self, vrs: list[int], values: list[str]) -> None:
+    def set_string(self, vrs: list[int], values: list[str]) -> Fmi3Status | None:
         """fmi3SetString."""
-        self._set("fmi3SetString", vrs, values, "String")
+        return self._set("fmi3SetString", vrs, values, "String")
 
     # ------------------------------------------------------------------ FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
