@@ -340,10 +340,18 @@ def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESET
     shim is needed) and finds the class by the line ``class <name>(Fmi3Slave):``. The
     archive is then made reproducible (:func:`make_reproducible`: the instantiationToken a
     hash of the content, no time stamp, sorted zip).
+
+    The FMU carries pythonfmu3's C++ wrapper *patched* (:func:`patched_wrapper`, compiled
+    from pythonfmu3's sources with the patches in ``fmu_src/pythonfmu3_patches/``, cached in
+    ``wrapper_cache``; :func:`install_patched_wrapper`): with it, fmi3ExitInitializationMode
+    and the other calls the slave refuses return fmi3Error. Without cmake, make, a C/C++
+    compiler or the Python headers the build fails naming the missing tool -- it never falls
+    back to the stock wrapper.
     """
     stem = FMUS3[name]
     if not (src / f"{stem}.py").is_file():
         raise BuildError(f"{src / stem}.py: no such slave script")
+    library = patched_wrapper(wrapper_cache)  # first: a missing tool fails before anything
     dest_dir = out_dir / FMI3_DIR
     dest_dir.mkdir(parents=True, exist_ok=True)
     dest = dest_dir / f"{name}.fmu"
@@ -354,7 +362,7 @@ def build_fmi3(name: str, out_dir: Path, src: Path = SRC, presets: Path = PRESET
         files = [f for f in files if f != script]
         built = _run_builder(script, Path(tmp) / "built", files, stage_dir, suffix, fmi3=True)
         shutil.move(built, dest)
-    install_patched_wrapper(dest, name, patched_wrapper(wrapper_cache))
+    install_patched_wrapper(dest, name, library)
     make_reproducible(dest)
     return dest
 

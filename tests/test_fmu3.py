@@ -10,7 +10,12 @@
   Simulator run directly), and the scalars they summarise (max(peak_sigma2) is max_sigma2,
   max(xi) is xi_max); the structural parameters resizing them;
 * FMU state get/set/serialize bit-exact, and fmi3Reset;
-* the statuses: a bad parameter, a bad input, an illegal call, a failure beyond flutter.
+* the statuses: a bad parameter (fmi3Error from fmi3ExitInitializationMode itself), a bad
+  input, an illegal call (fmi3Error from the call), a failure beyond flutter; nothing is
+  fmi3Fatal;
+* the patched pythonfmu3 wrapper the FMU carries (build_fmu.py, fmu_src/pythonfmu3_patches):
+  compiled from the patched sources, byte-identical when compiled again elsewhere, patches
+  applied strictly, a clear error for a missing tool.
 """
 
 from __future__ import annotations
@@ -109,11 +114,16 @@ def test_validators_find_no_problem(plate_fmu3: Path) -> None:
 
 
 def test_rebuild_is_byte_identical(plate_fmu3: Path, tmp_path: Path) -> None:
+    """Rebuilt elsewhere, with the patched wrapper compiled again in another folder (an empty
+    cache), the FMU is the same archive byte for byte."""
+    cache = tmp_path / "elsewhere" / "wrapper-cache"
     res = subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--out", str(tmp_path),
-                          "--only", "DamagedCompositePlate_fmi3", "--no-fmutool"],
+                          "--only", "DamagedCompositePlate_fmi3", "--no-fmutool",
+                          "--wrapper-cache", str(cache)],
                          capture_output=True, text=True, timeout=600, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
     again = tmp_path / "fmi3" / "DamagedCompositePlate.fmu"
+    assert len(list(cache.glob("*/libpythonfmu-export.so"))) == 1  # compiled, not reused
     assert again.read_bytes() == plate_fmu3.read_bytes()
 
 
@@ -225,23 +235,75 @@ def test_reset_starts_again(plate_fmu3: Path, fmu3_instance: Any) -> None:
 
 
 # ---------------------------------------------------------------------- statuses
-def test_bad_parameter_is_an_error_naming_it(plate_fmu3: Path, fmu3_instance: Any) -> None:
+def test_bad_parameter_makes_initialisation_return_error(plate_fmu3: Path,
+                                                          fmu3_instance: Any) -> None:
+    """fmi3ExitInitializationMode itself returns fmi3Error (FMPy raises FMICallException
+    with that status) after logging, at status fmi3Error, a message naming the parameter and
+    its range; every step then returns fmi3Error too; nothing is fmi3Fatal."""
+    from fmpy.fmi1 import FMICallException
+
     inst = fmu3_instance(plate_fmu3)
-    # pythonfmu3 0.3.4 returns fmi3OK from fmi3ExitInitializationMode whatever the slave
-    # does; the error is logged there with status fmi3Error, and the first step fails
-    inst.initialize(**SMALL, **{"damage.xi_uniform": 0.9})
-    assert any("damage.xi_uniform" in m and "got 0.9" in m for m in inst.errors())
+    inst.set(**{k: v for k, v in SMALL.items()
+                if inst.vars[k].causality == "structuralParameter"})
+    inst.fmu.enterInitializationMode(startTime=0.0)
+    inst.set(**{k: v for k, v in SMALL.items()
+                if inst.vars[k].causality != "structuralParameter"},
+             **{"damage.xi_uniform": 0.9})
+    with pytest.raises(FMICallException) as exc:
+        inst.fmu.exitInitializationMode()
+    assert exc.value.status == ERROR
+    named = [m for m in inst.errors() if "damage.xi_uniform" in m]
+    assert named and "a number in [0, 0.783187)" in named[0] and "got 0.9" in named[0]
     assert inst.step(DT) == ERROR
     assert "damage.xi_uniform" in inst.errors()[-1] and "not initialised" in inst.errors()[-1]
     assert inst.step(DT) == ERROR and inst.time == 0.0
+    assert all(s != 4 for s, _ in inst.messages), inst.messages  # no fmi3Fatal
 
 
 def test_ply_count_must_match_the_layup(plate_fmu3: Path, fmu3_instance: Any) -> None:
     inst = fmu3_instance(plate_fmu3)
-    inst.initialize(**SMALL, **{"layup.n_plies": 3})
+    assert inst.initialize(**SMALL, **{"layup.n_plies": 3}) == ERROR
     assert any("layup.n_plies: the number of plies of layup.angles_deg (4), got 3" in m
                for m in inst.errors())
     assert inst.step(DT) == ERROR
+
+
+BAD_INIT_CHILD = """
+import sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+md = read_model_description(sys.argv[1])
+vr = {v.name: v.valueReference for v in md.modelVariables}
+fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
+fmu.instantiate(logMessage=lambda env, status, cat, msg: print(int(status), msg.decode()))
+fmu.setUInt64([vr["mesh.nx"], vr["mesh.ny"]], [3, 2])
+fmu.enterInitializationMode()
+fmu.setFloat64([vr["damage.xi_uniform"]], [0.9])
+try:
+    fmu.exitInitializationMode()
+    print("status 0")
+except FMICallException as exc:
+    print("status", int(exc.status))
+fmu.freeInstance()
+print("freed")
+sys.stdout.flush()
+"""
+
+
+def test_instance_refused_at_initialisation_is_freed_cleanly(plate_fmu3: Path,
+                                                              tmp_path: Path) -> None:
+    """A host frees an instance whose initialisation returned fmi3Error (no fmi3Terminate:
+    FMI 3.0 allows fmi3FreeInstance or fmi3Reset after fmi3Error) and exits normally."""
+    res = subprocess.run([sys.executable, "-c", BAD_INIT_CHILD, str(plate_fmu3)],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    lines = res.stdout.splitlines()
+    assert "status 3" in lines and lines[-1] == "freed", res.stdout
+    assert any(line.startswith("3 ") and "damage.xi_uniform" in line for line in lines)
+    assert not any(line.startswith("4 ") for line in lines), res.stdout
 
 
 def test_bad_input_discards_the_step_and_keeps_the_state(plate_fmu3: Path,
@@ -265,6 +327,31 @@ def test_illegal_calls_return_error(plate_fmu3: Path, fmu3_instance: Any) -> Non
     early = fmu3_instance(plate_fmu3, "early")
     assert early.step(DT) == ERROR  # before initialisation
     assert "fmi3DoStep: illegal in state instantiated" in early.errors()[-1]
+    # the call itself returns fmi3Error (the patched wrapper), after the slave's message
+    assert early._status(early.fmu.exitInitializationMode) == ERROR
+    assert "fmi3ExitInitializationMode: illegal in state error" in early.errors()[-2]
+    assert early._status(early.fmu.terminate) == OK  # allowed in the error state
+
+    twice = fmu3_instance(plate_fmu3, "twice")
+    assert twice._status(twice.fmu.enterInitializationMode, None, 0.0) == OK
+    assert twice._status(twice.fmu.enterInitializationMode, None, 0.0) == ERROR
+    assert "fmi3EnterInitializationMode: illegal in state initializationMode" in (
+        twice.errors()[-2])
+    out = fmu3_instance(plate_fmu3, "output")
+    assert out.set_value("xi_max", 0.5) == ERROR  # an output is not settable
+    assert "xi_max has causality output" in out.errors()[-2]
+    unknown = fmu3_instance(plate_fmu3, "unknown")
+    assert unknown._status(unknown.fmu.setFloat64, [12345], [1.0]) == ERROR
+    assert "value reference 12345 is unknown" in unknown.errors()[-2]
+    struct = fmu3_instance(plate_fmu3, "structural")
+    assert struct._status(struct.fmu.enterInitializationMode, None, 0.0) == OK
+    assert struct._status(struct.fmu.setUInt64, [struct.vars["mesh.nx"].valueReference],
+                          [7]) == ERROR  # a structural parameter after Configuration Mode
+    assert "mesh.nx is a structural parameter" in struct.errors()[-2]
+
+    ended = fmu3_instance(plate_fmu3, "ended")
+    assert ended._status(ended.fmu.terminate) == ERROR  # before initialisation
+    assert "fmi3Terminate: illegal in state instantiated" in ended.errors()[-2]
 
     inst = fmu3_instance(plate_fmu3, "late")
     assert inst.initialize(**SMALL) == OK
@@ -275,9 +362,12 @@ def test_illegal_calls_return_error(plate_fmu3: Path, fmu3_instance: Any) -> Non
     assert inst.step(DT) == ERROR and "error state" in inst.errors()[-1]
     assert inst.fmu.getFloat64([12345]) == [0.0]  # an unknown reference: no crash
     assert inst._status(inst.fmu.reset) == OK and inst.initialize(**SMALL) == OK
-    inst.set_value("mesh.n_modes", 12)  # a fixed parameter after initialisation
-    assert "mesh.n_modes is a fixed parameter" in inst.errors()[-1]
+    # a fixed parameter after initialisation: fmi3Error from the setter itself
+    assert inst.set_value("mesh.n_modes", 12) == ERROR
+    assert "mesh.n_modes is a fixed parameter" in inst.errors()[-2]
     assert inst.step(DT) == ERROR
+    assert all(s != 4 for i in (early, twice, out, unknown, struct, ended, inst)
+               for s, _ in i.messages)  # never fmi3Fatal
 
 
 def test_failure_beyond_flutter_discards_and_asks_to_terminate(plate_fmu3: Path,
@@ -384,3 +474,77 @@ def test_code_that_does_not_match_the_model_description_is_refused(plate_fmu3: P
     text = " ".join(m.msg for m in slave.log_queue)
     assert "does not declare the variables of its modelDescription.xml" in text
     assert "q_inf" in text
+
+
+# ---------------------------------------------------------------------- the patched wrapper
+def _build_fmu() -> Any:
+    sys.path.insert(0, str(ROOT))
+    try:
+        import build_fmu
+    finally:
+        sys.path.remove(str(ROOT))
+    return build_fmu
+
+
+def test_the_fmu_carries_the_patched_wrapper(plate_fmu3: Path) -> None:
+    """Its Linux binary is pythonfmu3's wrapper compiled from the patched sources (not the
+    stock binary), its sources/ are those patched sources, the stock Windows binary is left
+    out, and the model description says so."""
+    import pythonfmu3
+
+    build_fmu = _build_fmu()
+    with zipfile.ZipFile(plate_fmu3) as z:
+        names = z.namelist()
+        binary = z.read("binaries/x86_64-linux/DamagedCompositePlate.so")
+        source = z.read("sources/src/pythonfmu/PySlaveInstance.cpp")
+    assert [n for n in names if n.startswith("binaries/")] == [
+        "binaries/x86_64-linux/DamagedCompositePlate.so"]
+    stock = (Path(pythonfmu3.__file__).parent / "resources" / "binaries" / "x86_64-linux"
+             / "libpythonfmu-export.so").read_bytes()
+    assert binary != stock and binary == build_fmu.patched_wrapper()
+    assert source == build_fmu.wrapper_sources()["src/pythonfmu/PySlaveInstance.cpp"]
+    assert b"refuse_on_error_status(*this, f, \"fmi3ExitInitializationMode\"" in source
+    assert b"refused by the model" in binary  # the patch's message, compiled in
+    assert "C++ wrapper patched (0001-status-from-python" in (
+        _md(plate_fmu3).get("generationTool", ""))
+
+
+def test_wrapper_patches_apply_strictly(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The patches change only what they name, refuse a source they were not made for (no
+    fuzz: another pythonfmu3 version fails the build loudly) and another pythonfmu3 version."""
+    import pythonfmu3
+
+    build_fmu = _build_fmu()
+    patch = (build_fmu.WRAPPER_PATCHES / "0001-status-from-python.patch").read_text()
+    export = Path(pythonfmu3.__file__).parent / "pythonfmu-export"
+    rel = "src/pythonfmu/PySlaveInstance.cpp"
+    stock = {rel: (export / rel).read_bytes(), "CMakeLists.txt": b"unchanged\n"}
+    patched = build_fmu.apply_patch(stock, patch, "test")
+    assert patched["CMakeLists.txt"] == b"unchanged\n"
+    changed = patched[rel].decode().splitlines()
+    assert len(changed) - len(stock[rel].decode().splitlines()) == 26
+    assert sum("refuse_on_error_status(*this, f," in line for line in changed) == 9
+    moved = stock[rel].replace(b"        Py_DECREF(f);\n        clearLogBuffer();",
+                               b"        Py_DECREF(f);\n\n        clearLogBuffer();", 1)
+    with pytest.raises(build_fmu.BuildError, match="does not match pythonfmu3's source"):
+        build_fmu.apply_patch({rel: moved}, patch, "test")
+    with pytest.raises(build_fmu.BuildError, match="no such file"):
+        build_fmu.apply_patch({"CMakeLists.txt": b""}, patch, "test")
+    monkeypatch.setattr(pythonfmu3, "__version__", "0.3.5")
+    with pytest.raises(build_fmu.BuildError, match=r"pythonfmu3 0\.3\.5 is installed.*0\.3\.4"):
+        build_fmu.wrapper_sources()
+
+
+def test_a_missing_compiler_is_a_clear_error(monkeypatch: pytest.MonkeyPatch,
+                                             tmp_path: Path) -> None:
+    """Without cmake, make and the compilers on PATH the FMI 3.0 build fails naming them
+    (no silent fallback to the stock wrapper) and writes no FMU."""
+    build_fmu = _build_fmu()
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.delenv("CXX", raising=False)
+    with pytest.raises(build_fmu.BuildError) as exc:
+        build_fmu.build_fmi3("DamagedCompositePlate", tmp_path, wrapper_cache=tmp_path / "c")
+    for tool in ("cmake", "make", "C compiler", "C++ compiler", "apt-get install"):
+        assert tool in str(exc.value)
+    assert not list(tmp_path.rglob("*.fmu"))
