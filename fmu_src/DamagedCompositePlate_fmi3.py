@@ -28,10 +28,10 @@ bit-identical scalar outputs. In addition:
 Statuses (see ``fmi3_support``): an input that is NaN, infinite or outside its range makes
 fmi3DoStep return fmi3Discard with the state unchanged (retry with a valid input); a
 failure beyond flutter returns fmi3Discard with ``failed = true``, finite outputs and
-``terminateSimulation``; an illegal call returns fmi3Error; an invalid parameter is logged
-with status fmi3Error in fmi3ExitInitializationMode (pythonfmu3 0.3.4's wrapper returns
-fmi3OK from that function whatever happens, or fmi3Fatal for an exception) and the first
-fmi3DoStep returns fmi3Error naming it.
+``terminateSimulation``; an illegal call returns fmi3Error; an invalid parameter makes
+fmi3ExitInitializationMode return fmi3Error after a message naming it and its range (with
+the patched pythonfmu3 wrapper the FMU carries, see build_fmu.py; the stock wrapper would
+return fmi3OK there), and every fmi3DoStep then returns fmi3Error naming it too.
 """
 
 from __future__ import annotations
