@@ -49,9 +49,11 @@ terms, over pythonfmu3 0.3.4. :class:`GuardedSlave` adds
 * **FMU state** (get/set/serialize): a deep copy of the *whole* Python state (values, state
   machine, time, model), pickled: a restored state continues bit-identically.
 * **its own BLAS threads** (:data:`fmu_common.BLAS`), as the FMI 2.0 FMUs;
-* **no exit-time abort in Python hosts**: pythonfmu3 0.3.4's binary has pythonfmu's
-  exit-time read of freed memory; the slave has the interpreter's exit release it first
-  (:func:`fmu_common.release_binary_at_exit`), as the FMI 2.0 FMUs do.
+* **no exit-time abort**: pythonfmu3 0.3.4's stock binary has pythonfmu's exit-time read of
+  freed memory; the FMU's patched binary does not (patch 0002), and in Python hosts the
+  slave still has the interpreter's exit release it first
+  (:func:`fmu_common.release_binary_at_exit`), as the FMI 2.0 FMUs do (harmless now, and
+  what protects a host that runs this slave over a stock wrapper).
 
 Resources are found through ``self.resources`` (never ``__file__``).
 """

@@ -15,13 +15,16 @@
   fmi3Fatal;
 * the patched pythonfmu3 wrapper the FMU carries (build_fmu.py, fmu_src/pythonfmu3_patches):
   compiled from the patched sources, byte-identical when compiled again elsewhere, patches
-  applied strictly, a clear error for a missing tool.
+  applied strictly, a clear error for a missing tool, no exit-time read of freed memory
+  (valgrind).
 """
 
 from __future__ import annotations
 
 import ast
 import math
+import resource
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -548,3 +551,47 @@ def test_a_missing_compiler_is_a_clear_error(monkeypatch: pytest.MonkeyPatch,
     for tool in ("cmake", "make", "C compiler", "C++ compiler", "apt-get install"):
         assert tool in str(exc.value)
     assert not list(tmp_path.rglob("*.fmu"))
+
+
+VALGRIND_CHILD = """
+import atexit, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi3 import FMU3Slave
+md = read_model_description(sys.argv[1])
+vr = {v.name: v.valueReference for v in md.modelVariables}
+fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="vg")
+fmu.instantiate()
+fmu.setUInt64([vr["mesh.nx"], vr["mesh.ny"]], [2, 2])
+fmu.enterInitializationMode()
+fmu.exitInitializationMode()
+fmu.freeInstance()
+# without the slave's host-side release at exit: what the binary itself does at exit
+released = [m for name, m in sys.modules.items() if name.startswith("fmu_common_")]
+for m in released:
+    atexit.unregister(m._release_if_loaded)
+print("exiting", len(released))
+"""
+
+
+def _cpu_limit() -> None:
+    resource.setrlimit(resource.RLIMIT_CPU, (600, 600))
+
+
+@pytest.mark.slow
+def test_no_read_of_freed_memory_at_exit(plate_fmu3: Path, tmp_path: Path) -> None:
+    """Patch 0002: the library destructor no longer resets a shared_ptr the C++ exit handlers
+    have destroyed. Under valgrind, a host that instantiates, initialises and frees the FMU
+    and exits normally -- with the slave's own release at exit switched off -- gets no
+    error in finalizePythonInterpreter (built with 0001 only, the same run shows two invalid
+    reads there). About 40 s."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind is not installed")
+    res = subprocess.run([valgrind, "--error-limit=no", sys.executable, "-c", VALGRIND_CHILD,
+                          str(plate_fmu3)], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=900, check=False, preexec_fn=_cpu_limit)
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    assert res.stdout.strip().splitlines()[-1] == "exiting 1", res.stdout
+    assert "ERROR SUMMARY" in res.stderr
+    assert "finalizePythonInterpreter" not in res.stderr, res.stderr[-4000:]
