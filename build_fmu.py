@@ -10,7 +10,13 @@ validate them.
 
 The FMI 3.0 plate (:func:`build_fmi3`, source ``fmu_src/DamagedCompositePlate_fmi3.py``) is
 staged, made reproducible and validated like the FMI 2.0 FMUs below; its slave script is
-its bundled model module itself (pythonfmu3 imports it once per process: no shim).
+its bundled model module itself (pythonfmu3 imports it once per process: no shim). Its
+binary is pythonfmu3's C++ wrapper *patched* (:func:`patched_wrapper`: the patches
+``fmu_src/pythonfmu3_patches/*.patch`` applied strictly to the installed pythonfmu3's
+sources, compiled reproducibly with cmake, cached in ``build/pythonfmu3-wrapper/``), so that
+fmi3ExitInitializationMode, fmi3Terminate and the setters can return fmi3Error; this needs
+cmake, make, a C/C++ compiler and the Python headers (``--wrapper-cache DIR``: another
+cache).
 
 For each FMI 2.0 FMU this
 
