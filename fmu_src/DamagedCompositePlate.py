@@ -13,7 +13,7 @@ is held constant over a communication step (zero-order hold, the FMI convention 
 co-simulation inputs) and must lie in its declared range (:data:`plate_core.INPUTS`).
 
 Outputs: tip_displacement, tip_twist, midpoint_stress, max_sigma2, xi_max, xi_mean,
-lambda_bar, lambda_fl, q_flutter, flutter_margin, cycles, failed
+lambda_bar, lambda_fl, q_flutter, flutter_margin, cycles, failed, failure_mode
 (:data:`plate_core.OUTPUTS`).
 
 Parameters: every setting of the analysis case, named as in the TOML case file
@@ -37,8 +37,10 @@ step return fmi2Discard with an error message naming the input, its value and th
 leaves the state unchanged, so the step can be retried; so does a step that fails inside the
 Simulator (the Simulator's step is transactional, the outputs are committed only after it
 succeeded). A q_inf at or beyond flutter makes the step return fmi2Discard with
-``failed = true``, finite outputs and a message naming q_inf and q_flutter. Error messages
-reach the host with logging off too.
+``failed = true``, finite outputs and a message naming q_inf and q_flutter; so does a material
+failure of the case's ``[failure]`` (the characteristic damage state, ply strength), with a
+message naming the mode and the quantity that reached its limit; ``failure_mode`` says which.
+Error messages reach the host with logging off too.
 """
 
 from __future__ import annotations

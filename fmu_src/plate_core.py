@@ -86,15 +86,18 @@ OUTPUTS: dict[str, tuple[str, str, str]] = {
     "q_flutter": ("Real", "Pa", "flutter dynamic pressure of the current damage state"),
     "flutter_margin": ("Real", "1", "1 - lambda_bar / lambda_fl (1 at q = 0, 0 at flutter)"),
     "cycles": ("Real", "1", "fatigue cycles counted (response cycles x time_scale)"),
-    "failed": ("Boolean", "", "true once the response has diverged (beyond flutter): the "
-                              "plate has failed"),
+    "failed": ("Boolean", "", "true once the plate has failed: flutter or a material mode "
+                              "(see failure_mode)"),
+    "failure_mode": ("Integer", "", "0 not failed, 1 flutter, 2 saturation (characteristic "
+                                    "damage state), 3 ply_strength (Hashin)"),
 }
 
 #: what an output depends on at initialisation (FMI InitialUnknowns): "parameters",
 #: "parameters+q_inf" or "none"; an output not listed depends on every parameter and input
 _INIT_DEPENDS = {"lambda_bar": "parameters+q_inf", "flutter_margin": "parameters+q_inf",
                  "lambda_fl": "parameters", "q_flutter": "parameters", "xi_max": "parameters",
-                 "xi_mean": "parameters", "cycles": "none", "failed": "none"}
+                 "xi_mean": "parameters", "cycles": "none", "failed": "none",
+                 "failure_mode": "none"}
 
 
 def init_dependencies(output: str, parameters: list[str]) -> list[str] | None:

@@ -15,8 +15,27 @@ when the predictor and corrector disagree by more than the tolerance. ``method="
 integrates the response continuously, cycle by cycle, and updates the damage after every
 cycle. The time-domain driver behind the FMU is :class:`.simulator.Simulator`.
 
-Failure is detected honestly: the operating λ̄ reaches the current λ̄_FL (the reduced
-system has a root with Re s ≥ 0: the response grows without bound).
+Failure modes (``kernels/failure.py``, the case's ``[failure]``), checked in the order of
+``failure.FAILURE_MODES``:
+
+* ``"flutter"``: the operating λ̄ reaches the current λ̄_FL (the reduced system has a root
+  with Re s ≥ 0: the response grows without bound). Always checked.
+* ``"saturation"``: the characteristic damage state -- the saturated part of some ply's
+  area (ξ >= saturation_fraction · ξ_sat) reaches saturation_extent.
+* ``"ply_strength"``: the largest Hashin index of the damaged plies over a gust period
+  (residual Y_T, S from the residual E2, G12) reaches 1. Checked at the stable states the
+  evolution visits (every accepted jump), so not inside a jump that ends beyond flutter.
+
+Each event inside a cycle jump is located by bisection of the jump (to rtol/10 relative in
+N, as flutter always was). The evolution stops at the first mode reached
+(``all_modes=False``, the default), so ``cycles_to_failure`` is the cycles of that mode and
+``cycles_to_mode`` holds it (and any mode reached at the same N). With ``all_modes=True``
+it carries on past the material modes -- the structure is taken to survive them -- and
+records the cycles at which every further mode is first reached, until flutter, saturation
+of the growth or the cycle limit; ``failed``, ``failure_mode`` and ``cycles_to_failure``
+still describe the first mode, ``cycles`` and ``xi`` the end of the run (Fig. 6 of
+``aerodamage reproduce`` uses it for one curve per mode). The fatigue threshold
+(``failure.endurance_limit``) is part of the growth law (``DamageLaw.endurance``).
 
 Gust loading. A gust is either a vertical gust velocity w_g, entering piston theory's
 downwash (p = (2q/β)(M²−2)/(M²−1) w_g/U∞, ``aero.gust_pressure``), or a direct uniform
@@ -31,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -39,9 +58,10 @@ from numpy.typing import NDArray
 
 from ..case.loader import Case
 from ..checks import check_choice, check_number, fail
-from ..kernels import damage, dynamics, flutter
+from ..kernels import damage, dynamics, failure, flutter
 from ..kernels.damage import DamageLaw
 from ..kernels.gust import Gust
+from ..kernels.laminate import stress_transform
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
 from ..model.plant import (
@@ -78,7 +98,9 @@ class PeriodResponse:
     t : (N+1,) physical time [s]; eta : (N+1, n) modal amplitudes [m];
     sigma2 : (N, n_elem, n_gp, n_ply) transverse ply stress [Pa] (the N distinct samples);
     damage_sum : (n_elem, n_ply) rainflow Σ w σ̄^m, averaged over each element's Gauss points;
-    stable : whether the aeroelastic system is stable (λ̄ < λ̄_FL); growth_rate : max Re s̄.
+    stable : whether the aeroelastic system is stable (λ̄ < λ̄_FL); growth_rate : max Re s̄;
+    strength_index : the largest Hashin index of the damaged plies over the period
+    (:func:`strength_index`), None when the case does not check ply strength.
     """
 
     t: FloatArray
@@ -88,6 +110,24 @@ class PeriodResponse:
     stable: bool
     growth_rate: float
     ops: StressOperators
+    strength_index: float | None = None
+
+
+def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators,
+                   eta: FloatArray) -> float:
+    """The largest Hashin (1980) index of the damaged plies (``failure.ply_strength_index``:
+    residual Y_T(ξ), S(ξ)) over the modal amplitudes ``eta`` (n_t, n) [m], at every element,
+    Gauss point and ply, from the plate-axis stress operators ``ops.ply_xy`` turned into
+    material axes (σ1, σ2, τ12) [Pa] with T(θ) of each ply. Failure at >= 1."""
+    case = plant.case
+    strengths = case.failure.strengths
+    if strengths is None:
+        fail("failure.strengths", "the ply strengths (for a strength index)", None)
+    t = stress_transform(case.layup.theta)  # (n_ply, 3, 3): plate -> material axes
+    ops12 = np.einsum("kij,egkjm->egkim", t, ops.ply_xy, optimize=True)
+    s12 = np.einsum("egkim,tm->tegki", ops12, eta, optimize=True)
+    idx = failure.ply_strength_index(strengths, case.material, s12, xi[None, :, None, :])
+    return float(idx.max())
 
 
 def periodic_response(plant: Plant, xi: FloatArray, lam: float, gust: Gust,
@@ -113,8 +153,11 @@ def periodic_response(plant: Plant, xi: FloatArray, lam: float, gust: Gust,
     s2 = np.einsum("egkm,tm->tegk", ops.sigma2, eta[:-1], optimize=True)
     dsum = damage.block_damage_sum(law, s2, periodic=True).mean(axis=1)
     t = np.arange(n_t + 1, dtype=np.float64) * dt_phys
+    sidx = (strength_index(plant, xi, ops, eta[:-1]) if plant.case.failure.ply_strength
+            and stable else None)
     return PeriodResponse(t=t, eta=x, sigma2=s2,
-                          damage_sum=dsum, stable=stable, growth_rate=rate_, ops=ops)
+                          damage_sum=dsum, stable=stable, growth_rate=rate_, ops=ops,
+                          strength_index=sidx)
 
 
 def flutter_boundary(plant: Plant, xi: FloatArray) -> float:
@@ -128,9 +171,18 @@ def flutter_boundary(plant: Plant, xi: FloatArray) -> float:
 class EvolutionResult:
     """Outcome of :func:`evolve`.
 
-    cycles_to_failure : cycles at which λ̄_FL fell to the operating λ̄ (None: no failure).
-    failed : whether it failed; saturated : damage stopped growing (no failure possible).
-    cycles : cycles simulated; xi : (n_elem, n_ply) final damage (at failure if failed).
+    cycles_to_failure : cycles at which the FIRST failure mode was reached (None: no
+    failure); for flutter, where λ̄_FL fell to the operating λ̄.
+    failed : whether any mode was reached; saturated : damage stopped growing (no failure
+    possible).
+    failure_mode : the first mode reached, one of ``failure.FAILURE_MODES`` ("flutter",
+    "saturation", "ply_strength"), None when nothing failed.
+    cycles_to_mode : {mode: cycles at which it was first reached}; modes not reached are
+    absent (with ``all_modes`` it holds the later modes too, module docstring).
+    strength_index_max : the largest Hashin index met (None: ply strength not checked);
+    saturated_extent : the largest saturated fraction of a ply's area at the end.
+    cycles : cycles simulated; xi : (n_elem, n_ply) final damage (at failure if failed and
+    not ``all_modes``).
     lambda_fl_history : ((N, λ̄_FL), ...); xi_history : ((N, ξ_max, ξ_mean), ...).
     snapshots : ((N, ξ field), ...) damage fields at N spaced by √10, and at the end;
     n_evaluations : gust periods solved.
@@ -147,14 +199,25 @@ class EvolutionResult:
     xi_history: tuple[tuple[float, float, float], ...]
     snapshots: tuple[tuple[float, FloatArray], ...]
     n_evaluations: int
+    failure_mode: str | None = None
+    cycles_to_mode: dict[str, float] = field(default_factory=dict)
+    strength_index_max: float | None = None
+    saturated_extent: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        """The CLI's JSON keys."""
+        """The CLI's JSON keys (``evolve --json``): ``cycles_to_failure`` is the cycles of
+        the first mode reached, ``failure_mode`` that mode (or null), ``cycles_to_mode``
+        the cycles of each mode reached (in ``FAILURE_MODES`` order)."""
         return {
             "lambda": self.lam, "method": self.method, "failed": self.failed,
             "saturated": self.saturated, "cycles_to_failure": self.cycles_to_failure,
+            "failure_mode": self.failure_mode,
+            "cycles_to_mode": {m: self.cycles_to_mode[m] for m in failure.FAILURE_MODES
+                               if m in self.cycles_to_mode},
             "cycles": self.cycles, "xi_max": float(self.xi.max()),
             "xi_mean": float(self.xi.mean()),
+            "strength_index_max": self.strength_index_max,
+            "saturated_extent": self.saturated_extent,
             "lambda_fl_history": [list(p) for p in self.lambda_fl_history],
             "n_evaluations": self.n_evaluations,
         }
@@ -164,17 +227,19 @@ def evolve(plant: Plant, lam: float, *, law: DamageLaw | None = None, gust: Gust
            method: Literal["cycle-jump", "direct"] = "cycle-jump", max_cycles: float = 1e8,
            max_dxi: float = 0.01, rtol: float = 0.02,
            progress: Callable[[float, float], None] | None = None,
-           stop_xi_mean: float | None = None) -> EvolutionResult:
+           stop_xi_mean: float | None = None, all_modes: bool = False) -> EvolutionResult:
     """Grow damage at the operating λ̄ under a periodic gust until failure, saturation or
-    ``max_cycles`` (see the module docstring for the two methods).
+    ``max_cycles`` (see the module docstring for the two methods and the failure modes).
 
     max_dxi : cycle-jump bound on the change of any ξ over one jump.
     rtol : cycle-jump error control: the trapezoidal corrector may differ from the predictor
-        by at most rtol · max_dxi (else the jump is halved); failure is located to rtol/10
+        by at most rtol · max_dxi (else the jump is halved); a failure is located to rtol/10
         relative in N by bisection of the last jump.
     progress : optional callback progress(N, max_cycles).
     stop_xi_mean : cycle-jump only: stop (without failure) when the mean ξ over all
         elements and plies reaches this value, located by bisection of the last jump.
+    all_modes : cycle-jump only: carry on past the material modes, recording when each
+        further mode is reached (module docstring).
     """
     lam = check_number("lam", lam, 0.0)
     law = plant.case.damage_law if law is None else law
@@ -186,16 +251,28 @@ def evolve(plant: Plant, lam: float, *, law: DamageLaw | None = None, gust: Gust
     if method == "direct" and stop_xi_mean is not None:
         fail("stop_xi_mean", "None for method='direct' (only method='cycle-jump' stops at a "
              "mean xi)", stop_xi_mean)
+    if not isinstance(all_modes, bool):
+        fail("all_modes", "True or False", all_modes)
+    if method == "direct" and all_modes:
+        fail("all_modes", "False for method='direct' (only method='cycle-jump' carries on "
+             "past a material failure)", all_modes)
     lam_fl = flutter_boundary(plant, xi)
     hist = _History([(0.0, lam_fl)], [(0.0, float(xi.max()), float(xi.mean()))],
-                    [(0.0, xi.copy())])
+                    [(0.0, xi.copy())], law.xi_sat, plant.case.failure)
     if lam >= lam_fl:  # beyond the boundary of the initial state: fails at once
+        hist.reach("flutter", 0.0)
         return hist.result(lam, method, True, False, 0.0, 0.0, xi, 0)
     resp = periodic_response(plant, xi, lam, gust, law)
+    hist.strength(resp)
+    for mode in failure.material_failure(plant.case.failure, xi, law.xi_sat,
+                                         resp.strength_index):
+        hist.reach(mode, 0.0)  # the initial state has failed already
+    if hist.modes and not all_modes:
+        return hist.result(lam, method, True, False, 0.0, 0.0, xi, 1)
     if method == "direct":
         return _evolve_direct(plant, lam, law, gust, xi, resp, hist, int(max_cycles), progress)
     return _evolve_jump(plant, lam, law, gust, xi, resp, hist, float(max_cycles), max_dxi,
-                        rtol, progress, stop_xi_mean)
+                        rtol, progress, stop_xi_mean, all_modes)
 
 
 @dataclass
@@ -205,6 +282,10 @@ class _History:
     lfl: list[tuple[float, float]]
     xi: list[tuple[float, float, float]]
     snaps: list[tuple[float, FloatArray]]
+    xi_sat: float
+    criteria: failure.FailureCriteria
+    modes: dict[str, float] = field(default_factory=dict)
+    sidx: float | None = None
 
     def record(self, n: float, lam_fl: float, xi: FloatArray) -> None:
         self.lfl.append((n, lam_fl))
@@ -213,11 +294,32 @@ class _History:
     def snapshot(self, n: float, xi: FloatArray) -> None:
         self.snaps.append((n, xi.copy()))
 
+    def reach(self, mode: str, n: float) -> None:
+        """Mode ``mode`` first reached at N = n (later reaches are ignored)."""
+        self.modes.setdefault(mode, n)
+
+    def strength(self, resp: PeriodResponse) -> None:
+        """Keep the largest Hashin index met."""
+        if resp.strength_index is not None:
+            self.sidx = max(resp.strength_index, self.sidx or 0.0)
+
+    def pending(self) -> tuple[str, ...]:
+        """The material modes that are checked and not reached yet."""
+        on = {"saturation": self.criteria.saturation,
+              "ply_strength": self.criteria.ply_strength}
+        return tuple(m for m in failure.MATERIAL_MODES if on[m] and m not in self.modes)
+
     def result(self, lam: float, method: str, failed: bool, saturated: bool,
                n_fail: float | None, cycles: float, xi: FloatArray,
                n_eval: int) -> EvolutionResult:
-        return EvolutionResult(lam, method, failed, saturated, n_fail, cycles, xi,
-                               tuple(self.lfl), tuple(self.xi), tuple(self.snaps), n_eval)
+        first = min(self.modes, key=lambda m: (self.modes[m], failure.FAILURE_MODES.index(m)),
+                    default=None)
+        if first is not None:  # any mode reached: the first one is the failure
+            failed, n_fail = True, self.modes[first]
+        ext = failure.saturated_extent(xi, self.xi_sat, self.criteria.saturation_fraction)
+        return EvolutionResult(lam, method, failed, saturated and not failed, n_fail, cycles,
+                               xi, tuple(self.lfl), tuple(self.xi), tuple(self.snaps), n_eval,
+                               first, dict(self.modes), self.sidx, float(ext.max()))
 
 
 def _snapshot_due(n: float, snaps: list[tuple[float, FloatArray]]) -> bool:
@@ -244,14 +346,57 @@ def _locate_event(law: DamageLaw, xi: FloatArray, d_avg: FloatArray, dn: float, 
     return hi
 
 
+def _locate_material(mode: str, law: DamageLaw, xi: FloatArray, d_avg: FloatArray, dn: float,
+                     lam: float, gust: Gust, plant: Plant, n_cyc: float, rtol: float) -> float:
+    """Cycles into a jump of ``dn`` at which the material mode ``mode`` is first reached
+    (bisection to 0.1 rtol relative in N, as a flutter failure); returns the upper end.
+    The CDS is a function of ξ alone; ply strength needs the response at each trial ξ."""
+    crit = plant.case.failure
+
+    def reached(x: FloatArray) -> bool:
+        if mode == "saturation":
+            return failure.saturation_reached(crit, x, law.xi_sat)
+        p = current_plant(plant, x)
+        r = periodic_response(p, x, lam, gust, law)
+        return r.strength_index is not None and r.strength_index >= 1.0
+
+    lo, hi = 0.0, dn
+    while hi - lo > max(1.0, 0.1 * rtol * (n_cyc + hi)):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if reached(damage.grow(law, xi, d_avg, mid)) else (mid, hi)
+    return hi
+
+
+def _predict_correct(plant: Plant, xi: FloatArray, resp: PeriodResponse, dn: float, lam: float,
+                     gust: Gust, law: DamageLaw, tol: float
+                     ) -> tuple[FloatArray, FloatArray, Plant, float, int]:
+    """One cycle jump from ξ (response ``resp``) of up to ``dn`` cycles: Euler predictor,
+    trapezoidal corrector, halving until they differ by at most ``tol`` (or dn = 1).
+    Returns (ξ corrected, the averaged damage sum, the predictor's plant, dn, periods
+    solved)."""
+    k = 0
+    while True:
+        xi_p = damage.grow(law, xi, resp.damage_sum, dn)
+        plant_p = current_plant(plant, xi_p)
+        resp_p = periodic_response(plant_p, xi_p, lam, gust, law)
+        k += 1
+        d_avg = 0.5 * (resp.damage_sum + resp_p.damage_sum)
+        xi_c = damage.grow(law, xi, d_avg, dn)
+        err = float(np.max(np.abs(xi_c - xi_p)))
+        if err <= tol or dn <= 1.0:
+            return xi_c, d_avg, plant_p, dn, k
+        dn = max(dn / 2.0, 1.0)
+
+
 def _evolve_jump(plant: Plant, lam: float, law: DamageLaw, gust: Gust, xi: FloatArray,
                  resp: PeriodResponse, hist: _History, max_cycles: float, max_dxi: float,
                  rtol: float, progress: Callable[[float, float], None] | None,
-                 stop_xi_mean: float | None) -> EvolutionResult:
+                 stop_xi_mean: float | None, all_modes: bool) -> EvolutionResult:
     n_cyc = 0.0
     n_eval = 1
     failed = saturated = False
     n_fail: float | None = None
+    crit = plant.case.failure
     while n_cyc < max_cycles:
         r = damage.rate(law, xi, resp.damage_sum)
         r_max = float(r.max())
@@ -261,38 +406,58 @@ def _evolve_jump(plant: Plant, lam: float, law: DamageLaw, gust: Gust, xi: Float
             n_cyc = max_cycles if not saturated else n_cyc
             break
         dn = min(max(max_dxi / r_max, 1.0), remaining)
-        while True:
-            xi_p = damage.grow(law, xi, resp.damage_sum, dn)
-            plant_p = current_plant(plant, xi_p)
-            resp_p = periodic_response(plant_p, xi_p, lam, gust, law)
-            n_eval += 1
-            d_avg = 0.5 * (resp.damage_sum + resp_p.damage_sum)
-            xi_c = damage.grow(law, xi, d_avg, dn)
-            err = float(np.max(np.abs(xi_c - xi_p)))
-            if err <= rtol * max_dxi or dn <= 1.0:
-                break
-            dn = max(dn / 2.0, 1.0)
+        xi_c, d_avg, plant_p, dn, k = _predict_correct(plant, xi, resp, dn, lam, gust, law,
+                                                       rtol * max_dxi)
+        n_eval += k
         # the corrector is within rtol·max_dxi of the predictor: one basis serves both
         plant_c = current_plant(plant_p, xi_c)
         lam_fl_c = flutter_boundary(plant_c, xi_c)
         fails = lam >= lam_fl_c
         stops = stop_xi_mean is not None and float(xi_c.mean()) >= stop_xi_mean
-        if fails or stops:  # the event lies inside this jump: locate it
-            hi = _locate_event(law, xi, d_avg, dn, lam, plant_c, fails, stops, stop_xi_mean,
-                               n_cyc, rtol)
+        resp_c: PeriodResponse | None = None
+        if not (fails or stops):  # the response of the accepted state (the next start)
+            resp_c = periodic_response(plant_c, xi_c, lam, gust, law)
+            n_eval += 1
+        pending = hist.pending()
+        hits = [m for m in failure.material_failure(
+            crit, xi_c, law.xi_sat, None if resp_c is None else resp_c.strength_index)
+            if m in pending]
+        n_event = None
+        if fails or stops:  # flutter or the stop lies inside this jump: locate it
+            n_event = _locate_event(law, xi, d_avg, dn, lam, plant_c, fails, stops,
+                                    stop_xi_mean, n_cyc, rtol)
+        at = {m: _locate_material(m, law, xi, d_avg, dn, lam, gust, plant_c, n_cyc, rtol)
+              for m in hits}
+        before = {m: n for m, n in at.items() if n_event is None or n <= n_event}
+        for m, n in before.items():
+            hist.reach(m, n_cyc + n)
+        if before and not all_modes:  # a material mode first: the evolution ends there
+            hi = min(before.values())
+            xi = damage.grow(law, xi, d_avg, hi)
+            n_cyc += hi
+            plant = current_plant(plant_c, xi)
+            hist.record(n_cyc, flutter_boundary(plant, xi), xi)
+            hist.snapshot(n_cyc, xi)
+            failed = True
+            break
+        if n_event is not None:
+            hi = n_event
             xi = damage.grow(law, xi, d_avg, hi)
             n_cyc += hi
             failed = fails
             n_fail = n_cyc if fails else None
+            if fails:
+                hist.reach("flutter", n_cyc)
             plant = current_plant(plant_c, xi)
             hist.record(n_cyc, flutter_boundary(plant, xi), xi)
             hist.snapshot(n_cyc, xi)
             break
+        assert resp_c is not None
         xi = xi_c
         n_cyc += dn
         plant = plant_c
-        resp = periodic_response(plant, xi, lam, gust, law)
-        n_eval += 1
+        resp = resp_c
+        hist.strength(resp)
         hist.record(n_cyc, lam_fl_c, xi)
         if _snapshot_due(n_cyc, hist.snaps):
             hist.snapshot(n_cyc, xi)
@@ -312,6 +477,7 @@ def _evolve_direct(plant: Plant, lam: float, law: DamageLaw, gust: Gust, xi: Flo
     n_fail = None
     n = 0
     every = max(1, max_cycles // 200)
+    crit = plant.case.failure
     while n < max_cycles:
         xi_new = damage.grow(law, xi, resp.damage_sum, 1.0)
         n += 1
@@ -330,6 +496,12 @@ def _evolve_direct(plant: Plant, lam: float, law: DamageLaw, gust: Gust, xi: Flo
         if not resp.stable:
             failed = True
             n_fail = float(n)
+            hist.reach("flutter", n_fail)
+        else:
+            hist.strength(resp)
+            for mode in failure.material_failure(crit, xi, law.xi_sat, resp.strength_index):
+                hist.reach(mode, float(n))
+                failed = True
         if failed or n % every == 0:
             hist.record(float(n), flutter_boundary(plant, xi), xi)
         if failed or _snapshot_due(float(n), hist.snaps):

@@ -86,7 +86,7 @@ from numpy.typing import NDArray
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import InvalidValueError, check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics
+from ..kernels import aero, damage, dynamics, failure
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
@@ -101,7 +101,7 @@ from ..model.plant import (
     stress_operators,
     transfer,
 )
-from .evolution import gust_pressure_per_unit
+from .evolution import gust_pressure_per_unit, strength_index
 from .stability import FlutterEstimate, flutter_estimate
 
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "MAX_BUFFER", "MAX_SUBSTEPS",
@@ -427,9 +427,21 @@ class Simulator:
 
     @property
     def failure(self) -> str | None:
-        """Why the plate failed (naming ``q_inf``, its value and ``q_flutter``); None while
-        it has not."""
+        """Why the plate failed, ending with the mode in parentheses: "... the plate has
+        failed (flutter)" naming ``q_inf``, its value and ``q_flutter``, or
+        "(saturation)" / "(ply_strength)" naming the quantity that reached its limit and
+        the limit; None while it has not."""
         return self._s.failure
+
+    @property
+    def failure_mode(self) -> str | None:
+        """The mode of :attr:`failure`: one of ``failure.FAILURE_MODES`` (None while the
+        plate has not failed)."""
+        msg = self._s.failure
+        if msg is None:
+            return None
+        mode = msg.rsplit("(", 1)[-1].rstrip(")")
+        return mode if mode in failure.FAILURE_MODES else "flutter"
 
     # ------------------------------------------------------------------ state handling
     def reset(self) -> None:
@@ -781,7 +793,15 @@ class Simulator:
         """A damage update at s.time: count, grow ξ by the damage counted since the last
         update, refresh the operators once ξ has moved by more than OPERATOR_DXI from the
         state they were built for (stiffness, stresses, λ̄_FL; the basis when ξ moved by
-        REBASE_DXI). False when the plate has failed."""
+        REBASE_DXI). False when the plate has failed: flutter, then the material modes of
+        the case's [failure] with the kernels ``evolve`` uses -- the CDS by the grown ξ, ply
+        strength by the largest Hashin index over the samples buffered since the last count
+        (the whole interval unless more than MAX_BUFFER samples were counted early)."""
+        crit = self.case.failure
+        sidx = None
+        if crit.ply_strength and s.n_buffered > 0:
+            eta = np.concatenate(s.buffer, axis=0)
+            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta)
         self._count(s)
         dsum = s.dsum.mean(axis=1)
         s.dsum = np.zeros_like(s.dsum)
@@ -796,6 +816,19 @@ class Simulator:
                               f"(lambda_fl = {s.flutter.lam_fl:.6g}), at or below q_inf = "
                               f"{s.q:.6g} Pa (lambda_bar = {lam:.6g}): the plate has failed "
                               "(flutter)")
+        ext = failure.saturated_extent(s.xi, self.law.xi_sat, crit.saturation_fraction)
+        if crit.saturation and ext.max() >= crit.saturation_extent:
+            return self._fail(s, f"the damage grown by t = {s.time:.6g} s saturated "
+                              f"{ext.max():.4g} of ply {int(ext.argmax()) + 1}'s area (xi >= "
+                              f"{crit.saturation_fraction:g} xi_sat), at or above "
+                              f"failure.saturation_extent = {crit.saturation_extent:g}: the "
+                              "characteristic damage state is reached, the plate has failed "
+                              "(saturation)")
+        if sidx is not None and sidx >= 1.0:
+            return self._fail(s, f"the largest Hashin failure index of the damaged plies "
+                              f"reached {sidx:.6g} (>= 1) by t = {s.time:.6g} s at q_inf = "
+                              f"{s.q:.6g} Pa: a ply has failed, the plate has failed "
+                              "(ply_strength)")
         return True
 
     def _refresh_operators(self, s: SimulatorState) -> None:
@@ -827,8 +860,10 @@ class Simulator:
 
     # ---------------------------------------------------------------------- outputs
     @property
-    def outputs(self) -> dict[str, float | bool]:
-        """Current outputs (SI): see the module docstring of the FMU for descriptions."""
+    def outputs(self) -> dict[str, float | bool | int]:
+        """Current outputs (SI): see the module docstring of the FMU for descriptions.
+        ``failure_mode`` is an integer code: 0 while not failed, else 1 + the index of the
+        mode in ``failure.FAILURE_MODES`` (1 flutter, 2 saturation, 3 ply_strength)."""
         s = self._s
         n = self.plant.n
         eta = s.x[:n]
@@ -853,6 +888,7 @@ class Simulator:
             "flutter_margin": 1.0 - lam / lam_fl,
             "cycles": s.cycles,
             "failed": s.failed,
+            "failure_mode": failure.mode_code(self.failure_mode),
         }
 
     @property

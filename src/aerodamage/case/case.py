@@ -1,8 +1,8 @@
 """The analysis case as frozen dataclasses, and the quantities derived from it (Eqs. 4-6).
 
 A :class:`Case` says everything the physics needs: planform, layup, lamina, edge
-conditions, the aerodynamic parameters, the mesh, the initial damage, the growth law and
-the periodic gust. It is built, validated, from a TOML case file by
+conditions, the aerodynamic parameters, the mesh, the initial damage, the growth law, the
+periodic gust and the failure criteria. It is built, validated, from a TOML case file by
 :func:`aerodamage.case.loader.case_from_dict` (the keys are those of
 :mod:`aerodamage.case.schema`), so the physics can assume valid values. Units are SI:
 lengths in m, moduli in Pa, density in kg/m^3, angles in degrees.
@@ -17,6 +17,7 @@ from typing import Any
 from ..checks import InvalidValueError, check_number
 from ..kernels import aero
 from ..kernels.damage import DamageLaw
+from ..kernels.failure import FailureCriteria
 from ..kernels.gust import Gust
 from ..kernels.laminate import Layup
 from ..kernels.materials import Lamina, xi_limit
@@ -109,6 +110,7 @@ class Case:
     xi_uniform: float = 0.0
     damage_law: DamageLaw = field(default_factory=DamageLaw)
     gust: Gust = field(default_factory=Gust)
+    failure: FailureCriteria = field(default_factory=FailureCriteria)
     source: str = field(default="", compare=False)
 
     # ------------------------------------------------------------ derived quantities

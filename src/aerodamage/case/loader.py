@@ -28,9 +28,10 @@ from typing import Any, TypeVar
 
 from ..checks import MISSING, InvalidValueError, allowed_range, fail
 from ..kernels.damage import DamageLaw
+from ..kernels.failure import FailureCriteria
 from ..kernels.gust import Gust
 from ..kernels.laminate import Layup
-from ..kernels.materials import MATERIALS, Lamina, isotropic, xi_limit
+from ..kernels.materials import MATERIALS, STRENGTHS, Lamina, PlyStrengths, isotropic, xi_limit
 from . import schema
 from .case import Aero, Case, CaseError, Geometry, MeshSpec, check_xi_uniform
 
@@ -194,8 +195,9 @@ def _mesh(data: Mapping[str, Any], model: str) -> MeshSpec:
     return MeshSpec(nx=nx, ny=ny, n_modes=n_modes, n_modes_dynamics=n_dyn)
 
 
-def _damage_law(d: Mapping[str, Any], material: Lamina) -> DamageLaw:
-    """The growth law of Eq. 25 from [damage] (k given, or fixed by rate at a stress)."""
+def _damage_law(d: Mapping[str, Any], material: Lamina, endurance: float) -> DamageLaw:
+    """The growth law of Eq. 25 from [damage] (k given, or fixed by rate at a stress), with
+    the endurance limit of [failure]."""
     n = _get(d, "damage.n")
     lim = xi_limit(material)
     xi_sat = _get(d, "damage.xi_sat")
@@ -206,7 +208,7 @@ def _damage_law(d: Mapping[str, Any], material: Lamina) -> DamageLaw:
     common: dict[str, float] = {
         "xi_sat": xi_sat, "sigma_ref": _get(d, "damage.threshold"),
         "C_m": _get(d, "damage.C_m"), "V_L": _get(d, "damage.V_L"),
-        "alpha_ref": _get(d, "damage.alpha_ref")}
+        "alpha_ref": _get(d, "damage.alpha_ref"), "endurance": endurance}
     if "k" in d:
         if "rate" in d or "reference_stress" in d:
             fail("damage.k", "not together with damage.rate or damage.reference_stress (give "
@@ -218,7 +220,44 @@ def _damage_law(d: Mapping[str, Any], material: Lamina) -> DamageLaw:
     if sigma <= common["sigma_ref"]:
         fail("damage.reference_stress", f"{allowed_range(common['sigma_ref'], lo_open=True)} "
              "Pa (above damage.threshold)", sigma)
+    if sigma < endurance:
+        fail("damage.reference_stress", f"{allowed_range(endurance)} Pa (at or above "
+             "failure.endurance_limit, which a cycle must reach to add damage)", sigma)
     return _build("damage", lambda: DamageLaw.from_rate(rate, sigma, n, **common))
+
+
+def _failure(data: Mapping[str, Any], material: Lamina,
+             preset: bool) -> tuple[FailureCriteria, float]:
+    """The failure criteria of [failure] and its endurance limit [Pa] (which belongs to the
+    growth law). The ply strengths: all five given, or none (the preset lamina's published
+    ones, ``materials.STRENGTHS``); ply_strength defaults to whether they are known, and
+    the criteria keep the strengths only when ply_strength is on (one case, one value)."""
+    sec = _table(data, "failure", required=False)
+    _check_keys(sec, "failure", {})
+    given = {k: _get(sec, f"failure.{k}") for k in schema.STRENGTH_KEYS if k in sec}
+    strengths: PlyStrengths | None = None
+    if given:
+        missing = [k for k in schema.STRENGTH_KEYS if k not in given]
+        if missing:
+            row = schema.key(f"failure.{missing[0]}")
+            fail(row.path, f"{row.allowed} (give all five ply strengths "
+                 f"{', '.join(schema.STRENGTH_KEYS)}, or none for the preset's)", MISSING)
+        strengths = _build("failure", lambda: PlyStrengths(**given))
+    elif preset:
+        strengths = STRENGTHS.get(material.name)
+    check = _get(sec, "failure.ply_strength")
+    if check is None:
+        check = strengths is not None
+    elif check and strengths is None:
+        fail("failure.ply_strength", "false, or true with the five ply strengths "
+             f"{', '.join(f'failure.{k}' for k in schema.STRENGTH_KEYS)} (the lamina "
+             f"{material.name!r} has no published strengths in the presets)", check)
+    criteria = _build("failure", lambda: FailureCriteria(
+        saturation=_get(sec, "failure.saturation"),
+        saturation_fraction=_get(sec, "failure.saturation_fraction"),
+        saturation_extent=_get(sec, "failure.saturation_extent"),
+        ply_strength=check, strengths=strengths if check else None))
+    return criteria, _get(sec, "failure.endurance_limit")
 
 
 def _gust(data: Mapping[str, Any]) -> Gust:
@@ -243,12 +282,15 @@ def _case(data: Mapping[str, Any], source: str) -> Case:
     d = _table(data, "damage", required=False)
     _check_keys(d, "damage", {})
     xi = check_xi_uniform(_get(d, "damage.xi_uniform"), material)
-    law = _damage_law(d, material)
+    mat_sec = data.get("material", {})
+    preset = isinstance(mat_sec, Mapping) and _get(mat_sec, "material.type") == "preset"
+    failure, endurance = _failure(data, material, preset)
+    law = _damage_law(d, material, endurance)
     gust = _gust(data)
     return Case(name=(Path(source).stem if source else "case") if name is None else name,
                 description=_get(data, "description"), geometry=geometry, layup=layup,
                 material=material, edges=edges, aero=aero, mesh=mesh, xi_uniform=xi,
-                damage_law=law, gust=gust, source=source)
+                damage_law=law, gust=gust, failure=failure, source=source)
 
 
 def case_from_dict(data: Mapping[str, Any], *, source: str = "") -> Case:

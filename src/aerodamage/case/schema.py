@@ -38,13 +38,16 @@ from pathlib import Path
 from typing import Any, Final, Literal
 
 from ..checks import allowed_range, check_choice, check_integer, check_number, fail
-from ..kernels.damage import DamageLaw
-from ..kernels.materials import MATERIALS
+from ..kernels.damage import DEFAULT_ENDURANCE_LIMIT, DamageLaw
+from ..kernels.failure import DEFAULT_SATURATION_EXTENT, DEFAULT_SATURATION_FRACTION
+from ..kernels.materials import AS4_3502_STRENGTHS, MATERIALS, STRENGTHS
 from ..kernels.plate import BC_TYPES, PLATE_EDGES
 from .case import Case
 
 __all__ = [
     "CASE_KEYS",
+    "DEFAULT_ENDURANCE_LIMIT",
+    "STRENGTH_KEYS",
     "FLUTTER_UPDATE_INTERVAL_MIN",
     "FMU_PARAMETERS",
     "INITIAL_STATES",
@@ -428,6 +431,38 @@ CASE_KEYS: tuple[Key, ...] = (
         "one period of a sampled gust, evenly spaced over 2 pi/omega (replaces the "
         "harmonic gust)", min_items=8, default=None, default_text="none (harmonic)",
         fmu="none"),
+    # ---------------------------------------------------------------- [failure]
+    # flutter is always checked; the material modes and the fatigue threshold
+    # (kernels/failure.py, kernels/damage.py; the defaults' calibration in
+    # docs/reproduction.md)
+    Key("failure", "saturation", "bool",
+        "check the characteristic damage state (Reifsnider's CDS: matrix cracking saturated "
+        "over failure.saturation_extent of a ply)", default=True),
+    Key("failure", "saturation_fraction", "float",
+        "a ply of an element counts as saturated at xi >= this fraction of damage.xi_sat",
+        unit="1", lo=0.0, lo_open=True, hi=1.0, default=DEFAULT_SATURATION_FRACTION),
+    Key("failure", "saturation_extent", "float",
+        "critical saturated fraction of a ply's planform area (the CDS mode)", unit="1",
+        lo=0.0, lo_open=True, hi=1.0, default=DEFAULT_SATURATION_EXTENT),
+    Key("failure", "ply_strength", "bool",
+        "check the Hashin (1980) criteria of the damaged plies (residual Y_T and S follow "
+        "the residual E2 and G12)", default=None,
+        default_text="true when the strengths are known (a preset lamina with published "
+        "strengths, or all five given)", fmu_start=True),
+    *(Key("failure", name, "float", text, unit="Pa", lo=0.0, lo_open=True, default=None,
+          default_text=f"the preset lamina's published value "
+          f"(AS4/3502: {getattr(AS4_3502_STRENGTHS, name) / 1e6:.4g} MPa)",
+          fmu_start=float(getattr(AS4_3502_STRENGTHS, name)))
+      for name, text in (
+          ("X_T", "ply tensile strength along the fibres"),
+          ("X_C", "ply compressive strength along the fibres (a positive number)"),
+          ("Y_T", "ply tensile strength across the fibres (undamaged)"),
+          ("Y_C", "ply compressive strength across the fibres (a positive number)"),
+          ("S", "ply in-plane shear strength (undamaged)"))),
+    Key("failure", "endurance_limit", "float",
+        "fatigue threshold: a cycle whose peak transverse tensile ply stress is below it adds "
+        "no damage (the paper's lower bound of dynamic pressure)", unit="Pa", lo=0.0,
+        default=DEFAULT_ENDURANCE_LIMIT),
 )
 
 #: Smallest ``max_substep`` [s] other than 0 (automatic): every internal step is one stress
@@ -459,14 +494,17 @@ SIMULATOR_SETTINGS: tuple[Key, ...] = (
         choices=INITIAL_STATES, default="periodic", fmu="only"),
 )
 
-#: The tables of a case file, in order; ``damage`` and ``gust`` may be left out.
+#: The tables of a case file, in order; ``damage``, ``gust`` and ``failure`` may be left
+#: out.
 SECTIONS: tuple[str, ...] = ("geometry", "layup", "material", "edges", "aero", "mesh",
-                             "damage", "gust")
+                             "damage", "gust", "failure")
 #: Every parameter of the FMU, in the order it declares them.
 FMU_PARAMETERS: tuple[Key, ...] = tuple(
     k for k in CASE_KEYS if k.fmu != "none") + SIMULATOR_SETTINGS
 
 _BY_PATH: dict[str, Key] = {k.path: k for k in CASE_KEYS + SIMULATOR_SETTINGS}
+#: The ``[failure]`` keys of the five ply strengths (the fields of ``materials.PlyStrengths``).
+STRENGTH_KEYS: tuple[str, ...] = ("X_T", "X_C", "Y_T", "Y_C", "S")
 _LAMINA_KEYS = ("E1", "E2", "nu12", "G12", "rho", "C3", "C8", "C13", "C16")
 
 
@@ -513,7 +551,8 @@ def _is_default_calibration(law: DamageLaw) -> bool:
         ref = DamageLaw.from_rate(key("damage.rate").default,
                                   key("damage.reference_stress").default, law.n,
                                   xi_sat=law.xi_sat, sigma_ref=law.sigma_ref, C_m=law.C_m,
-                                  V_L=law.V_L, alpha_ref=law.alpha_ref)
+                                  V_L=law.V_L, alpha_ref=law.alpha_ref,
+                                  endurance=law.endurance)
     except ValueError:
         return False
     return ref == law
@@ -553,7 +592,15 @@ def fmu_start_values(case: Case) -> dict[str, Any]:
         "damage.threshold": law.sigma_ref, "damage.C_m": law.C_m, "damage.V_L": law.V_L,
         "damage.alpha_ref": law.alpha_ref,
         "gust.kind": g.kind, "gust.amplitude": g.amplitude, "gust.omega": g.omega,
+        "failure.saturation": case.failure.saturation,
+        "failure.saturation_fraction": case.failure.saturation_fraction,
+        "failure.saturation_extent": case.failure.saturation_extent,
+        "failure.ply_strength": case.failure.ply_strength,
+        "failure.endurance_limit": law.endurance,
     }
+    strengths = case.failure.strengths or STRENGTHS.get(lam.name)
+    if strengths is not None:
+        values.update({f"failure.{k}": float(getattr(strengths, k)) for k in STRENGTH_KEYS})
     if calibrated:
         values["damage.rate"] = key("damage.rate").default
         values["damage.reference_stress"] = key("damage.reference_stress").default

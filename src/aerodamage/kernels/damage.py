@@ -65,8 +65,22 @@ counting blocks. For D frozen over Delta N blocks the ODE integrates in closed f
 (:func:`grow`, using expm1 for accuracy). It stays in [xi, xi_sat] for every dN >= 0,
 including dN = inf.
 
+Fatigue threshold (endurance limit)
+-----------------------------------
+Talreja's fatigue-life diagram (R. Talreja, "Fatigue of composite materials: damage
+mechanisms and fatigue-life diagrams", Proc. R. Soc. Lond. A 378:461-475, 1981) has a
+lower bound, the fatigue limit of the matrix, below which the cyclic strain starts no
+matrix crack and no crack grows. ``DamageLaw.endurance`` is that bound in stress: a cycle
+whose peak tensile transverse stress is below it adds exactly zero damage, one at or above
+it adds the full sigma_bar^m (a cut-off of the cycle, unlike ``sigma_ref``, which shifts
+every cycle's driving stress). It is the paper's "lower bound of dynamic pressure ... at
+which the presence of damage will not lead to failure since significant stresses are not
+present" (Fig. 6): below it nothing grows, so no material mode is ever reached. Where the
+limit sits relative to the stresses of a case is a calibration (the case's
+``failure.endurance_limit``; docs/reproduction.md).
+
 Rainflow counting and the driving stress of a cycle are in :mod:`.rainflow`;
-:func:`block_damage_sum` applies it with a law's exponent and threshold.
+:func:`block_damage_sum` applies it with a law's exponent, threshold and endurance limit.
 """
 
 from __future__ import annotations
@@ -81,6 +95,7 @@ from ..checks import allowed_range, check_number, fail
 from .rainflow import Driving, rainflow_damage_sum
 
 __all__ = [
+    "DEFAULT_ENDURANCE_LIMIT",
     "DEFAULT_N",
     "DEFAULT_REFERENCE_RATE",
     "DEFAULT_REFERENCE_STRESS",
@@ -109,6 +124,12 @@ DEFAULT_REFERENCE_RATE: float = 1.0e-5
 #: Default characteristic damage state: the largest xi in the paper's Table 1 (0.4), which
 #: is below AS4/3502's xi_limit = 0.783 (materials.xi_limit).
 DEFAULT_XI_SAT: float = 0.4
+#: Default endurance limit of matrix cracking (the case file's ``failure.endurance_limit``):
+#: 5 MPa peak transverse stress, a quarter of DEFAULT_REFERENCE_STRESS. With that law's
+#: exponent 7 a cycle at the limit would add (1/4)^7 = 6e-5 of the reference rate, so the
+#: cut-off removes only cycles that hardly grow damage anyway, yet it bounds from below the
+#: loads that grow any (the calibration is in docs/reproduction.md, "Failure modes").
+DEFAULT_ENDURANCE_LIMIT: float = 5.0e6
 #: Largest accepted n: with m = 2n + 1 <= 21, sigma^m stays finite in float64 for stresses
 #: up to ~1e14 Pa. Paris-type exponents for matrix cracking are well below this.
 _N_MAX: float = 10.0
@@ -144,7 +165,13 @@ class DamageLaw:
         :func:`check_saturation`.
     sigma_ref : float, >= 0
         Threshold stress in Pa: cycles whose driving stress is at or below it add nothing,
-        and above it sigma_bar is reduced by sigma_ref. Default 0.
+        and above it sigma_bar is reduced by sigma_ref (a shift, as a Paris-type threshold).
+        Default 0.
+    endurance : float, >= 0
+        Endurance limit of matrix cracking in Pa (the case's ``failure.endurance_limit``):
+        a cycle whose peak tensile transverse stress is below it adds exactly no damage, one
+        at or above it the full law (a cut-off, not a shift). See "Fatigue threshold" in the
+        module docstring. Default DEFAULT_ENDURANCE_LIMIT (5 MPa), the case file's.
     """
 
     k: float = _DEFAULT_K
@@ -154,6 +181,7 @@ class DamageLaw:
     alpha_ref: float = 1.0
     xi_sat: float = DEFAULT_XI_SAT
     sigma_ref: float = 0.0
+    endurance: float = DEFAULT_ENDURANCE_LIMIT
 
     def __post_init__(self) -> None:
         # (field, lower bound, lower bound open, upper bound, unit); keys DamageLaw.<field>
@@ -165,6 +193,7 @@ class DamageLaw:
             ("alpha_ref", 0.0, True, None, ""),
             ("xi_sat", 0.0, True, None, ""),
             ("sigma_ref", 0.0, False, None, "Pa"),
+            ("endurance", 0.0, False, None, "Pa"),
         )
         for name, lo, lo_open, hi, unit in fields:
             v = check_number(f"DamageLaw.{name}", getattr(self, name), lo, hi,
@@ -200,16 +229,20 @@ class DamageLaw:
         C_m: float = 1.0,
         V_L: float = 1.0,
         alpha_ref: float = 1.0,
+        endurance: float = DEFAULT_ENDURANCE_LIMIT,
     ) -> DamageLaw:
         """Law whose undamaged rate is ``rate_at_sigma`` xi per cycle for one full cycle of
-        peak transverse stress ``sigma`` (Pa, > sigma_ref). That is,
+        peak transverse stress ``sigma`` (Pa, > sigma_ref and >= endurance). That is,
         ``rate_coefficient * (sigma - sigma_ref)^(2n+1) = rate_at_sigma``. k is solved for
         and the other factors are kept as given."""
         r = check_number("rate_at_sigma", rate_at_sigma, 0.0)
         s = check_number("sigma_ref", sigma_ref, 0.0, unit="Pa")
+        e = check_number("endurance", endurance, 0.0, unit="Pa")
         sig = check_number("sigma", sigma)
         if not sig > s:
             fail("sigma", f"{allowed_range(s, lo_open=True)} Pa (above sigma_ref)", sig)
+        if not sig >= e:
+            fail("sigma", f"{allowed_range(e)} Pa (at or above the endurance limit)", sig)
         nn = check_number("n", n, 0.0, _N_MAX, lo_open=True)
         cm = check_number("C_m", C_m, 0.0, lo_open=True, unit="1/(Pa m^2)")
         vl = check_number("V_L", V_L, 0.0, lo_open=True, unit="m^3")
@@ -222,7 +255,8 @@ class DamageLaw:
         if not (math.isfinite(k) and (k > 0.0 or r == 0.0)):
             fail("rate_at_sigma", "a value for which k = rate_at_sigma alpha_ref / (C_m^(n+1) "
                  "V_L^n (sigma - sigma_ref)^(2n+1)) neither over- nor underflows float64", r)
-        return cls(k=k, n=nn, C_m=cm, V_L=vl, alpha_ref=ar, xi_sat=xi_sat, sigma_ref=s)
+        return cls(k=k, n=nn, C_m=cm, V_L=vl, alpha_ref=ar, xi_sat=xi_sat, sigma_ref=s,
+                   endurance=e)
 
     def scaled(self, factor: float) -> DamageLaw:
         """Copy with the rate coefficient multiplied by ``factor`` (>= 0), e.g. for calibration."""
@@ -251,10 +285,11 @@ def block_damage_sum(
     periodic: bool = False,
     min_range: float = 0.0,
 ) -> NDArray[np.float64]:
-    """:func:`rainflow_damage_sum` with the law's exponent and threshold (sigma_ref)."""
+    """:func:`rainflow_damage_sum` with the law's exponent, threshold (sigma_ref) and
+    endurance limit (a cycle with a peak below ``law.endurance`` adds exactly 0)."""
     return rainflow_damage_sum(
         sigma, law.exponent, threshold=law.sigma_ref, driving=driving, periodic=periodic,
-        min_range=min_range,
+        min_range=min_range, endurance=law.endurance,
     )
 
 

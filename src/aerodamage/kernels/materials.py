@@ -118,7 +118,10 @@ __all__ = [
     "isotropic",
     "orthotropic",
     "AS4_3502",
+    "AS4_3502_STRENGTHS",
     "MATERIALS",
+    "STRENGTHS",
+    "PlyStrengths",
     "get_material",
     "damaged_properties",
     "damaged_properties_as_printed",
@@ -220,6 +223,43 @@ AS4_3502: Lamina = Lamina(
 
 #: Registry of preset materials by name.
 MATERIALS: dict[str, Lamina] = {AS4_3502.name: AS4_3502}
+
+
+@dataclass(frozen=True)
+class PlyStrengths:
+    """Static strengths of an undamaged unidirectional ply in its material axes [Pa], all
+    > 0 (compressive strengths as positive numbers): X_T / X_C along the fibres in tension /
+    compression, Y_T / Y_C across them, S in-plane shear. They feed the ply-strength
+    failure mode (``kernels/failure.py``: Hashin 1980, with Y_T and S degraded by the
+    matrix-cracking damage)."""
+
+    X_T: float
+    X_C: float
+    Y_T: float
+    Y_C: float
+    S: float
+
+    def __post_init__(self) -> None:
+        for field in ("X_T", "X_C", "Y_T", "Y_C", "S"):
+            value = check_number(field, getattr(self, field), 0.0, lo_open=True, unit="Pa")
+            object.__setattr__(self, field, value)
+
+
+#: Published static strengths of AS4/3502 unidirectional tape (room temperature, dry):
+#: X_T = 258 ksi, X_C = 204 ksi, Y_T = 7.76 ksi, Y_C = 34.6 ksi, S = 14.8 ksi, the
+#: MIL-HDBK-17 lamina values of AS4/3502 (docs/verification.md, "Ply strengths", gives the
+#: provenance and the cross-check against Daniel & Ishai's AS4/3501-6), converted with the
+#: exact PSI: 1779 / 1407 / 53.5 / 238.6 / 102.0 MPa.
+AS4_3502_STRENGTHS: PlyStrengths = PlyStrengths(
+    X_T=258.0e3 * PSI,
+    X_C=204.0e3 * PSI,
+    Y_T=7.76e3 * PSI,
+    Y_C=34.6e3 * PSI,
+    S=14.8e3 * PSI,
+)
+
+#: Published ply strengths of the preset materials, by the preset's name.
+STRENGTHS: dict[str, PlyStrengths] = {AS4_3502.name: AS4_3502_STRENGTHS}
 
 
 def get_material(name: str) -> Lamina:

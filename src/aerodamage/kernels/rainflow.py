@@ -191,14 +191,22 @@ def _cycle_damage(
     driving: Driving,
     threshold: float,
     min_range: float,
+    endurance: float = 0.0,
 ) -> NDArray[np.float64]:
-    """w * sigma_bar^m of the cycles (a_j, b_j) (points of a cycle, either order)."""
+    """w * sigma_bar^m of the cycles (a_j, b_j) (points of a cycle, either order); cycles
+    whose peak (driving "peak") or tensile range (driving "range") is below ``endurance``
+    add exactly 0."""
     hi = np.maximum(a, b)
     if driving == "peak":
         sb = hi - threshold
+        below = hi < endurance if endurance > 0.0 else None
     else:
-        sb = np.maximum(hi, 0.0) - np.maximum(np.minimum(a, b), 0.0) - threshold
+        tensile = np.maximum(hi, 0.0) - np.maximum(np.minimum(a, b), 0.0)
+        sb = tensile - threshold
+        below = tensile < endurance if endurance > 0.0 else None
     np.maximum(sb, 0.0, out=sb)
+    if below is not None:
+        sb[below] = 0.0
     dmg = _power(sb, exponent)
     if weight != 1.0:
         dmg *= weight
@@ -208,9 +216,11 @@ def _cycle_damage(
     return dmg
 
 
-def _check_options(exponent: float, threshold: float, driving: str, min_range: float) -> None:
+def _check_options(exponent: float, threshold: float, driving: str, min_range: float,
+                   endurance: float = 0.0) -> None:
     check_number("exponent", exponent, 0.0, lo_open=True)
     check_number("threshold", threshold, 0.0, unit="Pa")
+    check_number("endurance", endurance, 0.0, unit="Pa")
     check_number("min_range", min_range, 0.0)
     check_choice("driving", driving, ("peak", "range"))
 
@@ -224,6 +234,7 @@ def _remove_closed_cycles(
     driving: Driving,
     threshold: float,
     min_range: float,
+    endurance: float = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """Remove all closed (full) rainflow cycles with vectorised four-point sweeps, adding
     their damage to ``out`` (per signal). Returns the residue (same layout)."""
@@ -246,7 +257,8 @@ def _remove_closed_cycles(
             cand &= (k - first) % 2 == 0
         i = np.flatnonzero(cand)
         i += 1
-        dmg = _cycle_damage(v[i], v[i + 1], 1.0, exponent, driving, threshold, min_range)
+        dmg = _cycle_damage(v[i], v[i + 1], 1.0, exponent, driving, threshold, min_range,
+                            endurance)
         out += np.bincount(sg[i], weights=dmg, minlength=n_sig)
         keep = np.ones(v.size, dtype=bool)
         keep[i] = False
@@ -264,12 +276,14 @@ def _residue_damage(
     driving: Driving,
     threshold: float,
     min_range: float,
+    endurance: float = 0.0,
 ) -> None:
     """Every remaining range (no NaN) is a half cycle."""
     if v.size < 2:
         return
     pair = np.flatnonzero(~np.isnan(np.diff(v)))
-    dmg = _cycle_damage(v[pair], v[pair + 1], 0.5, exponent, driving, threshold, min_range)
+    dmg = _cycle_damage(v[pair], v[pair + 1], 0.5, exponent, driving, threshold, min_range,
+                        endurance)
     out += np.bincount(sg[pair], weights=dmg, minlength=n_sig)
 
 
@@ -281,6 +295,7 @@ def rainflow_damage_sum(
     driving: Driving = "peak",
     periodic: bool = False,
     min_range: float = 0.0,
+    endurance: float = 0.0,
 ) -> NDArray[np.float64]:
     """Rainflow damage sum ``sum_c w_c sigma_bar_c^exponent`` of every signal.
 
@@ -300,6 +315,10 @@ def rainflow_damage_sum(
         Count the history as one period of a repeating load (all cycles closed).
     min_range : float >= 0
         Cycles with range <= min_range add nothing.
+    endurance : float >= 0
+        Endurance limit [Pa] (``DamageLaw.endurance``): a cycle whose peak (driving "peak")
+        or tensile range (driving "range") is below it adds exactly nothing; at or above it,
+        the cycle adds its full w sigma_bar^m (a cut-off, not a shift like ``threshold``).
 
     Returns
     -------
@@ -307,13 +326,13 @@ def rainflow_damage_sum(
     cycles have weight w = 1 and residue half cycles w = 0.5. Histories with n_t < 2 give 0.
     """
     x = _as_history(sigma)
-    _check_options(exponent, threshold, driving, min_range)
+    _check_options(exponent, threshold, driving, min_range, endurance)
     trail = x.shape[1:]
     n_sig = int(np.prod(trail, dtype=np.int64))
     out = np.zeros(n_sig, dtype=np.float64)
     if x.shape[0] < 2 or n_sig == 0:
         return out.reshape(trail)
-    opts = (float(exponent), driving, float(threshold), float(min_range))
+    opts = (float(exponent), driving, float(threshold), float(min_range), float(endurance))
     v, sg = _flat_reversals(x.reshape(x.shape[0], n_sig))
     v, sg = _remove_closed_cycles(v, sg, n_sig, out, *opts)
     if periodic:
