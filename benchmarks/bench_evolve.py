@@ -7,10 +7,11 @@ Run:  .venv/bin/python benchmarks/bench_evolve.py        (prints markdown tables
 What it measures (wall time, one run each, single-threaded BLAS):
 
 1. ``evolve(build_plant(case, case.mesh.n_modes_dynamics), 18.0)`` for ``paper-cantilever``
-   (cycle-jump, up to the default 1e8 cycles). In this model lambda_bar = 18 does not fail:
-   the flutter boundary drops from 20.4 to about 19.5 as the damage grows, then recovers, so
-   the run ends at the 1e8-cycle limit; the table says so and gives the lowest lambda_FL.
-   The same at lambda_bar = 19.9, which fails.
+   (cycle-jump, up to the default 1e8 cycles). In this model lambda_bar = 18 never reaches
+   flutter (the flutter boundary drops from 20.4 to about 19.5 as the damage grows, then
+   recovers); with the default [failure] criteria it fails by the characteristic damage
+   state (issue 11), so the run ends there; the table names the mode and gives the lowest
+   lambda_FL. The same at lambda_bar = 19.9, which fails by flutter.
 2. direct vs cycle-jump on the failing case of ``tests/test_evolution.py``: lambda_bar = 19.8,
    ``law = case.damage_law.scaled(2.0)``, 12 modes; cycles to failure of both, their relative
    difference, wall times and the speed-up. Then the same at the unscaled law, run directly
@@ -18,8 +19,8 @@ What it measures (wall time, one run each, single-threaded BLAS):
 3. an *estimate* of the direct method at lambda_bar = 18 up to 1e8 cycles (per-cycle cost of a
    short direct run on the 16-mode plant times 1e8).
 
-Targets: lambda_bar = 18 with cycle-jump in < 60 s (time to the 1e8-cycle limit here, since
-it does not fail); the direct vs cycle-jump speed-up is reported (no target).
+Targets: lambda_bar = 18 with cycle-jump in < 60 s (to its failure, or to the 1e8-cycle
+limit when the material modes are off); the direct vs cycle-jump speed-up is reported (no target).
 Ends with ``RESULT key=value`` lines for ``run_all.py``.
 """
 
@@ -50,7 +51,7 @@ def timed(fn: Any, *args: Any, **kwargs: Any) -> tuple[Any, float]:
 
 def outcome(res: Any) -> str:
     if res.failed:
-        return "fails"
+        return f"fails ({res.failure_mode})"
     if res.saturated:
         return "saturates (no failure)"
     return f"no failure by {res.cycles:.3g} cycles"

@@ -166,6 +166,35 @@ def flutter_boundary(plant: Plant, xi: FloatArray) -> float:
     return flutter.flutter_lambda(reduced_system(p, xi), p.damping_per_lambda).lam_fl
 
 
+def endurance_lambda(plant: Plant, *, law: DamageLaw | None = None, gust: Gust | None = None,
+                     rtol: float = 1e-4) -> float:
+    """The lower bound of dynamic pressure of the fatigue threshold (the paper's Fig. 6): the
+    λ̄ at which the largest peak transverse ply stress σ2 of the periodic gust response of
+    the initial damage state reaches the endurance limit (``law.endurance``). Below it no
+    cycle adds damage, so the damage never grows and no material mode is ever reached.
+    Found by bisection in [0, λ̄_FL) to ``rtol`` relative (the peak grows with λ̄: the
+    gust load grows with q and the response with the approach to flutter); λ̄_FL itself if
+    the stresses stay below the limit up to it, 0 for a zero limit."""
+    law = plant.case.damage_law if law is None else law
+    gust = plant.case.gust if gust is None else gust
+    check_number("rtol", rtol, 0.0, lo_open=True)
+    if law.endurance == 0.0:
+        return 0.0
+    xi = damage_field(plant.model, plant.case.xi_uniform)
+    lam_fl = flutter_boundary(plant, xi)
+
+    def peak(lam: float) -> float:
+        return float(periodic_response(plant, xi, lam, gust, law).sigma2.max())
+
+    lo, hi = 0.0, lam_fl * (1.0 - 1e-6)
+    if peak(hi) < law.endurance:
+        return lam_fl
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if peak(mid) >= law.endurance else (mid, hi)
+    return hi
+
+
 # ----------------------------------------------------------------------------- evolve
 @dataclass(frozen=True)
 class EvolutionResult:

@@ -65,7 +65,7 @@ def root_locus_figure(results: FlutterSummary | Sequence[FlutterSummary], *, tit
 
 def evolution_figure(result: EvolutionResult, *, title: str = "") -> Any:
     """λ̄_FL (top) and ξ max / mean (bottom) against cycles for an ``EvolutionResult``
-    (Fig. 9 style), with the operating λ̄ dashed and the failure point marked."""
+    (Fig. 9 style), with the operating λ̄ dashed and the failure point marked with its mode."""
     import numpy as np
 
     plt = pyplot()
@@ -77,7 +77,7 @@ def evolution_figure(result: EvolutionResult, *, title: str = "") -> Any:
     ax1.axhline(result.lam, color="k", ls="--", lw=0.9, label=r"operating $\bar\lambda$")
     if result.failed and result.cycles_to_failure is not None:
         ax1.plot([max(result.cycles_to_failure, 1.0)], [result.lam], "rx", ms=9,
-                 label="failure")
+                 label=f"failure ({result.failure_mode})")
     ax1.set_ylabel(r"$\bar\lambda_{FL}$")
     ax1.legend(fontsize=8)
     n2 = np.maximum(x[:, 0], 1.0)

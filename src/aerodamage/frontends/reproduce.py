@@ -3,6 +3,11 @@
 ``aerodamage reproduce --out DIR`` writes ``table2.csv``, ``table2.md``, ``fig3.png`` ...
 ``fig9.png`` and ``results.json`` (the numbers quoted in ``docs/reproduction.md``).
 Matplotlib is imported lazily through ``plots``.
+
+The evolutions behind Figs. 6-9 run with ``all_modes=True`` (``analysis/evolution.py``): past
+a material failure, so that Fig. 6 has one curve per failure mode (the cycles at which each
+mode is first reached) and Fig. 9 shows the flutter boundary over the whole life. Fig. 5
+shows the stress history up to the FIRST failure (the evolution a user runs).
 """
 
 from __future__ import annotations
@@ -17,9 +22,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..analysis.evolution import EvolutionResult, evolve, periodic_response
+from ..analysis.evolution import EvolutionResult, endurance_lambda, evolve, periodic_response
 from ..analysis.stability import FlutterSummary, flutter_summary
 from ..case.loader import Case, load_case
+from ..kernels.failure import FAILURE_MODES, MATERIAL_MODES
 from ..kernels.plate import PlateMesh
 from ..model.assembly import build_model
 from ..model.plant import Plant, build_plant, current_plant
@@ -35,7 +41,9 @@ LAMBDA_FIG9 = 18.0
 #: an operating point between the lowest λ̄_FL of the damage trajectory and the undamaged
 #: λ̄_FL, where the model fails (used beside the paper's 17.5 in Figs. 5 and 8)
 LAMBDA_FAIL = 19.9
-LAMBDAS_FIG6 = (18.0, 19.0, 19.4, 19.6, 19.7, 19.8, 19.9, 20.0, 20.1, 20.2, 20.3, 20.38)
+#: Fig. 6 from below the lower bound of dynamic pressure to the undamaged λ̄_FL ≅ 20.4
+LAMBDAS_FIG6 = (15.0, 16.0, 16.5, 17.0, 17.5, 18.0, 18.5, 19.0, 19.4, 19.6, 19.8, 19.9, 20.0,
+                20.2, 20.3, 20.38)
 
 
 @dataclass
@@ -48,6 +56,8 @@ class Reproduction:
     evolutions: dict[float, EvolutionResult]
     xi_stress: FloatArray
     n_stress: float
+    to_failure: dict[float, EvolutionResult]
+    lambda_endurance: float
 
 
 def _amplitude(plant: Plant, xi: FloatArray, lam: float, case: Case,
@@ -69,19 +79,29 @@ def compute(case: Case | None = None, *, lambdas_fig6: Sequence[float] = LAMBDAS
     evols: dict[float, EvolutionResult] = {}
     for lam in sorted(set(lambdas_fig6) | {LAMBDA_FIG5, LAMBDA_FIG9, LAMBDA_FAIL}):
         log(f"evolve lambda = {lam:g}")
-        evols[lam] = evolve(plant, lam, max_cycles=max_cycles)
+        evols[lam] = evolve(plant, lam, max_cycles=max_cycles, all_modes=True)
+    # Fig. 5 up to the first failure: the all-modes run is that run unless it went on past
+    # a material mode
+    to_failure: dict[float, EvolutionResult] = {}
+    for lam in (LAMBDA_FIG5, LAMBDA_FAIL):
+        ev = evols[lam]
+        if ev.failure_mode in MATERIAL_MODES and ev.cycles != ev.cycles_to_failure:
+            log(f"evolve lambda = {lam:g} to its failure")
+            ev = evolve(plant, lam, max_cycles=max_cycles)
+        to_failure[lam] = ev
     # the stress-distributed damage state of Table 2: the damage grown at λ̄ = 18 when its
     # flutter boundary is lowest
     h = np.asarray(evols[LAMBDA_FIG9].lambda_fl_history)
     n_stress = float(h[int(np.argmin(h[:, 1])), 0])
-    xi_stress = evolve(plant, LAMBDA_FIG9, max_cycles=max(n_stress, 1.0)).xi
+    xi_stress = evolve(plant, LAMBDA_FIG9, max_cycles=max(n_stress, 1.0), all_modes=True).xi
     log("flutter summaries")
     summaries = {
         "undamaged": flutter_summary(model, 0.0, with_locus=True),
         "uniform": flutter_summary(model, 0.167, with_locus=True),
         "stress": flutter_summary(model, xi_stress, with_locus=True),
     }
-    return Reproduction(case, plant, summaries, evols, xi_stress, n_stress)
+    return Reproduction(case, plant, summaries, evols, xi_stress, n_stress, to_failure,
+                        endurance_lambda(plant))
 
 
 # ---------------------------------------------------------------------------- writers
@@ -148,16 +168,19 @@ def fig5(rep: Reproduction, out: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for lam in (LAMBDA_FIG5, LAMBDA_FAIL):
-        ev = rep.evolutions[lam]
+        ev = rep.to_failure[lam]
         n = [s[0] for s in ev.snapshots]
         amp = [float(_amplitude(rep.plant, x, lam, rep.case, lambda o: o.mid_sigma_y))
                for _, x in ev.snapshots]
-        tag = "failure" if ev.failed else "no failure"
-        ax.semilogx(np.maximum(n, 1.0), np.asarray(amp) / 1e6, "o-",
-                    label=rf"$\bar\lambda$ = {lam:g} ({tag})")
+        tag = (f"fails by {ev.failure_mode} at N = {ev.cycles_to_failure:.3g}" if ev.failed
+               else "no failure")
+        line = ax.semilogx(np.maximum(n, 1.0), np.asarray(amp) / 1e6, "o-",
+                           label=rf"$\bar\lambda$ = {lam:g} ({tag})")[0]
+        if ev.failed:
+            ax.plot([max(n[-1], 1.0)], [amp[-1] / 1e6], "X", ms=10, color=line.get_color())
     ax.set_xlabel("cycles N")
     ax.set_ylabel(r"mid-point $\sigma_y$ amplitude [MPa]")
-    ax.set_title("Fig. 5: mid-point spanwise stress as damage grows")
+    ax.set_title("Fig. 5: mid-point spanwise stress as damage grows, to failure (X)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
@@ -165,36 +188,47 @@ def fig5(rep: Reproduction, out: Path) -> None:
 
 
 def fig6(rep: Reproduction, out: Path) -> dict[str, Any]:
+    """Time to failure against λ̄, one curve per failure mode (the cycles at which each mode
+    is first reached, from the all-modes evolutions), the first mode marked, the operating
+    points without any failure in the cycle limit, and the two lower bounds: the endurance
+    limit's (below it nothing grows) and the largest λ̄ without failure."""
     plt = _plt()
-    lams = sorted(rep.evolutions)
-    fail = [(lam, ev.cycles_to_failure) for lam, ev in sorted(rep.evolutions.items())
-            if ev.failed and ev.cycles_to_failure is not None]
-    safe = [lam for lam in lams if not rep.evolutions[lam].failed]
+    evs = sorted(rep.evolutions.items())
+    curves = {m: [(lam, ev.cycles_to_mode[m]) for lam, ev in evs if m in ev.cycles_to_mode]
+              for m in FAILURE_MODES}
+    first = [(lam, ev.failure_mode, ev.cycles_to_failure) for lam, ev in evs if ev.failed]
+    safe = [lam for lam, ev in evs if not ev.failed]
     lfl0 = rep.summaries["undamaged"].lambda_fl
-    lower = max(safe) if safe else None
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    if fail:
-        ax.semilogy([f[0] for f in fail], [max(f[1], 0.5) for f in fail], "o-",
-                    label="cycles to failure")
+    fig, ax = plt.subplots(figsize=(6.8, 4.4))
+    style = {"flutter": ("o-", "C0"), "saturation": ("s-", "C1"), "ply_strength": ("^-", "C2")}
+    for m, pts in curves.items():
+        if pts:
+            ax.semilogy([p[0] for p in pts], [max(p[1], 0.5) for p in pts], style[m][0],
+                        color=style[m][1], mfc="none", label=f"{m}")
+    for lam, mode, n in first:
+        mark, colour = style[str(mode)]
+        ax.semilogy([lam], [max(n or 0.0, 0.5)], mark[0], color=colour)
     if safe:
         top = max(rep.evolutions[lam].cycles for lam in safe)
+        top = top if top > 0 else max(ev.cycles for _, ev in evs)
         ax.semilogy(safe, [top] * len(safe), "v", color="gray",
                     label=f"no failure in {top:.0e} cycles")
     ax.axvline(lfl0, color="k", ls="--", lw=0.9, label=rf"undamaged $\bar\lambda_{{FL}}$ = "
                f"{lfl0:.2f}")
-    mins = [min(v for _, v in rep.evolutions[lam].lambda_fl_history) for lam in safe]
-    if mins:
-        ax.axvline(min(mins), color="r", ls=":", lw=1.0,
-                   label=rf"lower bound $\approx$ {min(mins):.2f}")
+    ax.axvline(rep.lambda_endurance, color="r", ls=":", lw=1.0,
+               label=rf"endurance limit reached: $\bar\lambda$ = {rep.lambda_endurance:.2f}")
     ax.set_xlabel(r"operating $\bar\lambda$")
-    ax.set_ylabel("cycles to failure")
-    ax.set_title("Fig. 6: time to failure vs dynamic pressure")
+    ax.set_ylabel("cycles to failure (filled: the first mode)")
+    ax.set_title("Fig. 6: time to failure vs dynamic pressure, by failure mode")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(out / "fig6.png", dpi=130)
-    return {"failures": fail, "no_failure": safe, "largest_safe_lambda": lower,
-            "lower_bound_lambda_fl_min": min(mins) if mins else None}
+    lam_fl_min = [min(v for _, v in ev.lambda_fl_history) for _, ev in evs]
+    return {"curves": curves, "first": first, "no_failure": safe,
+            "largest_safe_lambda": max(safe) if safe else None,
+            "lambda_endurance": rep.lambda_endurance,
+            "lowest_lambda_fl": min(lam_fl_min)}
 
 
 def _plate_mesh(plant: Plant) -> PlateMesh:
@@ -283,17 +317,24 @@ def fig9(rep: Reproduction, out: Path) -> dict[str, Any]:
     for lam in (LAMBDA_FIG9, 19.0, LAMBDA_FAIL):
         if lam not in rep.evolutions:
             continue
-        h = np.asarray(rep.evolutions[lam].lambda_fl_history)
-        ax.semilogx(np.maximum(h[:, 0], 1.0), h[:, 1], "-",
-                    lw=2.0 if lam == LAMBDA_FIG9 else 1.0, label=rf"operating $\bar\lambda$ = "
-                    f"{lam:g}")
+        ev = rep.evolutions[lam]
+        h = np.asarray(ev.lambda_fl_history)
+        line = ax.semilogx(np.maximum(h[:, 0], 1.0), h[:, 1], "-",
+                           lw=2.0 if lam == LAMBDA_FIG9 else 1.0,
+                           label=rf"operating $\bar\lambda$ = {lam:g}")[0]
+        for m, n in ev.cycles_to_mode.items():  # where each mode is reached on the way
+            ax.plot([max(n, 1.0)], [float(np.interp(n, h[:, 0], h[:, 1]))], "X", ms=8,
+                    color=line.get_color())
+            ax.annotate(m, (max(n, 1.0), float(np.interp(n, h[:, 0], h[:, 1]))),
+                        fontsize=7, textcoords="offset points", xytext=(4, 4))
         info[str(lam)] = {"start": float(h[0, 1]), "min": float(h[:, 1].min()),
                           "N_at_min": float(h[int(np.argmin(h[:, 1])), 0]),
-                          "end": float(h[-1, 1]), "N_end": float(h[-1, 0])}
+                          "end": float(h[-1, 1]), "N_end": float(h[-1, 0]),
+                          "cycles_to_mode": dict(ev.cycles_to_mode)}
     ax.axhline(LAMBDA_FIG9, color="k", ls="--", lw=0.8)
     ax.set_xlabel("cycles N")
     ax.set_ylabel(r"$\bar\lambda_{FL}$ of the current damage state")
-    ax.set_title("Fig. 9: evolution of the flutter boundary")
+    ax.set_title("Fig. 9: evolution of the flutter boundary (X: a failure mode reached)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
@@ -309,7 +350,7 @@ def write_all(out: str | Path, *, quick: bool = False,
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rep = compute(lambdas_fig6=(19.0, 19.9, 20.2) if quick else LAMBDAS_FIG6,
+    rep = compute(lambdas_fig6=(15.0, 19.0, 19.9, 20.2) if quick else LAMBDAS_FIG6,
                   max_cycles=1e6 if quick else 1e8, log=log)
     write_table2(rep, out)
     fig3(rep, out)
@@ -322,9 +363,17 @@ def write_all(out: str | Path, *, quick: bool = False,
         "fig6": fig6(rep, out), "fig7": fig7(rep, out), "fig8": fig8(rep, out),
         "fig9": fig9(rep, out),
         "evolutions": {str(k): {"failed": v.failed, "cycles_to_failure": v.cycles_to_failure,
+                                "failure_mode": v.failure_mode,
+                                "cycles_to_mode": dict(v.cycles_to_mode),
                                 "cycles": v.cycles, "xi_max": float(v.xi.max()),
-                                "xi_mean": float(v.xi.mean())}
+                                "xi_mean": float(v.xi.mean()),
+                                "saturated_extent": v.saturated_extent,
+                                "strength_index_max": v.strength_index_max}
                        for k, v in rep.evolutions.items()},
+        "fig5": {str(k): {"failure_mode": v.failure_mode,
+                          "cycles_to_failure": v.cycles_to_failure,
+                          "N": [n for n, _ in v.snapshots]}
+                 for k, v in rep.to_failure.items()},
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
     return results

@@ -125,11 +125,12 @@ DEFAULT_REFERENCE_RATE: float = 1.0e-5
 #: is below AS4/3502's xi_limit = 0.783 (materials.xi_limit).
 DEFAULT_XI_SAT: float = 0.4
 #: Default endurance limit of matrix cracking (the case file's ``failure.endurance_limit``):
-#: 5 MPa peak transverse stress, a quarter of DEFAULT_REFERENCE_STRESS. With that law's
-#: exponent 7 a cycle at the limit would add (1/4)^7 = 6e-5 of the reference rate, so the
-#: cut-off removes only cycles that hardly grow damage anyway, yet it bounds from below the
-#: loads that grow any (the calibration is in docs/reproduction.md, "Failure modes").
-DEFAULT_ENDURANCE_LIMIT: float = 5.0e6
+#: 7 MPa peak transverse stress, 0.35 DEFAULT_REFERENCE_STRESS and 13 % of AS4/3502's Y_T.
+#: With the exponent 7 a cycle at the limit would add (0.35)^7 = 6e-4 of the reference rate,
+#: so the cut-off removes only cycles that grow little damage, yet it bounds from below the
+#: loads that grow any. A calibration: it puts the paper-cantilever's lower bound of
+#: dynamic pressure (Fig. 6) between lambda = 16.5 and 17 (docs/reproduction.md).
+DEFAULT_ENDURANCE_LIMIT: float = 7.0e6
 #: Largest accepted n: with m = 2n + 1 <= 21, sigma^m stays finite in float64 for stresses
 #: up to ~1e14 Pa. Paris-type exponents for matrix cracking are well below this.
 _N_MAX: float = 10.0
