@@ -83,6 +83,22 @@ def test_residual_strength_follows_the_residual_stiffness_of_table1() -> None:
     assert float(idx) == pytest.approx(0.25, rel=1e-4)
 
 
+def test_upper_bound_of_the_index_over_a_history() -> None:
+    """The Simulator's screen: the bound from each component's extremes is >= the largest
+    index of every sample, and equal to it for a one-sample history."""
+    rng = np.random.default_rng(7)
+    hist = rng.normal(size=(50, 6, 3)) * [800e6, 40e6, 50e6]
+    xi = rng.uniform(0.0, 0.4, size=6)
+    exact = failure.ply_strength_index(AS4_3502_STRENGTHS, AS4_3502, hist, xi).max()
+    bound = failure.hashin_upper_bound(AS4_3502_STRENGTHS, AS4_3502, hist.max(axis=0),
+                                       hist.min(axis=0), xi)
+    assert bound >= exact > 0.0
+    one = hist[:1]
+    assert failure.hashin_upper_bound(AS4_3502_STRENGTHS, AS4_3502, one[0], one[0], xi) == \
+        pytest.approx(failure.ply_strength_index(AS4_3502_STRENGTHS, AS4_3502, one, xi).max(),
+                      rel=1e-14)
+
+
 def test_published_as4_3502_strengths_in_the_preset() -> None:
     """MIL-HDBK-17 AS4/3502 lamina strengths (ksi): 258 / 204 / 7.76 / 34.6 / 14.8."""
     ksi = 1000.0 * 4.4482216152605 / 0.0254**2

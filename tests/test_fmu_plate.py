@@ -258,10 +258,26 @@ def test_beyond_flutter_discards_with_failed_and_finite_outputs(plate_fmu: Path,
             break
     assert status == 2, "the response should diverge beyond flutter"
     out = inst.outputs()
-    assert out["failed"] is True
+    assert out["failed"] is True and out["failure_mode"] == 1  # flutter
     assert all(math.isfinite(float(out[n])) for n in OUTPUTS)
     assert any("failed" in m and "q_inf" in m for m in inst.errors()), inst.messages
     assert inst.step(DT) == 2  # it stays failed
+
+
+def test_material_failure_discards_naming_the_mode(plate_fmu: Path, fmu_instance: Any) -> None:
+    """A material mode (issue 11): an initial damage at the characteristic damage state
+    (xi >= 0.9 xi_sat everywhere) fails at the first damage update, below flutter, with
+    failure_mode = 2 (saturation) and a message naming the mode and its limit."""
+    inst = fmu_instance(plate_fmu)
+    assert inst.initialize(**SMALL, **{"damage.xi_uniform": 0.37}) == 0
+    assert inst.get("failure_mode") == 0 and inst.get("failed") is False
+    status = [inst.step(DT) for _ in range(4)]  # the update at t = 0.02 s
+    assert status == [0, 0, 0, 2], inst.messages
+    out = inst.outputs()
+    assert out["failed"] is True and out["failure_mode"] == 2
+    assert out["flutter_margin"] > 0.0
+    message = inst.errors()[-1]
+    assert "(saturation)" in message and "failure.saturation_extent = 0.05" in message
 
 
 @pytest.mark.parametrize("q", [1e6, 1e7])

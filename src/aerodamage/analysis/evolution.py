@@ -113,20 +113,38 @@ class PeriodResponse:
     strength_index: float | None = None
 
 
-def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators,
-                   eta: FloatArray) -> float:
+def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: FloatArray, *,
+                   at_least: float | None = None) -> float:
     """The largest Hashin (1980) index of the damaged plies (``failure.ply_strength_index``:
     residual Y_T(ξ), S(ξ)) over the modal amplitudes ``eta`` (n_t, n) [m], at every element,
     Gauss point and ply, from the plate-axis stress operators ``ops.ply_xy`` turned into
-    material axes (σ1, σ2, τ12) [Pa] with T(θ) of each ply. Failure at >= 1."""
+    material axes (σ1, σ2, τ12) [Pa] with T(θ) of each ply. Failure at >= 1.
+
+    ``at_least``: first two upper bounds (``failure.hashin_upper_bound``), from the modal
+    envelope (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed) and then from the
+    extreme values of each stress component over the samples; if one is below ``at_least``,
+    it is returned instead of the exact index (the Simulator's screen: it only asks whether
+    the index reached 1)."""
     case = plant.case
     strengths = case.failure.strengths
     if strengths is None:
         fail("failure.strengths", "the ply strengths (for a strength index)", None)
     t = stress_transform(case.layup.theta)  # (n_ply, 3, 3): plate -> material axes
     ops12 = np.einsum("kij,egkjm->egkim", t, ops.ply_xy, optimize=True)
-    s12 = np.einsum("egkim,tm->tegki", ops12, eta, optimize=True)
-    idx = failure.ply_strength_index(strengths, case.material, s12, xi[None, :, None, :])
+    xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
+    if at_least is not None:
+        env = np.abs(ops12) @ np.abs(eta).max(axis=0)  # (n_elem, n_gp, n_ply, 3)
+        bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
+        if bound < at_least:
+            return bound
+    shape = ops12.shape[:-1]
+    s12 = (eta @ ops12.reshape(-1, ops12.shape[-1]).T).reshape((eta.shape[0], *shape))
+    if at_least is not None:
+        bound = failure.hashin_upper_bound(strengths, case.material, s12.max(axis=0),
+                                           s12.min(axis=0), xi_b)
+        if bound < at_least:
+            return bound
+    idx = failure.ply_strength_index(strengths, case.material, s12, xi_b[None])
     return float(idx.max())
 
 

@@ -801,7 +801,7 @@ class Simulator:
         sidx = None
         if crit.ply_strength and s.n_buffered > 0:
             eta = np.concatenate(s.buffer, axis=0)
-            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta)
+            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0)
         self._count(s)
         dsum = s.dsum.mean(axis=1)
         s.dsum = np.zeros_like(s.dsum)

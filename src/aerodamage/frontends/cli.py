@@ -280,7 +280,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        status = (f"failed after {res.cycles_to_failure:.6g} cycles" if res.failed else
+        status = (f"failed ({res.failure_mode}) after {res.cycles_to_failure:.6g} cycles"
+                  if res.failed else
                   "damage saturated, no failure" if res.saturated else
                   f"no failure within {res.cycles:.6g} cycles")
         lfl = [v for _, v in res.lambda_fl_history]

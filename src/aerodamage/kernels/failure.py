@@ -72,6 +72,7 @@ __all__ = [
     "MATERIAL_MODES",
     "FailureCriteria",
     "hashin_indices",
+    "hashin_upper_bound",
     "material_failure",
     "mode_code",
     "ply_strength_index",
@@ -206,6 +207,25 @@ def ply_strength_index(strengths: PlyStrengths, lamina: Lamina, sigma: ArrayLike
     fibre, matrix = hashin_indices(sigma, strengths.X_T, strengths.X_C, y_t, strengths.Y_C,
                                    s)
     return np.maximum(fibre, matrix)
+
+
+def hashin_upper_bound(strengths: PlyStrengths, lamina: Lamina, smax: ArrayLike,
+                       smin: ArrayLike, xi: ArrayLike) -> float:
+    """An upper bound of the largest Hashin index over a stress history, from the extreme
+    values of each component alone: smax, smin (..., 3) the largest and smallest (σ1, σ2,
+    τ12) over the history at each point [Pa], xi the damage of each point's ply
+    (broadcasting against smax[..., 0]). Each term of each criterion takes its largest value
+    over the history, so the bound is >= the index at every sample (equal for a history with
+    one sample)."""
+    hi = np.asarray(smax, dtype=np.float64)
+    lo = np.asarray(smin, dtype=np.float64)
+    y_t, s = residual_strengths(strengths, lamina, xi)
+    shear = (np.maximum(np.abs(hi[..., 2]), np.abs(lo[..., 2])) / s) ** 2
+    fibre = np.maximum((np.maximum(hi[..., 0], 0.0) / strengths.X_T) ** 2 + shear,
+                       (np.minimum(lo[..., 0], 0.0) / strengths.X_C) ** 2)
+    matrix = np.maximum((np.maximum(hi[..., 1], 0.0) / y_t) ** 2,
+                        (np.minimum(lo[..., 1], 0.0) / strengths.Y_C) ** 2) + shear
+    return float(np.maximum(fibre, matrix).max())
 
 
 def material_failure(criteria: FailureCriteria, xi: ArrayLike, xi_sat: float,

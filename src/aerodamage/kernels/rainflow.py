@@ -30,7 +30,9 @@ With peak driving every counted cycle adds sigma_max^m whatever its range, so a 
 vibration on top of a large static tension counts as a full tension cycle. ``min_range``
 filters such cycles: those with range <= min_range add nothing. Consecutive reversals
 always differ, so the default 0 drops nothing. A constant stress has no cycles at all and
-does not grow damage.
+does not grow damage. ``endurance`` is a cut-off (the fatigue threshold of
+``kernels/damage.py``): a cycle whose peak (or tensile range, for "range") is below it adds
+exactly nothing, one at or above it its full sigma_bar^m.
 
 ``periodic=True`` treats the history as one period of a repeating load (the case for a
 block that a cycle jump repeats). Each signal is rotated to start and end at its highest
