@@ -248,3 +248,20 @@ def test_evolve_at_17_5_fails_by_a_material_mode() -> None:
     assert res.failed and res.failure_mode in failure.MATERIAL_MODES
     assert res.cycles_to_failure == res.cycles_to_mode[res.failure_mode] < 1e8
     assert min(v for _, v in res.lambda_fl_history) > 17.5  # not flutter
+
+
+@pytest.mark.slow
+def test_simulator_saturation_life_agrees_with_evolve() -> None:
+    """The Simulator checks the CDS with the same kernel at its damage updates: at λ̄ = 19
+    (no flutter on this trajectory) its cycles to the characteristic damage state with
+    time_scale 3000 are within 5 % of cycle-jump ``evolve`` (measured -1.0 %; -2.2 % and
+    +3.7 % at time_scale 300 and 1000, the resolution being time_scale x ~1 cycle per
+    update)."""
+    case = load_case("paper-cantilever")
+    ref = evolution.evolve(build_plant(case, case.mesh.n_modes_dynamics), 19.0)
+    assert ref.failure_mode == "saturation"
+    sim = Simulator(case, SimulatorSettings(time_scale=3000.0))
+    sim.set_inputs(q_pa=case.q_of_lambda(19.0))
+    assert sim.advance(60.0) is False
+    assert sim.failure_mode == "saturation"
+    assert sim.outputs["cycles"] == pytest.approx(ref.cycles_to_failure, rel=0.05)

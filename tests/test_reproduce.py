@@ -42,3 +42,19 @@ def test_table2_directions_match_the_paper(quick) -> None:
     assert st["root_mean"] > 10 * max(st["tip_mean"], 1e-12)
     assert st["te_half_mean"] > st["le_half_mean"]
     assert st["inner_mean"] < 1e-3 * st["root_mean"]
+
+
+def test_fig6_has_one_curve_per_mode_and_a_lower_bound(quick) -> None:
+    """Fig. 6 with the failure modes (issue 11): below the endurance bound nothing grows;
+    above it the characteristic damage state, near λ̄_FL ≅ 20.4 flutter; the time to
+    failure falls as λ̄ approaches λ̄_FL (the paper's Fig. 6)."""
+    _, res = quick
+    f6 = res["fig6"]
+    assert 15.0 < f6["lambda_endurance"] < 17.5
+    assert 15.0 in f6["no_failure"]
+    assert res["evolutions"]["15.0"]["xi_max"] == 0.0
+    assert [lam for lam, _ in f6["curves"]["saturation"]] == [19.0]
+    assert [lam for lam, _ in f6["curves"]["flutter"]] == [19.9, 20.2]
+    lives = [n for _, _, n in f6["first"]]
+    assert lives == sorted(lives, reverse=True) and lives[-1] > 0
+    assert res["fig5"]["19.9"]["failure_mode"] == "flutter"

@@ -349,9 +349,11 @@ def test_streaming_rainflow_equals_the_count_of_the_whole_history(seed: int) -> 
     ties[:, 0] = 2.0  # constant
     ties[100:180, 1] = ties[100, 1]  # a long plateau
     ties[:50, 2] = 0.0  # a plateau at the start
-    law = DamageLaw(sigma_ref=0.5 if seed % 2 else 0.0)
+    # seeds 3-5 with an endurance cut-off (issue 11) inside the stress range
+    law = DamageLaw(sigma_ref=0.5 if seed % 2 else 0.0, endurance=0.0 if seed < 3 else 1.0)
     for hist in (smooth, ties):
-        whole = rainflow.rainflow_damage_sum(hist, law.exponent, threshold=law.sigma_ref)
+        whole = rainflow.rainflow_damage_sum(hist, law.exponent, threshold=law.sigma_ref,
+                                             endurance=law.endurance)
         counts = [float(rainflow.rainflow_cycles(hist[:, j])[2].sum()) for j in range(n_sig)]
         for cuts in (rng.integers(1, n_t - 1, 30), np.arange(1, n_t - 1),
                      np.array([n_t // 2])):
