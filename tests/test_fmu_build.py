@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 PLATE_OUTPUTS = {"tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi_max",
                  "xi_mean", "lambda_bar", "lambda_fl", "q_flutter", "flutter_margin", "cycles",
-                 "failed"}
+                 "failed", "failure_mode"}
 PLATE_INPUTS = {"q_inf", "gust_velocity", "gust_pressure"}
 
 
@@ -103,7 +103,7 @@ def test_plate_parameters_are_the_case_schema(plate_fmu: Path) -> None:
     md = read_model_description(str(plate_fmu))
     params = [v for v in md.modelVariables if v.causality == "parameter"]
     assert [v.name for v in params] == [k.path for k in schema.FMU_PARAMETERS]
-    assert len(params) == 48
+    assert len(params) == 58  # 48 + the 10 keys of [failure] (issue 11)
     starts = schema.fmu_parameter_starts(load_case("paper-cantilever"))
     for v in params:
         row = schema.key(v.name)

@@ -24,9 +24,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: a small, quick version of the paper's cantilever, without the built-in gust; a large
-#: time scale so that cycles and damage move within a few steps
+#: time scale so that cycles and damage move within a few steps (and, issue 11, no fatigue
+#: threshold -- the small gust inputs below stay under the default 7 MPa endurance limit --
+#: and no material failure modes: at this time scale the root saturates within the steps)
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
-         "flutter_update_interval": 0.02, "gust.amplitude": 0.0, "time_scale": 1.0e6}
+         "flutter_update_interval": 0.02, "gust.amplitude": 0.0, "time_scale": 1.0e6,
+         "failure.endurance_limit": 0.0, "failure.saturation": False,
+         "failure.ply_strength": False}
 DT = 0.005
 STATE_OUTPUTS = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi_max",
                  "xi_mean", "lambda_fl", "cycles", "failed")
