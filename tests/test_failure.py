@@ -265,3 +265,17 @@ def test_simulator_saturation_life_agrees_with_evolve() -> None:
     assert sim.advance(60.0) is False
     assert sim.failure_mode == "saturation"
     assert sim.outputs["cycles"] == pytest.approx(ref.cycles_to_failure, rel=0.05)
+
+
+def test_cli_evolve_json_carries_the_mode(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from aerodamage.frontends.cli import main
+
+    assert main(["evolve", "paper-cantilever", "--lambda", "10", "--all-modes", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["failure_mode"] is None and out["cycles_to_mode"] == {}
+    assert out["cycles_to_failure"] is None and out["failed"] is False
+    assert main(["evolve", "paper-cantilever", "--lambda", "10", "--method", "direct",
+                 "--all-modes", "--json"]) == 2
+    assert "all_modes: False for method='direct'" in capsys.readouterr().err

@@ -273,7 +273,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     bar = ProgressBar(f"evolve {case.name} at lambda = {args.lam:g}", "cycles",
                       log_scale=True, lines=False)
     try:
-        res = evolve(plant, args.lam, method=args.method, progress=bar, max_cycles=max_cycles)
+        res = evolve(plant, args.lam, method=args.method, progress=bar, max_cycles=max_cycles,
+                     all_modes=args.all_modes)
     finally:
         bar.close()
     out = res.as_dict()
@@ -456,6 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="operating dynamic pressure parameter lambda_bar (Eq. 5)")
     p.add_argument("--method", choices=("cycle-jump", "direct"), default="cycle-jump")
     p.add_argument("--max-cycles", type=float, default=None, help="cycle limit (default 1e8)")
+    p.add_argument("--all-modes", action="store_true",
+                   help="carry on past a material failure (saturation, ply_strength) and "
+                        "report when each further mode is reached (cycle-jump only)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--plot", metavar="FILE.png", default=None,
                    help="write lambda_FL and damage against cycles")
