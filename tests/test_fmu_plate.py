@@ -22,9 +22,12 @@ import pytest
 from aerodamage.case.loader import preset_path
 
 ROOT = Path(__file__).resolve().parent.parent
-#: a small, quick version of the paper's cantilever, without the built-in paper gust
+#: a small, quick version of the paper's cantilever, without the built-in paper gust and
+#: without the fatigue threshold of issue 11 (the small gust inputs below stay under its
+#: 7 MPa default, and these tests want cycles counted and damage growing)
 SMALL = {"mesh.nx": 4, "mesh.ny": 4, "mesh.n_modes": 8, "mesh.n_modes_dynamics": 8,
-         "flutter_update_interval": 0.02, "gust.amplitude": 0.0}
+         "flutter_update_interval": 0.02, "gust.amplitude": 0.0,
+         "failure.endurance_limit": 0.0}
 DT = 0.005
 OUTPUTS = ("tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2", "xi_max",
            "xi_mean", "lambda_bar", "lambda_fl", "q_flutter", "flutter_margin", "cycles",
@@ -43,6 +46,7 @@ def direct_simulator(gust: bool = False, **overrides: Any) -> Any:
                     "n_modes_dynamics": SMALL["mesh.n_modes_dynamics"]}
     if not gust:
         data.setdefault("gust", {})["amplitude"] = SMALL["gust.amplitude"]
+    data["failure"] = {"endurance_limit": SMALL["failure.endurance_limit"]}
     settings = SimulatorSettings(time_scale=overrides.get("time_scale", 1.0),
                                  flutter_update_interval=SMALL["flutter_update_interval"])
     return Simulator(case_from_dict(data), settings)
