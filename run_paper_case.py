@@ -21,7 +21,8 @@ table moves the constant q_inf by an ulp at some steps).
 
 A run that the FMU cuts short is an error, not a short result: if a step is discarded or
 the result ends before ``--stop-time`` without the plate having failed (``failed``, a
-legitimate end: the flutter boundary was reached), the script prints one line,
+legitimate end: the flutter boundary or a material failure mode was reached), the script
+prints one line,
 ``run_paper_case.py: error: λ̄ = ...: ... FMU log: ...`` with the FMU's error messages, and
 exits with status 1. ``--start NAME=VALUE`` passes extra start values to the FMU (e.g. a
 finer ``mesh.nx``).
@@ -101,8 +102,9 @@ def run(fmu: Path, lam: float, stop_time: float, time_scale: float, step: float,
 def run_fields(fmu3: Path, lam: float, stop_time: float, time_scale: float, step: float,
                start_values: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the FMI 3.0 FMU ``fmu3`` step by step at λ̄ = ``lam``; its scalar and array
-    outputs at ``stop_time`` (arrays reshaped to (ny, nx[, n_ply])). RunError if a step
-    does not return fmi3OK."""
+    outputs at ``stop_time``, or where the plate failed (a discarded step with ``failed``
+    set: flutter or a material mode, a legitimate end as in :func:`run`), arrays reshaped
+    to (ny, nx[, n_ply]). RunError if a step does not return fmi3OK for another reason."""
     import ctypes
     import tempfile
 
@@ -153,7 +155,12 @@ def run_fields(fmu3: Path, lam: float, stop_time: float, time_scale: float, step
             t = 0.0
             for k in range(round(stop_time / step)):  # FMPy simulate_fmu's points and steps
                 t_next = (k + 1) * step
-                fmu.doStep(t, t_next - t)
+                try:
+                    fmu.doStep(t, t_next - t)
+                except Exception:  # FMPy raises for a discard: legitimate if it failed
+                    if not fmu.getBoolean([var["failed"].valueReference])[0]:
+                        raise
+                    break
                 t = t_next
             out = {name: (list(get(name)) if v.dimensions else get(name)[0])
                    for name, v in var.items() if v.causality == "output"}
@@ -278,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         axes[2, col].axhline(lam, color="k", ls="--", lw=0.8, label=r"operating $\bar\lambda$")
         failed = np.flatnonzero(r["failed"])
         if failed.size:
-            axes[2, col].axvline(t[failed[0]], color="r", lw=0.8, label="failed (flutter)")
+            axes[2, col].axvline(t[failed[0]], color="r", lw=0.8, label="failed")
         axes[2, col].set_ylabel(r"$\bar\lambda_{FL}$")
         axes[2, col].set_xlabel("time [s]")
         axes[2, col].legend(fontsize=8)
