@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..checks import check_integer, check_number, fail
 from ..model.assembly import damage_field
@@ -88,7 +89,7 @@ def k_factor_normal(n: int, content: float = B_CONTENT,
     return float(stats.nct.ppf(confidence, n - 1, delta)) / math.sqrt(n)
 
 
-def anderson_darling_normal(values: Sequence[float]) -> tuple[float, float]:
+def anderson_darling_normal(values: ArrayLike) -> tuple[float, float]:
     """Anderson-Darling test of normality with mean and standard deviation estimated from
     the sample (CMH-17-1G §8.3.4.1.2): (AD, OSL), the statistic and its observed
     significance level; normality is rejected at α = 0.05 when OSL <= 0.05. n >= 3 and the
@@ -140,7 +141,7 @@ class BasisValue:
                                                         else not self.normal)}
 
 
-def b_basis(values: Sequence[float]) -> BasisValue:
+def b_basis(values: ArrayLike) -> BasisValue:
     """B-basis value (90 % content, 95 % confidence) of ``values`` under the normal model of
     CMH-17 (x̄ − k_B s), with the Anderson-Darling normality check. At least 2 finite
     values (InvalidValueError)."""
@@ -215,6 +216,60 @@ def _is_monotone(trials: Sequence[Trial]) -> bool:
                                                                       strict=False))
 
 
+class _Runner:
+    """The trials of one search, in order, with the progress report."""
+
+    def __init__(self, trial: Callable[[float], Trial],
+                 progress: Callable[[float, float], None] | None, expected: float) -> None:
+        self.trial = trial
+        self.progress = progress
+        self.expected = expected
+        self.trials: list[Trial] = []
+
+    def fails(self, lam: float) -> bool:
+        """Evaluate λ̄ = ``lam``: whether it fails within the life."""
+        if len(self.trials) >= MAX_TRIALS:
+            raise RuntimeError(f"allowable search: no answer after {MAX_TRIALS} trials")
+        t = self.trial(lam)
+        self.trials.append(t)
+        if self.progress is not None:
+            self.expected = max(self.expected, len(self.trials) + 1.0)
+            self.progress(float(len(self.trials)), self.expected)
+        return t.failed
+
+    def bracket(self, top: float, first_step: float) -> tuple[float | None, float]:
+        """Step down from the failure ``top``: (the first survivor, the lowest failure
+        above it); (None, lowest failure) when even λ̄ = 0 fails."""
+        hi, k = top, 0
+        while True:
+            lam = top * (1.0 - first_step * 2.0**k)
+            if lam <= 0.0:
+                return (None, hi) if self.fails(0.0) else (0.0, hi)
+            if not self.fails(lam):
+                return lam, hi
+            hi = lam
+            k += 1
+
+    def bisect(self, lo: float, hi: float, rtol: float, floor: float,
+               verify: int) -> tuple[float, float]:
+        """Bisection of [lo (survives), hi (fails)] to a width <= max(rtol lo, floor)."""
+        n_more = math.ceil(math.log2(max((hi - lo) / max(rtol * lo, floor), 1.0)))
+        self.expected = len(self.trials) + n_more + verify
+        while hi - lo > max(rtol * lo, floor):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if self.fails(mid) else (mid, hi)
+        return lo, hi
+
+    def first_failure_below(self, lo: float, verify: int, span: float) -> float | None:
+        """The first of ``verify`` points evenly over the fraction ``span`` below ``lo``
+        that fails (None: all survive)."""
+        for j in range(1, verify + 1):
+            lam = lo * (1.0 - span * j / verify)
+            if lam > 0.0 and self.fails(lam):
+                return lam
+        return None
+
+
 def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: float, *,
                      rtol: float = DEFAULT_RTOL, first_step: float = DEFAULT_FIRST_STEP,
                      verify: int = 0, verify_span: float = 0.2,
@@ -225,10 +280,13 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
     trial : trial(λ̄) -> :class:`Trial` (failed: N_f(λ̄) < life).
     lam_upper : upper end (> 0), the undamaged λ̄_FL; it is evaluated too (a trial at or
         beyond λ̄_FL fails at once).
-    rtol : the answer's relative tolerance (the final bracket's width / its lower end).
-    first_step : first downward step as a fraction of lam_upper, doubled at each step.
-    verify, verify_span : points evaluated below the answer, evenly over the fraction
-        verify_span of it (0: none); a failure among them restarts the search below it.
+    rtol : the answer's relative tolerance (the final bracket's width / its lower end), in
+        [1e-6, 0.1].
+    first_step : first downward step as a fraction of lam_upper (in (0, 0.5]), doubled at
+        each step.
+    verify, verify_span : points evaluated below the answer (0 to 20), evenly over the
+        fraction verify_span (in (0, 1]) of it; a failure among them restarts the search
+        below it.
     progress : progress(trials done, trials expected).
     """
     lam_upper = check_number("lam_upper", lam_upper, 0.0, lo_open=True)
@@ -237,63 +295,28 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
     first_step = check_number("first_step", first_step, 0.0, 0.5, lo_open=True)
     verify = check_integer("verify", verify, 0, 20)
     verify_span = check_number("verify_span", verify_span, 0.0, 1.0, lo_open=True)
-    trials: list[Trial] = []
-    expected = [1.0 + 3.0 + 6.0 + verify]
-
-    def run(lam: float) -> Trial:
-        if len(trials) >= MAX_TRIALS:
-            raise RuntimeError(f"allowable search: no answer after {MAX_TRIALS} trials")
-        t = trial(lam)
-        trials.append(t)
-        if progress is not None:
-            expected[0] = max(expected[0], len(trials) + 1.0)
-            progress(float(len(trials)), expected[0])
-        return t
+    runner = _Runner(trial, progress, 10.0 + verify)
 
     def result(lo: float | None, hi: float | None, converged: bool) -> AllowableSearch:
+        done = float(len(runner.trials))
         if progress is not None:
-            progress(float(len(trials)), float(len(trials)))
+            progress(done, done)
         return AllowableSearch(life=life, lam_allowable=lo, lam_fail=hi, converged=converged,
-                               monotone=_is_monotone(trials), rtol=rtol, trials=tuple(trials))
+                               monotone=_is_monotone(runner.trials), rtol=rtol,
+                               trials=tuple(runner.trials))
 
-    if not run(lam_upper).failed:
+    if not runner.fails(lam_upper):
         return result(lam_upper, None, False)
     top = lam_upper
     while True:
-        # 1. bracket: step down from the lowest failure until a survivor
-        hi, lo, k = top, None, 0
-        while lo is None:
-            lam = top * (1.0 - first_step * 2.0**k)
-            if lam <= 0.0:
-                if run(0.0).failed:
-                    return result(None, hi, True)
-                lo = 0.0
-                break
-            if run(lam).failed:
-                hi = lam
-            else:
-                lo = lam
-            k += 1
-        # 2. bisection of [lo (survives), hi (fails)]
-        floor = 1e-9 * lam_upper
-        n_more = math.ceil(math.log2(max((hi - lo) / max(rtol * lo, floor), 1.0)))
-        expected[0] = len(trials) + n_more + verify
-        while hi - lo > max(rtol * lo, floor):
-            mid = 0.5 * (lo + hi)
-            if run(mid).failed:
-                hi = mid
-            else:
-                lo = mid
-        # 3. verification below the answer
-        low_fail = None
-        for j in range(1, verify + 1):
-            lam = lo * (1.0 - verify_span * j / verify)
-            if lam > 0.0 and run(lam).failed:
-                low_fail = lam
-                break
+        lo, hi = runner.bracket(top, first_step)
+        if lo is None:
+            return result(None, hi, True)
+        lo, hi = runner.bisect(lo, hi, rtol, 1e-9 * lam_upper, verify)
+        low_fail = runner.first_failure_below(lo, verify, verify_span)
         if low_fail is None:
             return result(lo, hi, True)
-        top = low_fail  # non-monotone: search again below the failure
+        top = low_fail  # not monotone: search again below that failure
 
 
 # -------------------------------------------------------------------- allowable of a case
