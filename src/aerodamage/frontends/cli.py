@@ -1,4 +1,5 @@
-"""Command-line interface: ``aerodamage lamina | flutter | evolve | reproduce | sweep``.
+"""Command-line interface: ``aerodamage lamina | flutter | evolve | allowable | reproduce |
+sweep``.
 
 Stable, scripted against by later tools and users; documented in the README. Bad input -- a
 command line argparse rejects, a case-file error, an option value out of range -- prints one
@@ -300,6 +301,129 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     return 0
 
 
+# -------------------------------------------------------------------------- allowable
+def _allowable_options(args: argparse.Namespace) -> tuple[float, float, int]:
+    """(life, rtol, verify) of ``aerodamage allowable``, checked."""
+    life = _number(args.life, "--life", 1.0)
+    try:
+        rtol = float(args.rtol)
+    except ValueError:
+        fail("--rtol", allowed_range(1e-6, 0.1), args.rtol)
+    rtol = check_number("--rtol", rtol, 1e-6, 0.1)
+    verify = _integer(args.verify, "--verify", 0)
+    return life, rtol, check_integer("--verify", verify, 0, 20)
+
+
+def cmd_allowable(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    life, rtol, verify = _allowable_options(args)
+    if args.scatter is not None or args.samples != "1":
+        return _allowable_scatter(args, case, life, rtol, verify)
+    for option in ("out", "scheduler"):
+        if getattr(args, option) is not None:
+            fail(f"--{option}", "only used with --scatter (material samples)",
+                 getattr(args, option))
+    from ..analysis.allowable import allowable
+    from ..model.plant import build_plant
+
+    plant = build_plant(case, case.mesh.n_modes_dynamics)
+    bar = ProgressBar(f"allowable {case.name} for {life:.4g} cycles", "trials", lines=False)
+    try:
+        res = allowable(plant, life, rtol=rtol, verify=verify, progress=bar)
+    finally:
+        bar.close()
+    out = {key: _jsonable(val) for key, val in res.as_dict().items()}
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"case {case.name}, required life {life:.6g} cycles ({len(res.trials)} evolutions, "
+          f"{res.elapsed_s:.1f} s):")
+    if res.lam_allowable is None:
+        print("  no operating lambda >= 0 reaches the required life")
+    else:
+        print(f"  allowable lambda = {res.lam_allowable:.5g} (to {rtol:.2g} relative), "
+              f"q_inf = {res.q_allowable_pa:.6g} Pa; undamaged lambda_FL = {res.lam_fl:.5g}, "
+              f"flutter margin {res.flutter_margin:.2%}")
+    if res.lam_fail is not None and res.cycles_at_fail is not None:
+        print(f"  at lambda = {res.lam_fail:.5g}: {res.failure_mode} after "
+              f"{res.cycles_at_fail:.4g} cycles")
+    if not res.monotone:
+        print("  note: the evaluated lives were not monotone in lambda (see --json trials)")
+    return 0
+
+
+def _allowable_scatter(args: argparse.Namespace, case: Case, life: float, rtol: float,
+                       verify: int) -> int:
+    """``aerodamage allowable --samples S --scatter ...``: one allowable per material sample
+    through the sweep, their B-basis value and figure."""
+    from . import sweep
+
+    if args.scatter is None:
+        fail("--samples", "1 without --scatter (the samples would be identical)", args.samples)
+    if args.out is None:
+        fail("--out", "a FILE.csv or FILE.parquet for the samples' allowables (required "
+             "with --scatter)", args.out)
+    scatter = parse_scatter(args.scatter)
+    samples = _integer(args.samples, "--samples", 1)
+    pts = sweep.allowable_points(case, life, samples, scatter, _integer(args.seed, "--seed", 0),
+                                 rtol=rtol, verify=verify)
+    workers = _sweep_output(args)
+    where = (args.scheduler if args.scheduler is not None else
+             "this process" if workers == 0 else f"a local cluster of {workers} workers")
+    if not args.json:
+        print(f"allowable {case.name} for {life:.4g} cycles: {len(pts)} material sample"
+              f"{'s' if len(pts) != 1 else ''} on {where} -> {args.out}", file=sys.stderr)
+    bar = ProgressBar(f"allowable {case.name}", "samples")
+    try:
+        res = sweep.run_sweep(pts, args.out, scheduler=args.scheduler, n_workers=workers,
+                              progress=bar, task=sweep.run_allowable,
+                              columns=sweep.ALLOWABLE_COLUMNS)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"interrupted: the samples done so far are in {args.out}; run the same command "
+              "again to resume", file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+    keys = {p.key for p in pts}
+    rows = [r for r in sweep.read_results(args.out, sweep.ALLOWABLE_COLUMNS)
+            if r["key"] in keys]
+    stats = sweep.allowable_statistics(rows)
+    figure = None
+    if not args.no_plots and stats.n:
+        figure = str(sweep.plot_allowables(rows, args.out, stats))
+    out = {"case": case.name, "life": life, "samples": samples, "scatter": scatter,
+           "seed": int(args.seed), "rtol": rtol, **stats.as_dict(), "figure": figure,
+           "sweep": res.as_dict()}
+    if args.json:
+        print(json.dumps(_json_tree(out), indent=2))
+    else:
+        print(f"{stats.n} samples with an allowable, {stats.errors} without (invalid "
+              f"samples or lost tasks: {res.lost} lost); {res.elapsed_s:.1f} s")
+        for name, b, unit in (("lambda", stats.lam, ""), ("q_inf", stats.q, " Pa")):
+            if b is None:
+                continue
+            check = ("" if b.osl is None else
+                     f"; Anderson-Darling OSL {b.osl:.3f}"
+                     f"{' (normality REJECTED at 0.05)' if not b.normal else ''}")
+            print(f"  {name}: mean {b.mean:.6g}{unit}, s {b.std:.4g}{unit}, k_B {b.k_b:.4f} -> "
+                  f"B-basis {b.value:.6g}{unit} (normal model, n = {b.n}){check}")
+        if stats.not_monotone:
+            print(f"  note: {stats.not_monotone} samples had lives not monotone in lambda")
+        if figure is not None:
+            print(f"  figure written to {figure}")
+    return 1 if res.lost else 0
+
+
+def _json_tree(value: Any) -> Any:
+    """``value`` with non-finite floats as None, recursively."""
+    if isinstance(value, dict):
+        return {k: _json_tree(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_tree(v) for v in value]
+    return _jsonable(value)
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import write_all
 
@@ -464,6 +588,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", default=None,
                    help="write lambda_FL and damage against cycles")
     p.set_defaults(func=cmd_evolve)
+
+    p = sub.add_parser("allowable", help="largest operating lambda meeting a required life "
+                                         "(and its B-basis value under material scatter)")
+    p.add_argument("case", help="preset name or a TOML file")
+    p.add_argument("--life", required=True, metavar="N",
+                   help="required life in load cycles (>= 1)")
+    p.add_argument("--rtol", default="1e-3", metavar="R",
+                   help="relative tolerance of the allowable lambda (default 1e-3 = 0.1%%)")
+    p.add_argument("--verify", default="0", metavar="K",
+                   help="extra points checked below the answer, over 20%% of it (0-20; "
+                        "default 0)")
+    p.add_argument("--samples", default="1", metavar="S",
+                   help="material samples (with --scatter): one allowable each, and their "
+                        "B-basis value")
+    p.add_argument("--scatter", default=None, metavar="NAME=CV,...",
+                   help="lognormal scatter of E1, E2, G12, nu12, rho, k as in sweep, e.g. "
+                        "E2=5%%,k=20%%")
+    p.add_argument("--seed", default="0", help="random seed of the samples (default 0)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the samples on this Dask cluster (default: a LocalCluster)")
+    p.add_argument("--workers", default="2", metavar="N",
+                   help="LocalCluster worker processes (default 2; 0: serial, no Dask)")
+    p.add_argument("--out", default=None, metavar="FILE.csv|FILE.parquet",
+                   help="the samples' allowables, one row each (required with --scatter; "
+                        "an existing file is resumed)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="do not write FILE-allowable.png (with --scatter)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_allowable)
 
     p = sub.add_parser("reproduce", help="regenerate the paper's Table 2 and Figs. 3-9")
     p.add_argument("--out", required=True, help="output directory")

@@ -12,10 +12,22 @@ stopped (:mod:`.store`), and drawn at the end (:mod:`.figures`). :func:`run_swee
     summary = run_sweep(pts, "out/sweep.csv", n_workers=2)
     plot_results(read_results("out/sweep.csv"), "out/sweep.csv")
 
-The command line is ``aerodamage sweep`` (``frontends.cli``). Heavy imports (dask, fmpy,
+Design allowables under material scatter (one allowable search per material sample, their
+B-basis value) run through the same machinery (:mod:`.allowables`). The command lines are
+``aerodamage sweep`` and ``aerodamage allowable`` (``frontends.cli``). Heavy imports (dask, fmpy,
 pyarrow, matplotlib) happen inside the functions that need them.
 """
 
+from .allowables import (
+    ALLOWABLE_COLUMNS,
+    AllowablePoint,
+    AllowableStatistics,
+    allowable_plot_path,
+    allowable_points,
+    allowable_statistics,
+    plot_allowables,
+    run_allowable,
+)
 from .backends import fmu_start_values, run_point, run_point_fmu
 from .cluster import local_cluster
 from .figures import plot_paths, plot_results
@@ -37,9 +49,12 @@ from .run import SweepSummary, run_sweep
 from .store import SUFFIXES, read_results
 
 __all__ = [
+    "ALLOWABLE_COLUMNS",
     "BACKENDS",
     "COLUMNS",
     "COLUMN_NAMES",
+    "AllowablePoint",
+    "AllowableStatistics",
     "DEFAULT_FMU",
     "DEFAULT_MAX_CYCLES",
     "RUN_COLUMNS",
@@ -48,13 +63,18 @@ __all__ = [
     "FmuOptions",
     "SweepPoint",
     "SweepSummary",
+    "allowable_plot_path",
+    "allowable_points",
+    "allowable_statistics",
     "fmu_options",
     "fmu_start_values",
     "local_cluster",
     "plot_paths",
     "plot_results",
+    "plot_allowables",
     "points",
     "read_results",
+    "run_allowable",
     "run_point",
     "run_point_fmu",
     "run_sweep",

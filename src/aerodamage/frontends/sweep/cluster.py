@@ -110,9 +110,10 @@ def _connected(scheduler: str | None, n_workers: int, client: Any) -> Iterator[A
             cluster.close()
 
 
-def _submit_in_windows(client: Any, todo: Sequence[SweepPoint], window: int, retries: int,
+def _submit_in_windows(client: Any, todo: Sequence[Any], window: int, retries: int,
                        record: Callable[[Mapping[str, Any]], None],
-                       lose: Callable[[str], None]) -> None:
+                       lose: Callable[[str], None],
+                       task: Callable[[Any], Mapping[str, Any]] = run_point) -> None:
     """Keep ``window`` tasks in flight, submitting the next point as each result arrives;
     rows go to ``record``, tasks that raised (or kept losing their workers) to ``lose``
     (as a message naming the point). Pending tasks are cancelled if this is interrupted."""
@@ -128,7 +129,7 @@ def _submit_in_windows(client: Any, todo: Sequence[SweepPoint], window: int, ret
             return
         # a fresh Dask key per submission (pure=False): a task cancelled by an interrupted
         # sweep can never be confused with its resubmission
-        fut = client.submit(run_point, p, key=f"{TASK_PREFIX}-{p.key}-{uuid.uuid4().hex}",
+        fut = client.submit(task, p, key=f"{TASK_PREFIX}-{p.key}-{uuid.uuid4().hex}",
                             retries=retries)
         pending.add(fut)
         ac.add(fut)
@@ -152,20 +153,24 @@ def _submit_in_windows(client: Any, todo: Sequence[SweepPoint], window: int, ret
             client.cancel(list(pending))
 
 
-def run_on_dask(todo: Sequence[SweepPoint], record: Callable[[Mapping[str, Any]], None],
+def run_on_dask(todo: Sequence[Any], record: Callable[[Mapping[str, Any]], None],
                 lose: Callable[[str], None], *, scheduler: str | None, n_workers: int,
-                client: Any, retries: int, max_in_flight: int | None) -> int:
+                client: Any, retries: int, max_in_flight: int | None,
+                task: Callable[[Any], Mapping[str, Any]] = run_point) -> int:
     """Run ``todo`` on a Dask cluster (see :func:`_connected` for which), handing each row to
     ``record`` as it completes and each lost task's message to ``lose``; returns the number
     of worker threads. The FMUs of FMU points are shipped to the workers first.
 
     max_in_flight : tasks submitted at once (default 4 per worker thread, at least 8).
+    task : task(point) -> row, run on the workers (:func:`~.backends.run_point`, or the
+        allowables' :func:`~.allowables.run_allowable`); every point has a ``key``.
     """
     with _connected(scheduler, n_workers, client) as c:
-        fmus = {p.fmu.sha256: p.fmu for p in todo if p.backend == "fmu" and p.fmu is not None}
+        fmus = {p.fmu.sha256: p.fmu for p in todo if isinstance(p, SweepPoint)
+                and p.backend == "fmu" and p.fmu is not None}
         for opts in fmus.values():
             c.register_plugin(fmu_plugin(opts))
         threads = max(1, sum(c.nthreads().values()))
         window = max_in_flight or max(8, 4 * threads)
-        _submit_in_windows(c, todo, window, retries, record, lose)
+        _submit_in_windows(c, todo, window, retries, record, lose, task)
         return threads

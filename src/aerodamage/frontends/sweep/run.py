@@ -14,8 +14,8 @@ from typing import Any
 from ...checks import check_integer
 from .backends import run_point
 from .cluster import run_on_dask
-from .points import SweepPoint
-from .store import open_sink
+from .points import COLUMNS
+from .store import Columns, open_sink
 
 
 @dataclass(frozen=True)
@@ -52,11 +52,13 @@ class SweepSummary:
         return d
 
 
-def run_sweep(points: Sequence[SweepPoint], out: str | os.PathLike[str], *,
+def run_sweep(points: Sequence[Any], out: str | os.PathLike[str], *,
               scheduler: str | None = None, n_workers: int = 2, client: Any = None,
               progress: Callable[[int, int], None] | None = None, retries: int = 2,
               max_in_flight: int | None = None,
-              log: Callable[[str], None] | None = None) -> SweepSummary:
+              log: Callable[[str], None] | None = None,
+              task: Callable[[Any], Mapping[str, Any]] = run_point,
+              columns: Columns = COLUMNS) -> SweepSummary:
     """Run ``points`` and write one row per point to ``out`` (``.csv`` or ``.parquet``) as
     each arrives, skipping the points whose keys are already there.
 
@@ -72,12 +74,15 @@ def run_sweep(points: Sequence[SweepPoint], out: str | os.PathLike[str], *,
     max_in_flight : tasks submitted at once (default 4 per worker thread, at least 8); more
         are submitted as results arrive.
     log : called with a line of text for each lost task (default: printed to stderr).
+    task, columns : what computes a point's row, and the output's columns: the sweep's
+        :func:`~.backends.run_point` and :data:`~.points.COLUMNS` (default), or another
+        task of points with a ``key`` (the allowables, :mod:`.allowables`).
     On KeyboardInterrupt the pending tasks are cancelled and the rows written so far stay
     in ``out`` (the parquet parts unconsolidated): rerun to resume.
     """
     n_workers = check_integer("n_workers", n_workers, 0)
     pts = list({p.key: p for p in points}.values())  # each point once, in order
-    sink = open_sink(out)
+    sink = open_sink(out, columns)
     order = {p.key: i for i, p in enumerate(pts)}
     done = sink.finished_keys()
     todo = [p for p in pts if p.key not in done]
@@ -110,11 +115,11 @@ def run_sweep(points: Sequence[SweepPoint], out: str | os.PathLike[str], *,
     try:
         if todo and client is None and scheduler is None and n_workers == 0:
             for p in todo:
-                record(run_point(p))
+                record(task(p))
         elif todo:
             threads = run_on_dask(todo, record, lose, scheduler=scheduler,
                                   n_workers=n_workers, client=client, retries=retries,
-                                  max_in_flight=max_in_flight)
+                                  max_in_flight=max_in_flight, task=task)
     finally:
         sink.close()
     sink.finish(order)

@@ -21,7 +21,10 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ...checks import fail
-from .points import COLUMN_NAMES, COLUMNS
+from .points import COLUMNS
+
+#: a table of output columns: ((name, type), ...) (:data:`~.points.COLUMNS` by default)
+Columns = tuple[tuple[str, type], ...]
 
 #: the output file types, by suffix
 SUFFIXES: tuple[str, ...] = (".csv", ".parquet")
@@ -83,10 +86,13 @@ def _ordered(rows: list[dict[str, Any]], order: Mapping[str, int]) -> list[dict[
 
 
 class CsvSink:
-    """A CSV output appended row by row (flushed and fsynced)."""
+    """A CSV output appended row by row (flushed and fsynced), with the columns
+    ``columns``."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, columns: Columns = COLUMNS) -> None:
         self.path = path
+        self.columns = columns
+        self.names = tuple(n for n, _ in columns)
         self._fh: Any = None
         self._writer: Any = None
 
@@ -113,14 +119,14 @@ class CsvSink:
             header = next(reader, None)
             if header is None:
                 return []
-            if tuple(header) != COLUMN_NAMES:
+            if tuple(header) != self.names:
                 fail("out", "a new file or a sweep output with the columns of this version",
                      str(self.path))
             rows = []
             for line in reader:
-                if len(line) != len(COLUMNS):
+                if len(line) != len(self.columns):
                     continue
-                rows.append({n: _convert(v, k) for (n, k), v in zip(COLUMNS, line,
+                rows.append({n: _convert(v, k) for (n, k), v in zip(self.columns, line,
                                                                      strict=True)})
         return rows
 
@@ -132,8 +138,8 @@ class CsvSink:
             self._fh = open(self.path, "a", newline="", encoding="utf-8")
             self._writer = csv.writer(self._fh)
             if new:
-                self._writer.writerow(COLUMN_NAMES)
-        self._writer.writerow([_to_text(row.get(n)) for n in COLUMN_NAMES])
+                self._writer.writerow(self.names)
+        self._writer.writerow([_to_text(row.get(n)) for n in self.names])
         self._fh.flush()
         os.fsync(self._fh.fileno())
 
@@ -152,32 +158,35 @@ class CsvSink:
         tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
-            w.writerow(COLUMN_NAMES)
+            w.writerow(self.names)
             for r in rows:
-                w.writerow([_to_text(r.get(n)) for n in COLUMN_NAMES])
+                w.writerow([_to_text(r.get(n)) for n in self.names])
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, self.path)
 
 
-def _arrow_schema() -> Any:
+def _arrow_schema(columns: Columns) -> Any:
     import pyarrow as pa
 
     kinds = {str: pa.string(), float: pa.float64(), int: pa.int64(), bool: pa.bool_()}
-    return pa.schema([(n, kinds[k]) for n, k in COLUMNS])
+    return pa.schema([(n, kinds[k]) for n, k in columns])
 
 
 class ParquetSink:
     """A parquet output: one part file per row in ``FILE.parquet.parts/`` while the sweep
-    runs, consolidated into ``FILE.parquet`` at the end. Needs pyarrow (ImportError)."""
+    runs, consolidated into ``FILE.parquet`` at the end, with the columns ``columns``.
+    Needs pyarrow (ImportError)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, columns: Columns = COLUMNS) -> None:
         try:
             import pyarrow  # noqa: F401
         except ImportError as exc:
             raise ImportError("writing parquet needs pyarrow (pip install "
                               "'aerodamage[sweep]'), or use a .csv file") from exc
         self.path = path
+        self.columns = columns
+        self.names = tuple(n for n, _ in columns)
         self.parts = path.with_name(path.name + ".parts")
 
     def _part_files(self) -> list[Path]:
@@ -208,7 +217,7 @@ class ParquetSink:
         for r in rows:
             if r["key"] not in seen:
                 seen.add(r["key"])
-                out.append({n: r.get(n) for n in COLUMN_NAMES})
+                out.append({n: r.get(n) for n in self.names})
         return out
 
     def write(self, row: Mapping[str, Any]) -> None:
@@ -217,8 +226,8 @@ class ParquetSink:
         import pyarrow.parquet as pq
 
         self.parts.mkdir(parents=True, exist_ok=True)
-        table = pa.Table.from_pylist([{n: row.get(n) for n in COLUMN_NAMES}],
-                                     schema=_arrow_schema())
+        table = pa.Table.from_pylist([{n: row.get(n) for n in self.names}],
+                                     schema=_arrow_schema(self.columns))
         final = self.parts / f"part-{row['key']}.parquet"
         tmp = self.parts / f".tmp-{row['key']}-{os.getpid()}"
         pq.write_table(table, tmp)
@@ -235,24 +244,25 @@ class ParquetSink:
         rows = _ordered(self.read(), order)
         if rows:
             tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
-            pq.write_table(pa.Table.from_pylist(rows, schema=_arrow_schema()), tmp)
+            pq.write_table(pa.Table.from_pylist(rows, schema=_arrow_schema(self.columns)), tmp)
             os.replace(tmp, self.path)
         shutil.rmtree(self.parts, ignore_errors=True)
 
 
-def open_sink(out: str | os.PathLike[str]) -> Sink:
-    """The sink of the output file ``out`` (:data:`SUFFIXES`: ``.csv`` or ``.parquet``);
-    InvalidValueError for another suffix."""
+def open_sink(out: str | os.PathLike[str], columns: Columns = COLUMNS) -> Sink:
+    """The sink of the output file ``out`` (:data:`SUFFIXES`: ``.csv`` or ``.parquet``) with
+    the columns ``columns``; InvalidValueError for another suffix."""
     path = Path(out)
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        return CsvSink(path)
+        return CsvSink(path, columns)
     if suffix == ".parquet":
-        return ParquetSink(path)
+        return ParquetSink(path, columns)
     fail("out", "a file name ending in .csv or .parquet", str(out))
 
 
-def read_results(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+def read_results(out: str | os.PathLike[str], columns: Columns = COLUMNS
+                 ) -> list[dict[str, Any]]:
     """The rows of a sweep output (CSV, or parquet with any parts not yet consolidated),
-    typed as in :data:`~.points.COLUMNS` (None for empty values)."""
-    return open_sink(out).read()
+    typed as in ``columns`` (:data:`~.points.COLUMNS`; None for empty values)."""
+    return open_sink(out, columns).read()
