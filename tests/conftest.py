@@ -31,6 +31,7 @@ KERNEL_MODULES = frozenset({
     "test_aero", "test_beam", "test_case", "test_checks", "test_damage", "test_dynamics",
     "test_flutter", "test_laminate", "test_materials", "test_modal", "test_plate",
     "test_rainflow", "test_repository", "test_schema", "test_verification",
+    "test_allowable_stats",
 })
 #: Fixtures that build the FMUs; a test using one (even indirectly) is marked ``fmu``.
 FMU_FIXTURES = frozenset({"fmu_dir", "plate_fmu", "gust_fmu", "plate_fmu3"})

@@ -108,9 +108,17 @@ def anderson_darling_normal(values: ArrayLike) -> tuple[float, float]:
     log_f = stats.norm.logcdf(z)
     log_sf = stats.norm.logsf(z[::-1])
     ad = float(-n - np.sum((2.0 * i - 1.0) / n * (log_f + log_sf)))
+    return ad, anderson_darling_osl(ad, n)
+
+
+def anderson_darling_osl(ad: float, n: int) -> float:
+    """Observed significance level of the Anderson-Darling statistic ``ad`` of a sample of
+    size n tested for normality with estimated parameters (CMH-17-1G §8.3.4.1.2):
+    OSL = 1/(1 + exp(−0.48 + 0.78 ln AD* + 4.58 AD*)), AD* = (1 + 4/n − 25/n²) AD."""
+    n = check_integer("n", n, 3)
+    ad = check_number("ad", ad, 0.0, lo_open=True)
     ad_star = (1.0 + 4.0 / n - 25.0 / n**2) * ad
-    osl = 1.0 / (1.0 + math.exp(-0.48 + 0.78 * math.log(ad_star) + 4.58 * ad_star))
-    return ad, osl
+    return 1.0 / (1.0 + math.exp(-0.48 + 0.78 * math.log(ad_star) + 4.58 * ad_star))
 
 
 @dataclass(frozen=True)
