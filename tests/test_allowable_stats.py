@@ -141,8 +141,11 @@ def test_statistics_reject_bad_input() -> None:
     with pytest.raises(InvalidValueError, match="at least 2 finite values"):
         b_basis([1.0, math.nan])
     with pytest.raises(InvalidValueError, match="not all equal"):
-        anderson_darling_normal([2.0, 2.0, 2.0])
-    same = b_basis([2.0, 2.0, 2.0])
+        anderson_darling_normal([2.0] * 5)
+    with pytest.raises(InvalidValueError, match="at least 5 values"):
+        anderson_darling_normal([1.0, 2.0, 3.0, 4.0])
+    assert b_basis([1.0, 2.0, 3.0]).osl is None  # too few for the normality test
+    same = b_basis([2.0] * 6)
     assert same.value == 2.0 and same.osl is None and same.normal is None
 
 

@@ -62,6 +62,8 @@ B_CONTENT = 0.90
 B_CONFIDENCE = 0.95
 #: significance level of the Anderson-Darling normality test (CMH-17)
 AD_ALPHA = 0.05
+#: smallest sample the Anderson-Darling test is applied to
+AD_MIN_N = 5
 #: relative tolerance of the allowable λ̄ (0.1 %)
 DEFAULT_RTOL = 1e-3
 #: first step of the downward bracketing, as a fraction of the upper end
@@ -92,14 +94,15 @@ def k_factor_normal(n: int, content: float = B_CONTENT,
 def anderson_darling_normal(values: ArrayLike) -> tuple[float, float]:
     """Anderson-Darling test of normality with mean and standard deviation estimated from
     the sample (CMH-17-1G §8.3.4.1.2): (AD, OSL), the statistic and its observed
-    significance level; normality is rejected at α = 0.05 when OSL <= 0.05. n >= 3 and the
-    values not all equal (else InvalidValueError)."""
+    significance level; normality is rejected at α = 0.05 when OSL <= 0.05. n >= 5 (the
+    small-sample modification 1 + 4/n − 25/n² is not positive below n = 4, and its
+    tabulated checks start at 5) and the values not all equal (else InvalidValueError)."""
     from scipy import stats
 
     x = np.sort(np.asarray(values, dtype=np.float64))
     n = x.size
-    if n < 3:
-        fail("values", "at least 3 values for the Anderson-Darling test", n)
+    if n < AD_MIN_N:
+        fail("values", f"at least {AD_MIN_N} values for the Anderson-Darling test", n)
     s = float(x.std(ddof=1))
     if not s > 0.0:
         fail("values", "values that are not all equal", float(x[0]))
@@ -115,7 +118,7 @@ def anderson_darling_osl(ad: float, n: int) -> float:
     """Observed significance level of the Anderson-Darling statistic ``ad`` of a sample of
     size n tested for normality with estimated parameters (CMH-17-1G §8.3.4.1.2):
     OSL = 1/(1 + exp(−0.48 + 0.78 ln AD* + 4.58 AD*)), AD* = (1 + 4/n − 25/n²) AD."""
-    n = check_integer("n", n, 3)
+    n = check_integer("n", n, AD_MIN_N)
     ad = check_number("ad", ad, 0.0, lo_open=True)
     ad_star = (1.0 + 4.0 / n - 25.0 / n**2) * ad
     return 1.0 / (1.0 + math.exp(-0.48 + 0.78 * math.log(ad_star) + 4.58 * ad_star))
@@ -127,7 +130,7 @@ class BasisValue:
 
     n : sample size; mean, std : x̄ and s (n − 1); k_b : the tolerance factor; value :
     x̄ − k_b s; ad, osl : Anderson-Darling statistic and observed significance level
-    (None for n < 3 or a sample without spread); normal : OSL > 0.05 (the normal model is
+    (None for n < 5 or a sample without spread); normal : OSL > 0.05 (the normal model is
     not rejected), None when untested.
     """
 
@@ -160,7 +163,7 @@ def b_basis(values: ArrayLike) -> BasisValue:
     mean, std = float(x.mean()), float(x.std(ddof=1))
     k = k_factor_normal(n)
     ad = osl = None
-    if n >= 3 and std > 0.0:
+    if n >= AD_MIN_N and std > 0.0:
         ad, osl = anderson_darling_normal(x)
     return BasisValue(n=n, mean=mean, std=std, k_b=k, value=mean - k * std, ad=ad, osl=osl,
                       normal=None if osl is None else osl > AD_ALPHA)
