@@ -102,7 +102,12 @@ def same_physics(rows: list[dict[str, Any]], serial: dict[str, dict[str, Any]]) 
     for r in rows:
         ref = serial[r["key"]]
         for name in PHYSICS:
-            assert r[name] == ref[name], (name, r[name], ref[name])
+            assert r[name] == ref[name] or (_nan(r[name]) and _nan(ref[name])), \
+                (name, r[name], ref[name])
+
+
+def _nan(value: Any) -> bool:
+    return isinstance(value, float) and math.isnan(value)
 
 
 # ----------------------------------------------------------------------------- points
@@ -139,6 +144,47 @@ def test_points_keys_layups_and_scatter(case: Any, pts: list[sweep.SweepPoint],
         sweep.points(case, [20.0], samples=3)
     with pytest.raises(ValueError, match="scatter"):
         sweep.points(case, [20.0], samples=2, scatter={"Q": 0.1})
+
+
+#: the columns of the sweep's output before issue 11, in their order
+COLUMNS_BEFORE_ISSUE_11 = (
+    "key", "backend", "case", "lambda", "theta_deg", "layup", "sample", "E1_factor",
+    "E2_factor", "G12_factor", "nu12_factor", "rho_factor", "k_factor", "lambda_cr",
+    "kind_cr", "lambda_fl", "failed", "saturated", "cycles_to_failure", "cycles", "xi_max",
+    "xi_mean", "lambda_fl_end", "n_evaluations", "error", "wall_time_s", "host", "pid")
+
+
+def test_failure_mode_columns(pts: list[sweep.SweepPoint],
+                              serial: dict[str, dict[str, Any]], tmp_path: Path) -> None:
+    """The existing columns keep their names and places; ``failure_mode`` and the cycles to
+    each mode of FAILURE_MODES follow: the first mode's cycles are cycles_to_failure, the
+    modes not reached NaN (also after a CSV round trip), and a flutter map leaves them
+    empty."""
+    from aerodamage.kernels.failure import FAILURE_MODES
+
+    n_old = len(COLUMNS_BEFORE_ISSUE_11)
+    assert sweep.COLUMN_NAMES[:n_old] == COLUMNS_BEFORE_ISSUE_11
+    assert sweep.COLUMN_NAMES[n_old:] == ("failure_mode", *sweep.MODE_COLUMNS)
+    assert sweep.MODE_COLUMNS == tuple(f"cycles_{m}" for m in FAILURE_MODES)
+    rows = [serial[q.key] for q in pts]
+    failed = [r for r in rows if r["failed"]]
+    assert failed and any(not r["failed"] for r in rows)
+    for r in rows:
+        if r["failed"]:
+            assert r["failure_mode"] in FAILURE_MODES
+            assert r[f"cycles_{r['failure_mode']}"] == r["cycles_to_failure"]
+        else:
+            assert r["failure_mode"] == ""
+            assert all(_nan(r[c]) for c in sweep.MODE_COLUMNS)
+    out = tmp_path / "modes.csv"
+    sweep.run_sweep(pts[:1], out, n_workers=0)
+    (back,) = sweep.read_results(out)
+    first = serial[pts[0].key]
+    for c in ("failure_mode", *sweep.MODE_COLUMNS):
+        assert back[c] == first[c] or (_nan(back[c]) and _nan(first[c])), c
+    flutter_map = sweep.run_point(sweep.points(pts[0].case, [19.95], evolve=False)[0])
+    assert flutter_map["failure_mode"] is None
+    assert all(flutter_map[c] is None for c in sweep.MODE_COLUMNS)
 
 
 def test_unphysical_sample_gives_an_error_row(case: Any) -> None:

@@ -377,11 +377,10 @@ def evolution_trial(plant: Plant, life: float, *, d_r_ratio: float = 1.0,
 
     def trial(lam: float) -> Trial:
         res = evolve(plant, lam / d_r_ratio, max_cycles=life, max_dxi=max_dxi)
-        mode = getattr(res, "failure_mode", "flutter" if res.failed else None)
         return Trial(lam=float(lam), failed=bool(res.failed),
                      cycles_to_failure=(None if res.cycles_to_failure is None
                                         else float(res.cycles_to_failure)),
-                     failure_mode=mode if res.failed else None)
+                     failure_mode=res.failure_mode if res.failed else None)
 
     return trial
 

@@ -15,6 +15,7 @@ fmpy is imported only when an FMU point runs.
 from __future__ import annotations
 
 import atexit
+import math
 import os
 import shutil
 import socket
@@ -27,6 +28,7 @@ from ...analysis.evolution import evolve
 from ...analysis.stability import flutter_summary
 from ...case import schema
 from ...case.loader import Case
+from ...kernels.failure import FAILURE_MODES
 from ...model.assembly import build_model
 from ...model.plant import build_plant
 from .points import FmuOptions, SweepPoint, base_row, file_sha256
@@ -77,6 +79,7 @@ def _python_results(point: SweepPoint) -> dict[str, Any]:
         return out
     plant = build_plant(case, case.mesh.n_modes_dynamics)
     res = evolve(plant, point.lam / ratio, law=case.damage_law, max_cycles=point.max_cycles)
+    out.update(mode_columns(res.failure_mode, res.cycles_to_mode))
     out.update(failed=bool(res.failed), saturated=bool(res.saturated),
                cycles_to_failure=(None if res.cycles_to_failure is None
                                   else float(res.cycles_to_failure)),
@@ -84,6 +87,16 @@ def _python_results(point: SweepPoint) -> dict[str, Any]:
                xi_mean=float(res.xi.mean()),
                lambda_fl_end=float(res.lambda_fl_history[-1][1]) * ratio,
                n_evaluations=int(res.n_evaluations))
+    return out
+
+
+def mode_columns(failure_mode: str | None, cycles_to_mode: dict[str, float]
+                 ) -> dict[str, Any]:
+    """The failure-mode columns of a row: ``failure_mode`` ("" when nothing failed) and
+    ``cycles_<mode>`` for every mode of ``FAILURE_MODES`` (NaN when not reached)."""
+    out: dict[str, Any] = {"failure_mode": failure_mode or ""}
+    for mode in FAILURE_MODES:
+        out[f"cycles_{mode}"] = float(cycles_to_mode.get(mode, math.nan))
     return out
 
 
@@ -231,11 +244,21 @@ class _FmuInstance:
             self.fmu.setString(vr, [str(value)])
 
     def get(self, name: str) -> float:
-        """The Real (or Boolean, as 0.0 / 1.0) variable ``name``."""
+        """The Real (or Boolean, as 0.0 / 1.0, or Integer) variable ``name``."""
         v = self.variables[name]
         if v.type == "Boolean":
             return float(bool(self.fmu.getBoolean([v.valueReference])[0]))
+        if v.type == "Integer":
+            return float(self.fmu.getInteger([v.valueReference])[0])
         return float(self.fmu.getReal([v.valueReference])[0])
+
+    def failure_mode(self, failed: bool) -> str | None:
+        """The FMU's ``failure_mode`` output as a mode name (None: no failure); an FMU built
+        before it had the output fails only by flutter."""
+        if "failure_mode" not in self.variables:
+            return "flutter" if failed else None
+        code = int(self.get("failure_mode"))
+        return FAILURE_MODES[code - 1] if 1 <= code <= len(FAILURE_MODES) else None
 
     def first_error(self) -> str:
         """The FMU's first message with status error or worse, else its first discard
@@ -333,7 +356,9 @@ def _fmu_results(point: SweepPoint) -> dict[str, Any]:
         lam_fl0 = inst.get("lambda_fl") * ratio
         n_steps, failed = inst.step_to_failure(opts, point.max_cycles)
         cycles = inst.get("cycles")
-        return {"lambda_fl": lam_fl0, "failed": failed, "saturated": False,
+        mode = inst.failure_mode(failed) if failed else None
+        modes = mode_columns(mode, {} if mode is None else {mode: cycles})
+        return {**modes, "lambda_fl": lam_fl0, "failed": failed, "saturated": False,
                 "cycles_to_failure": cycles if failed else None, "cycles": cycles,
                 "xi_max": inst.get("xi_max"), "xi_mean": inst.get("xi_mean"),
                 "lambda_fl_end": inst.get("lambda_fl") * ratio, "n_evaluations": n_steps}

@@ -42,6 +42,7 @@ import numpy as np
 
 from ...case.loader import Case
 from ...checks import check_choice, check_integer, check_number, fail
+from ...kernels.failure import FAILURE_MODES
 
 #: quantities that can be scattered (``--scatter NAME=CV``), in the order of their draws
 SCATTER_KEYS: tuple[str, ...] = ("E1", "E2", "G12", "nu12", "rho", "k")
@@ -82,7 +83,12 @@ COLUMNS: tuple[tuple[str, type], ...] = (
     ("wall_time_s", float),   # time spent on the point
     ("host", str),            # where it ran
     ("pid", int),
-)
+    # appended (issue 11), so that every column above keeps its name, meaning and place:
+    ("failure_mode", str),    # the first failure mode reached (empty: none; FAILURE_MODES)
+    *((f"cycles_{mode}", float) for mode in FAILURE_MODES),  # cycles to each mode (NaN: not
+)                                                           # reached; empty: not evolved)
+#: the columns of the cycles to each failure mode, in :data:`FAILURE_MODES` order
+MODE_COLUMNS: tuple[str, ...] = tuple(f"cycles_{mode}" for mode in FAILURE_MODES)
 COLUMN_NAMES: tuple[str, ...] = tuple(name for name, _ in COLUMNS)
 #: columns that depend on where and how fast a point ran (not on the physics)
 RUN_COLUMNS: tuple[str, ...] = ("wall_time_s", "host", "pid")
