@@ -1,22 +1,23 @@
 """Run every benchmark, print one summary table and append it to benchmarks/RESULTS.md.
 
-Run:  .venv/bin/python benchmarks/run_all.py                (all four, ~5 min)
+Run:  .venv/bin/python benchmarks/run_all.py                (all five, ~7 min)
       .venv/bin/python benchmarks/run_all.py --only bench_evolve.py --dry-run
 
-Runs ``bench_flutter.py``, ``bench_evolve.py``, ``bench_fmu.py`` and ``bench_sweep.py`` one
-after the other, each as a subprocess of this interpreter (so that each starts cold and they
-do not share caches), and captures their output. Each benchmark ends its output with
-``RESULT key=value`` lines (``benchlib.result``): its headline numbers and its peak memory
-(``getrusage`` ``ru_maxrss`` of the benchmark process and of its largest child process; for
-the sweep also of its Dask workers). From these, run_all prints ONE summary table -- one row
-per headline quantity (lambda_FL time, CLI time, flutter scaling exponents, FMU step cost
-ratios, FMU memory growth, evolve wall time, direct vs cycle-jump speed-up, sweep
-throughput, peak RSS of each benchmark) with its target and "met" / "**missed**" (or
-"reported" where the issue sets no target) -- and appends it, with a description of the
-machine (date, ``uname -a``, CPU model from /proc/cpuinfo, core count, total memory, load
-average, Python / numpy / scipy / FMPy / pythonfmu / dask versions) and the verbatim output
-of every benchmark (without its RESULT lines), to ``benchmarks/RESULTS.md`` under a dated
-heading. The targets are those of the benchmarks' docstrings (repeated in ``TARGETS``).
+Runs ``bench_flutter.py``, ``bench_evolve.py``, ``bench_fmu.py``, ``bench_sweep.py`` and
+``bench_allowable.py`` one after the other, each as a subprocess of this interpreter (so
+that each starts cold and they do not share caches), and captures their output. Each
+benchmark ends its output with ``RESULT key=value`` lines (``benchlib.result``): its
+headline numbers and its peak memory (``getrusage`` ``ru_maxrss`` of the benchmark process
+and of its largest child process; for the sweep also of its Dask workers). From these,
+run_all prints ONE summary table -- one row per headline quantity (lambda_FL time, CLI time,
+flutter scaling exponents, FMU step cost ratios, FMU memory growth, evolve wall time, direct
+vs cycle-jump speed-up, sweep throughput, allowable search time, peak RSS of each
+benchmark) with its target and "met" / "**missed**" (or "reported" where the issue sets no
+target) -- and appends it, with a description of the machine (date, ``uname -a``, CPU model
+from /proc/cpuinfo, core count, total memory, load average, Python / numpy / scipy / FMPy /
+pythonfmu / dask versions) and the verbatim output of every benchmark (without its RESULT
+lines), to ``benchmarks/RESULTS.md`` under a dated heading. The targets are those of the
+benchmarks' docstrings (repeated in ``TARGETS``).
 Exit status: 1 if any benchmark failed (its stderr is recorded), else 0.
 """
 
@@ -39,13 +40,14 @@ from benchlib import as_float, parse, strip
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 RESULTS = HERE / "RESULTS.md"
-BENCHMARKS = ("bench_flutter.py", "bench_evolve.py", "bench_fmu.py", "bench_sweep.py")
+BENCHMARKS = ("bench_flutter.py", "bench_evolve.py", "bench_fmu.py", "bench_sweep.py",
+              "bench_allowable.py")
 #: arguments of each benchmark: the FMU benchmark rebuilds models/ from the sources first, so
 #: that it never measures an FMU left over from an older build
 ARGS: dict[str, tuple[str, ...]] = {"bench_fmu.py": ("--rebuild",)}
 #: the issue's targets (also in the benchmarks' docstrings)
 TARGETS = {"lambda_fl_ms": 20.0, "cli_s": 0.5, "step_ratio": 3.0, "sine_over_held": 1.5,
-           "mem_growth_mb": 20.0, "evolve18_s": 60.0}
+           "mem_growth_mb": 20.0, "evolve18_s": 60.0, "allowable_s": 60.0}
 TIMEOUT_S = 3600
 HEADER = """# Benchmark results
 
@@ -166,7 +168,7 @@ def summary_rows(results: dict[str, dict[str, str]]) -> list[Row]:
     def get(bench: str, key: str) -> float:
         return as_float(results.get(bench, {}).get(key))
 
-    fl, ev, fm, sw = BENCHMARKS
+    fl, ev, fm, sw, al = BENCHMARKS
     t = TARGETS
     add(fl, "lambda_FL of paper-cantilever, assembled (best of 7)", "lambda_fl_ms",
         lambda v: f"{v:.1f} ms", f"< {t['lambda_fl_ms']:g} ms", lambda v: v < t["lambda_fl_ms"])
@@ -215,6 +217,14 @@ def summary_rows(results: dict[str, dict[str, str]]) -> list[Row]:
         lambda v: f"{v:.2f} points/s ({get(sw, 'sweep_1w_speedup'):.2f}x serial)")
     add(sw, "sweep throughput, warm LocalCluster, 2 workers", "sweep_2w_pps",
         lambda v: f"{v:.2f} points/s ({v / get(sw, 'sweep_1w_pps'):.2f}x 1 worker)")
+    add(al, "allowable paper-cantilever --life 1e5 (plant build + search, one process)",
+        "allowable_s", lambda v: f"{v:.1f} s ({get(al, 'allowable_trials'):.0f} evolutions, "
+                                 f"{get(al, 'allowable_floor_ratio'):.1f}x one surviving "
+                                 f"evolution of {get(al, 'allowable_floor_s'):.1f} s)",
+        f"< {t['allowable_s']:g} s", lambda v: v < t["allowable_s"])
+    add(al, f"allowables of {get(al, 'allowable_scatter_samples'):.0f} material samples, "
+            "life 1e4, 2-worker LocalCluster", "allowable_scatter_s",
+        lambda v: f"{v:.1f} s ({get(al, 'allowable_scatter_busy'):.2f} busy workers)")
     for bench in BENCHMARKS:
         child = get(bench, "peak_rss_children_mb")
         if bench == sw:

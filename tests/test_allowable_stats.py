@@ -90,8 +90,9 @@ def test_b_basis_covers_the_tenth_percentile_with_95_percent_confidence() -> Non
 
 
 def test_b_basis_of_a_hand_worked_sample() -> None:
-    """Six tensile strengths of MIL-HDBK-17-1F §8.3.7 problem 6 (mean 315.82, s 14.85):
-    B = x̄ − k_B(6) s with the table's k_B = 3.007."""
+    """Six tensile strengths (a RIAC START sheet's data, from problem 6 of §8.3.7 of the
+    MIL-HDBK-17 statistics chapter; mean 315.82, s 14.85): B = x̄ − k_B(6) s = 271.2 with
+    the table's k_B = 3.007."""
     x = [338.7, 308.5, 317.7, 313.1, 322.7, 294.2]
     b = b_basis(x)
     mean = sum(x) / 6
@@ -99,6 +100,7 @@ def test_b_basis_of_a_hand_worked_sample() -> None:
     assert (b.n, b.mean, b.std) == (6, pytest.approx(315.8167, abs=1e-4),
                                     pytest.approx(s, rel=1e-12))
     assert b.value == pytest.approx(mean - 3.007 * s, abs=2e-3 * s)
+    assert b.value == pytest.approx(271.2, abs=0.05)
     assert b.as_dict()["b_basis"] == b.value
 
 
