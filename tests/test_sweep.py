@@ -299,6 +299,10 @@ def test_fmu_backend_runs_on_the_workers(client: Any, case: Any, plate_fmu: Path
         # cycles to build up) and counts damage in blocks of time_scale cycles, the
         # cycle-jump evolution starts in the periodic steady state
         assert 0.5 < r["cycles_to_failure"] / py["cycles_to_failure"] < 5.0
+        # the FMU's failure_mode output names the mode; its cycles are the failure's
+        assert r["failure_mode"] == py["failure_mode"] == "flutter"
+        assert r["cycles_flutter"] == r["cycles_to_failure"]
+        assert all(_nan(r[c]) for c in sweep.MODE_COLUMNS if c != "cycles_flutter")
     # the FMU was shipped to every worker's local directory (no shared file system needed)
     name = f"aerodamage-{opts.sha256[:32]}.fmu"
     found = client.run(lambda dask_worker: (Path(dask_worker.local_directory) / name)

@@ -408,6 +408,8 @@ def _allowable_scatter(args: argparse.Namespace, case: Case, life: float, rtol: 
                      f"{' (normality REJECTED at 0.05)' if not b.normal else ''}")
             print(f"  {name}: mean {b.mean:.6g}{unit}, s {b.std:.4g}{unit}, k_B {b.k_b:.4f} -> "
                   f"B-basis {b.value:.6g}{unit} (normal model, n = {b.n}){check}")
+        if stats.lam is None:
+            print("  no B-basis value: it needs at least 2 samples with an allowable")
         if stats.not_monotone:
             print(f"  note: {stats.not_monotone} samples had lives not monotone in lambda")
         if figure is not None:
