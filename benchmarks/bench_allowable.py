@@ -5,16 +5,16 @@ Run:  .venv/bin/python benchmarks/bench_allowable.py        (prints markdown tab
 
 What it measures (wall time, single-threaded BLAS, on this 2-core machine):
 
-1. ``allowable(build_plant(case, case.mesh.n_modes_dynamics), 1e5)`` for
+1. ``allowable(build_plant(case, case.mesh.n_modes_dynamics), 1e5, workers=2)`` for
    ``paper-cantilever``: the largest operating λ̄ whose cycles to failure (any failure mode)
    reach a required life of 10⁵ load cycles, to 0.1 % -- what ``aerodamage allowable
-   paper-cantilever --life 1e5`` computes (plant build + search; the CLI adds the
-   interpreter start). The search runs in one process: each trial is one cycle-jump
-   evolution, and they depend on each other. Target: < 60 s.
-2. the floor of that search: one evolution at the answer up to the life (a survivor, the
-   most expensive kind of trial), measured right after the search so that both see the same
-   machine load; the search's cost in units of it ("trial-equivalents") is a load-independent
-   figure of merit.
+   paper-cantilever --life 1e5`` computes with its default 2 worker processes (two trials
+   at a time, trisection; plant build + search, the CLI adds the interpreter start).
+   Target: < 60 s. The same search in one process (``workers=1``, bisection) is reported.
+2. the floor: one evolution at the answer up to the life (a survivor, the most expensive
+   kind of trial), measured right after the searches so that all see the same machine load;
+   each search's cost in units of it ("trial-equivalents") is a load-independent figure of
+   merit.
 3. the allowables of 4 material samples (E2 cv 5 %, k cv 20 %, seed 0) at a life of 10⁴
    cycles through the sweep on a LocalCluster of 2 worker processes (one per core): wall
    time including the cluster start-up, and the B-basis value of the 4 allowables
@@ -61,13 +61,15 @@ def main() -> None:
 
     # ----------------------------------------------------------- 1. one case, one life
     plant, t_build = timed(build_plant, case, case.mesh.n_modes_dynamics)
-    res, t_search = timed(allowable, plant, LIFE)
+    res, t_search = timed(allowable, plant, LIFE, workers=2)
+    serial, t_serial = timed(allowable, plant, LIFE, workers=1)
     total = t_build + t_search
     ok = total < TARGET_S
     lam = res.lam_allowable
     # ----------------------------------------------------------- 2. the floor
     floor, t_floor = timed(evolve, plant, lam, max_cycles=LIFE)
     n_fail = sum(t.failed for t in res.trials)
+    rounds = (len(res.trials) + 1) // 2
     print(f"{CASE}: required life {LIFE:.0e} cycles; load average at start {load0:.2f}")
     print()
     print("| quantity | value |")
@@ -77,13 +79,19 @@ def main() -> None:
           f"lambda_FL = {res.lam_fl:.4g}) |")
     print(f"| failing end of the bracket | lambda_bar = {res.lam_fail:.5g}: "
           f"{res.failure_mode} after {res.cycles_at_fail:.4g} cycles |")
-    print(f"| trials (evolutions) | {len(res.trials)} ({n_fail} failing, "
-          f"{len(res.trials) - n_fail} surviving the life) |")
-    print(f"| wall time, plant build + search | {t_build:.2f} + {t_search:.1f} = "
+    print(f"| trials (evolutions), 2 processes | {len(res.trials)} ({n_fail} failing, "
+          f"{len(res.trials) - n_fail} surviving the life), about {rounds} rounds |")
+    print(f"| wall time, plant build + search, 2 processes | {t_build:.2f} + {t_search:.1f} = "
           f"{total:.1f} s (target < {TARGET_S:.0f} s: {'met' if ok else '**missed**'}) |")
+    print(f"| the same in one process (bisection) | {t_serial:.1f} s, {len(serial.trials)} "
+          f"trials, allowable {serial.lam_allowable:.5g} "
+          f"({serial.lam_allowable / lam - 1.0:+.2e} relative) |")
     print(f"| floor: one evolution at the answer to the life | {t_floor:.1f} s "
           f"({'fails' if floor.failed else 'survives'}, {floor.n_evaluations} periods) |")
-    print(f"| search / floor | {t_search / t_floor:.1f} trial-equivalents |")
+    print(f"| search / floor, 2 processes / one | {t_search / t_floor:.1f} / "
+          f"{t_serial / t_floor:.1f} trial-equivalents; speed-up {t_serial / t_search:.2f}x |")
+    print()
+    print("Trials of the 2-process search, in order (pairs evaluated together):")
     print()
     print("| trial | lambda_bar | outcome |")
     print("|---|---|---|")
@@ -119,6 +127,8 @@ def main() -> None:
               f"{b.mean:.4f}, s {b.std:.4f}) |")
     print()
     result(allowable_s=total, allowable_trials=len(res.trials), allowable_lambda=lam,
+           allowable_serial_s=t_build + t_serial, allowable_serial_trials=len(serial.trials),
+           allowable_speedup=t_serial / t_search,
            allowable_floor_s=t_floor, allowable_floor_ratio=t_search / t_floor,
            allowable_scatter_s=t_scatter, allowable_scatter_samples=SCATTER_SAMPLES,
            allowable_scatter_busy=busy / t_scatter,

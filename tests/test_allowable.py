@@ -56,6 +56,7 @@ def result(plant: Any) -> Any:
     return allowable(plant, LIFE)
 
 
+@pytest.mark.slow
 def test_allowable_end_to_end(case: Any, plant: Any, result: Any) -> None:
     """The answer survives the life and the failing end 0.1 % above it does not, each
     confirmed by a fresh evolution to 10⁸ cycles; λ̄_FL, q∞ and the margin agree with the
@@ -79,6 +80,21 @@ def test_allowable_end_to_end(case: Any, plant: Any, result: Any) -> None:
     assert allowable(plant, 1e4).lam_allowable < lam  # type: ignore[operator]
 
 
+def test_two_worker_processes_give_the_same_allowable(plant: Any, result: Any) -> None:
+    """Two trials at a time on a pool of two processes: the answer within the tolerance of
+    the serial one, each trial exactly what this process computes at that λ̄."""
+    from aerodamage.analysis.allowable import evolution_trial
+
+    par = allowable(plant, LIFE, workers=2)
+    assert par.converged and par.lam_allowable is not None and par.lam_fail is not None
+    assert (par.lam_fail - par.lam_allowable) <= 1e-3 * par.lam_allowable
+    assert abs(par.lam_allowable / result.lam_allowable - 1.0) <= 1e-3
+    assert par.lam_allowable < result.lam_fail and result.lam_allowable < par.lam_fail
+    here = evolution_trial(plant, LIFE)
+    for t in (par.trials[1], par.trials[-1]):
+        assert here(t.lam) == t
+
+
 def test_allowable_rejects_bad_input(plant: Any) -> None:
     from aerodamage.checks import InvalidValueError
 
@@ -88,10 +104,13 @@ def test_allowable_rejects_bad_input(plant: Any) -> None:
         allowable(plant, LIFE, rtol=1.0)
     with pytest.raises(InvalidValueError, match=r"^d_r_ratio: a number > 0"):
         allowable(plant, LIFE, d_r_ratio=0.0)
+    with pytest.raises(InvalidValueError, match=r"^workers: an integer in \[1, 16\], got 0$"):
+        allowable(plant, LIFE, workers=0)
 
 
 def test_cli_json(case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["allowable", str(case_file), "--life", "1e3", "--json"]) == 0
+    assert main(["allowable", str(case_file), "--life", "1e3", "--workers", "1",
+                 "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"case", "life", "lambda_allowable", "q_allowable_pa", "lambda_fl",
                         "flutter_margin", "lambda_fail", "failure_mode", "cycles_at_fail",
@@ -114,6 +133,7 @@ def test_cli_json(case_file: Path, result: Any, capsys: pytest.CaptureFixture[st
     (["--life", "1e3", "--rtol", "0.5"], "--rtol: a number in [1e-06, 0.1], got 0.5"),
     (["--life", "1e3", "--verify", "21"], "--verify: an integer in [0, 20], got 21"),
     (["--life", "1e3", "--verify", "x"], "--verify: an integer >= 0, got 'x'"),
+    (["--life", "1e3", "--workers", "17"], "--workers: an integer in [0, 16], got 17"),
     (["--life", "1e3", "--out", "a.csv"], "--out: only used with --scatter"),
     (["--life", "1e3", "--samples", "3"], "--samples: 1 without --scatter"),
     (["--life", "1e3", "--scatter", "E2=5%"], "--out: a FILE.csv or FILE.parquet"),

@@ -8,7 +8,7 @@ allowables". No evolution, no FMU: the fast tier.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pytest
@@ -185,6 +185,36 @@ def test_search_finds_the_root_of_a_monotone_life_to_0p1_percent() -> None:
     assert res.bracket_failure.failure_mode == "synthetic"
 
 
+def test_search_in_batches_finds_the_same_root_in_fewer_rounds() -> None:
+    """Two trials at a time (two processes): trisection instead of bisection; the same root
+    to 0.1 %, in fewer rounds of evaluations."""
+    root = 17.3 + math.log(10.0) / 10.0
+
+    def n_f(lam: float) -> float:
+        return 0.0 if lam >= 20.4 else 1e6 * math.exp(-10.0 * (lam - 17.3))
+
+    rounds = {}
+    for batch in (1, 2, 3):
+        calls: list[float] = []
+        trial = life_trial(n_f, 1e5, calls)
+        sizes: list[int] = []
+
+        def evaluate(lams: Sequence[float], trial: Callable[[float], Trial] = trial,
+                     sizes: list[int] = sizes) -> list[Trial]:
+            sizes.append(len(lams))
+            return [trial(lam) for lam in lams]
+
+        res = search_allowable(trial, 20.4, 1e5, batch=batch, evaluate=evaluate)
+        assert res.lam_allowable is not None and res.lam_fail is not None
+        assert res.lam_allowable <= root < res.lam_fail
+        assert (res.lam_fail - res.lam_allowable) <= 1e-3 * res.lam_allowable
+        assert max(sizes) == batch and len(res.trials) == len(calls) == sum(sizes)
+        rounds[batch] = len(sizes)
+    assert rounds[3] < rounds[2] < rounds[1]
+    with pytest.raises(InvalidValueError, match=r"^batch: an integer in \[1, 16\], got 0$"):
+        search_allowable(trial, 20.4, 1e5, batch=0)
+
+
 def test_search_with_a_run_out_threshold_and_a_tight_tolerance() -> None:
     """Unlimited life below λ* = 12.345, finite (below the requirement) above."""
     calls: list[float] = []
@@ -202,13 +232,14 @@ def test_search_handles_non_monotone_data_honestly() -> None:
 
     plain = search_allowable(life_trial(n_f, 1e4, []), 20.0, 1e4)
     assert plain.lam_allowable == pytest.approx(19.5, rel=1e-3) and plain.monotone
-    checked = search_allowable(life_trial(n_f, 1e4, []), 20.0, 1e4,
-                               verify=10, verify_span=0.3)
-    assert checked.lam_allowable is not None and checked.lam_allowable < 15.0
-    assert checked.lam_allowable == pytest.approx(15.0, rel=1e-3)
-    assert not checked.monotone
-    below = [t for t in checked.trials if t.lam <= checked.lam_allowable]
-    assert below and not any(t.failed for t in below)
+    for batch in (1, 2):
+        checked = search_allowable(life_trial(n_f, 1e4, []), 20.0, 1e4,
+                                   verify=10, verify_span=0.3, batch=batch)
+        assert checked.lam_allowable is not None and checked.lam_allowable < 15.0
+        assert checked.lam_allowable == pytest.approx(15.0, rel=1e-3)
+        assert not checked.monotone
+        below = [t for t in checked.trials if t.lam <= checked.lam_allowable]
+        assert below and not any(t.failed for t in below)
 
 
 def test_search_edge_cases_and_errors() -> None:

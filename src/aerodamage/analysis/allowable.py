@@ -43,18 +43,20 @@ normal model is not supported by the data.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..case.loader import Case
 from ..checks import check_integer, check_number, fail
 from ..model.assembly import damage_field
-from ..model.plant import Plant
+from ..model.plant import Plant, build_plant
 from .evolution import evolve, flutter_boundary
 
 #: content (population fraction exceeded) and confidence of a B-basis value (CMH-17)
@@ -228,63 +230,86 @@ def _is_monotone(trials: Sequence[Trial]) -> bool:
 
 
 class _Runner:
-    """The trials of one search, in order, with the progress report."""
+    """The trials of one search, in order, evaluated ``batch`` at a time by ``evaluate``,
+    with the progress report."""
 
-    def __init__(self, trial: Callable[[float], Trial],
+    def __init__(self, evaluate: Callable[[Sequence[float]], list[Trial]], batch: int,
                  progress: Callable[[float, float], None] | None, expected: float) -> None:
-        self.trial = trial
+        self.evaluate = evaluate
+        self.batch = batch
         self.progress = progress
         self.expected = expected
         self.trials: list[Trial] = []
 
-    def fails(self, lam: float) -> bool:
-        """Evaluate λ̄ = ``lam``: whether it fails within the life."""
-        if len(self.trials) >= MAX_TRIALS:
+    def run(self, lams: Sequence[float]) -> list[Trial]:
+        """Evaluate the λ̄ values ``lams`` (one batch)."""
+        if len(self.trials) + len(lams) > MAX_TRIALS:
             raise RuntimeError(f"allowable search: no answer after {MAX_TRIALS} trials")
-        t = self.trial(lam)
-        self.trials.append(t)
+        got = list(self.evaluate(list(lams)))
+        self.trials.extend(got)
         if self.progress is not None:
             self.expected = max(self.expected, len(self.trials) + 1.0)
             self.progress(float(len(self.trials)), self.expected)
-        return t.failed
+        return got
 
-    def bracket(self, top: float, first_step: float) -> tuple[float | None, float]:
-        """Step down from the failure ``top``: (the first survivor, the lowest failure
-        above it); (None, lowest failure) when even λ̄ = 0 fails."""
-        hi, k = top, 0
-        while True:
-            lam = top * (1.0 - first_step * 2.0**k)
-            if lam <= 0.0:
-                return (None, hi) if self.fails(0.0) else (0.0, hi)
-            if not self.fails(lam):
-                return lam, hi
-            hi = lam
-            k += 1
+    def bracket_state(self) -> tuple[float | None, float]:
+        """(lo, hi): hi the lowest failure evaluated, lo the highest survivor below it (None:
+        none). Every evaluated λ̄ below lo survived, whatever order the data came in."""
+        hi = min(t.lam for t in self.trials if t.failed)
+        below = [t.lam for t in self.trials if not t.failed and t.lam < hi]
+        return (max(below) if below else None), hi
 
-    def bisect(self, lo: float, hi: float, rtol: float, floor: float,
-               verify: int) -> tuple[float, float]:
-        """Bisection of [lo (survives), hi (fails)] to a width <= max(rtol lo, floor)."""
-        n_more = math.ceil(math.log2(max((hi - lo) / max(rtol * lo, floor), 1.0)))
-        self.expected = len(self.trials) + n_more + verify
-        while hi - lo > max(rtol * lo, floor):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (lo, mid) if self.fails(mid) else (mid, hi)
+    def bracket(self, first_step: float) -> tuple[float | None, float]:
+        """Step down from the lowest failure until a survivor below it: (lo, hi); (None, hi)
+        when even λ̄ = 0 fails."""
+        lo, hi = self.bracket_state()
+        top, k = hi, 0
+        while lo is None:
+            lams: list[float] = []
+            while len(lams) < self.batch:
+                lam = top * (1.0 - first_step * 2.0**k)
+                k += 1
+                lams.append(max(lam, 0.0))
+                if lam <= 0.0:
+                    break
+            got = self.run(lams)
+            lo, hi = self.bracket_state()
+            if lo is None and got[-1].lam == 0.0:
+                return None, hi
         return lo, hi
 
-    def first_failure_below(self, lo: float, verify: int, span: float) -> float | None:
-        """The first of ``verify`` points evenly over the fraction ``span`` below ``lo``
-        that fails (None: all survive)."""
-        for j in range(1, verify + 1):
-            lam = lo * (1.0 - span * j / verify)
-            if lam > 0.0 and self.fails(lam):
-                return lam
-        return None
+    def narrow(self, lo: float, hi: float, rtol: float, floor: float,
+               verify: int) -> tuple[float, float]:
+        """Bisection (``batch`` = 1) or (batch + 1)-section of [lo (survives), hi (fails)] to a
+        width <= max(rtol lo, floor)."""
+        ratio = max((hi - lo) / max(rtol * lo, floor), 1.0)
+        n_more = math.ceil(math.log(ratio) / math.log(self.batch + 1.0)) * self.batch
+        self.expected = len(self.trials) + n_more + verify
+        while hi - lo > max(rtol * lo, floor):
+            width = hi - lo
+            self.run([lo + width * j / (self.batch + 1) for j in range(1, self.batch + 1)])
+            new_lo, hi = self.bracket_state()
+            lo = lo if new_lo is None else new_lo
+        return lo, hi
+
+    def failure_below(self, lo: float, verify: int, span: float) -> bool:
+        """Evaluate ``verify`` points evenly over the fraction ``span`` below ``lo``, nearest
+        first, ``batch`` at a time, until one fails; whether one did."""
+        lams = [lo * (1.0 - span * j / verify) for j in range(1, verify + 1)]
+        lams = [lam for lam in lams if lam > 0.0]
+        for i in range(0, len(lams), self.batch):
+            if any(t.failed for t in self.run(lams[i:i + self.batch])):
+                return True
+        return False
 
 
 def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: float, *,
                      rtol: float = DEFAULT_RTOL, first_step: float = DEFAULT_FIRST_STEP,
                      verify: int = 0, verify_span: float = 0.2,
-                     progress: Callable[[float, float], None] | None = None) -> AllowableSearch:
+                     progress: Callable[[float, float], None] | None = None,
+                     batch: int = 1,
+                     evaluate: Callable[[Sequence[float]], list[Trial]] | None = None
+                     ) -> AllowableSearch:
     """The largest λ̄ in [0, lam_upper] whose ``trial`` survives ``life`` cycles, by
     bracketing down from ``lam_upper`` and bisection (module docstring).
 
@@ -299,6 +324,10 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
         fraction verify_span (in (0, 1]) of it; a failure among them restarts the search
         below it.
     progress : progress(trials done, trials expected).
+    batch, evaluate : trials evaluated together (1 to 16): ``batch`` steps down at a time,
+        and (batch + 1)-section instead of bisection; ``evaluate(lams)`` -> [Trial, ...] in
+        the order of ``lams`` (e.g. on a pool of ``batch`` processes; default: ``trial`` one
+        after the other).
     """
     lam_upper = check_number("lam_upper", lam_upper, 0.0, lo_open=True)
     life = check_number("life", life, 1.0)
@@ -306,7 +335,9 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
     first_step = check_number("first_step", first_step, 0.0, 0.5, lo_open=True)
     verify = check_integer("verify", verify, 0, 20)
     verify_span = check_number("verify_span", verify_span, 0.0, 1.0, lo_open=True)
-    runner = _Runner(trial, progress, 10.0 + verify)
+    batch = check_integer("batch", batch, 1, 16)
+    runner = _Runner(evaluate or (lambda lams: [trial(lam) for lam in lams]), batch,
+                     progress, 10.0 + verify)
 
     def result(lo: float | None, hi: float | None, converged: bool) -> AllowableSearch:
         done = float(len(runner.trials))
@@ -316,18 +347,16 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
                                monotone=_is_monotone(runner.trials), rtol=rtol,
                                trials=tuple(runner.trials))
 
-    if not runner.fails(lam_upper):
+    if not runner.run([lam_upper])[0].failed:
         return result(lam_upper, None, False)
-    top = lam_upper
     while True:
-        lo, hi = runner.bracket(top, first_step)
+        lo, hi = runner.bracket(first_step)
         if lo is None:
             return result(None, hi, True)
-        lo, hi = runner.bisect(lo, hi, rtol, 1e-9 * lam_upper, verify)
-        low_fail = runner.first_failure_below(lo, verify, verify_span)
-        if low_fail is None:
+        lo, hi = runner.narrow(lo, hi, rtol, 1e-9 * lam_upper, verify)
+        if not runner.failure_below(lo, verify, verify_span):
             return result(lo, hi, True)
-        top = low_fail  # not monotone: search again below that failure
+        # not monotone: a failure below the answer; search again below it
 
 
 # -------------------------------------------------------------------- allowable of a case
@@ -385,24 +414,64 @@ def evolution_trial(plant: Plant, life: float, *, d_r_ratio: float = 1.0,
     return trial
 
 
+#: the trial of this worker process of :func:`allowable` (set by its pool's initializer)
+_WORKER_TRIAL: list[Callable[[float], Trial]] = []
+
+
+def _init_worker(case: Case, n_modes: int, life: float, d_r_ratio: float) -> None:
+    """Initializer of a pool process of :func:`allowable`: its own plant of ``case``."""
+    _WORKER_TRIAL[:] = [evolution_trial(build_plant(case, n_modes), life,
+                                        d_r_ratio=d_r_ratio)]
+
+
+def _worker_trial(lam: float) -> Trial:
+    """One trial in a pool process of :func:`allowable`."""
+    return _WORKER_TRIAL[0](lam)
+
+
+@contextlib.contextmanager
+def _trial_pool(plant: Plant, life: float, d_r_ratio: float, workers: int
+                ) -> Iterator[Callable[[Sequence[float]], list[Trial]] | None]:
+    """evaluate(lams) on a pool of ``workers`` processes (each with its own plant: the
+    results equal the serial ones exactly), or None for one worker (in this process)."""
+    if workers <= 1:
+        yield None
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(max_workers=workers,
+                             mp_context=multiprocessing.get_context(method),
+                             initializer=_init_worker,
+                             initargs=(plant.case, plant.n, life, d_r_ratio)) as pool:
+        yield lambda lams: list(pool.map(_worker_trial, lams))
+
+
 def allowable(plant: Plant, life: float, *, rtol: float = DEFAULT_RTOL, verify: int = 0,
               d_r_ratio: float = 1.0, first_step: float = DEFAULT_FIRST_STEP,
-              progress: Callable[[float, float], None] | None = None) -> AllowableResult:
+              progress: Callable[[float, float], None] | None = None,
+              workers: int = 1) -> AllowableResult:
     """The design allowable of ``plant``'s case for a required life of ``life`` load cycles:
     the largest operating λ̄ whose cycles to failure (any failure mode of ``evolve``) are
     >= life, to ``rtol`` relative, with its q∞ [Pa] and flutter margin 1 − λ̄/λ̄_FL of the
     undamaged state (module docstring: bracketing from λ̄_FL down, bisection, ``verify``
     points below the answer). ``d_r_ratio``: λ̄ referred to d_r_ratio times the case's D_R
-    (a material sample's λ̄ on the nominal reference). InvalidValueError for a life < 1, an
-    rtol outside [1e-6, 0.1], a verify outside [0, 20]."""
+    (a material sample's λ̄ on the nominal reference). ``workers`` > 1 evaluates that many
+    trials at once on a pool of processes ((workers + 1)-section instead of bisection: the
+    same tolerance in fewer rounds; the points evaluated, and so the answer within rtol,
+    differ from the serial search). InvalidValueError for a life < 1, an rtol outside
+    [1e-6, 0.1], a verify outside [0, 20], workers outside [1, 16]."""
     t0 = time.perf_counter()
     life = check_number("life", life, 1.0)
     d_r_ratio = check_number("d_r_ratio", d_r_ratio, 0.0, lo_open=True)
+    workers = check_integer("workers", workers, 1, 16)
     case = plant.case
     lam_fl = flutter_boundary(plant, damage_field(plant.model, case.xi_uniform)) * d_r_ratio
-    search = search_allowable(evolution_trial(plant, life, d_r_ratio=d_r_ratio), lam_fl, life,
-                              rtol=rtol, first_step=first_step, verify=verify,
-                              progress=progress)
+    with _trial_pool(plant, life, d_r_ratio, workers) as evaluate:
+        search = search_allowable(evolution_trial(plant, life, d_r_ratio=d_r_ratio), lam_fl,
+                                  life, rtol=rtol, first_step=first_step, verify=verify,
+                                  progress=progress, batch=workers, evaluate=evaluate)
     lam = search.lam_allowable
     fail_at = search.bracket_failure
     return AllowableResult(

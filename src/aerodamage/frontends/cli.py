@@ -326,10 +326,12 @@ def cmd_allowable(args: argparse.Namespace) -> int:
     from ..analysis.allowable import allowable
     from ..model.plant import build_plant
 
+    workers = check_integer("--workers", _integer(args.workers, "--workers", 0), 0, 16)
     plant = build_plant(case, case.mesh.n_modes_dynamics)
     bar = ProgressBar(f"allowable {case.name} for {life:.4g} cycles", "trials", lines=False)
     try:
-        res = allowable(plant, life, rtol=rtol, verify=verify, progress=bar)
+        res = allowable(plant, life, rtol=rtol, verify=verify, progress=bar,
+                        workers=max(workers, 1))
     finally:
         bar.close()
     out = {key: _jsonable(val) for key, val in res.as_dict().items()}
@@ -611,7 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run the samples on this Dask cluster (default: a LocalCluster)")
     p.add_argument("--workers", default="2", metavar="N",
-                   help="LocalCluster worker processes (default 2; 0: serial, no Dask)")
+                   help="worker processes (default 2): one case evaluates N trials at once "
+                        "(0 or 1: one at a time, in this process); with --scatter the "
+                        "LocalCluster's workers (0: serial, no Dask)")
     p.add_argument("--out", default=None, metavar="FILE.csv|FILE.parquet",
                    help="the samples' allowables, one row each (required with --scatter; "
                         "an existing file is resumed)")
