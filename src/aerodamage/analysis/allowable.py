@@ -13,10 +13,13 @@ life in load cycles) by
 2. root finding by bisection of the bracket [survives, fails] until its width is at most
    ``rtol`` (0.1 %) of its lower end. Each trial is one ``evolve`` up to ``max_cycles = N``
    only: whether it survives N cycles is all the search needs, so a survivor costs at most N
-   cycles of cycle-jump evolution and a failure stops where it fails.
+   cycles of cycle-jump evolution and a failure stops where it fails. With ``workers`` > 1
+   processes the trials go in batches: ``workers`` steps down at a time, and the bracket is
+   cut into workers + 1 parts instead of halves (same tolerance, fewer rounds).
 
 The answer is the lower end of the final bracket: the largest λ̄ *evaluated* that meets N,
-with every evaluated point below it meeting N too. The life is monotone in λ̄ in this model
+with every evaluated point below it meeting N too (the bracket is always the lowest failure
+evaluated and the highest survivor below it). The life is monotone in λ̄ in this model
 (higher λ̄, higher stresses, faster damage, lower λ̄_FL margin), but the search does not rely
 on it blindly: ``verify`` extra points spaced evenly over ``verify_span`` below the answer
 are evaluated, and if one of them fails the bracket restarts below that failure (the
