@@ -262,11 +262,11 @@ class _Runner:
         below = [t.lam for t in self.trials if not t.failed and t.lam < hi]
         return (max(below) if below else None), hi
 
-    def bracket(self, first_step: float) -> tuple[float | None, float]:
-        """Step down from the lowest failure until a survivor below it: (lo, hi); (None, hi)
-        when even λ̄ = 0 fails."""
+    def bracket(self, first_step: float, k: int = 0) -> tuple[float | None, float]:
+        """Step down from the lowest failure until a survivor below it, from the step
+        ``k`` on: (lo, hi); (None, hi) when even λ̄ = 0 fails."""
         lo, hi = self.bracket_state()
-        top, k = hi, 0
+        top = hi
         while lo is None:
             lams: list[float] = []
             while len(lams) < self.batch:
@@ -350,10 +350,14 @@ def search_allowable(trial: Callable[[float], Trial], lam_upper: float, life: fl
                                monotone=_is_monotone(runner.trials), rtol=rtol,
                                trials=tuple(runner.trials))
 
-    if not runner.run([lam_upper])[0].failed:
+    # the upper end fails at once: the first batch fills up with the first steps down
+    first = [lam_upper * (1.0 - first_step * 2.0**k) for k in range(batch - 1)]
+    if not runner.run([lam_upper, *(lam for lam in first if lam > 0.0)])[0].failed:
         return result(lam_upper, None, False)
+    k0 = len(first)
     while True:
-        lo, hi = runner.bracket(first_step)
+        lo, hi = runner.bracket(first_step, k0)
+        k0 = 0
         if lo is None:
             return result(None, hi, True)
         lo, hi = runner.narrow(lo, hi, rtol, 1e-9 * lam_upper, verify)
