@@ -80,6 +80,7 @@ def test_allowable_end_to_end(case: Any, plant: Any, result: Any) -> None:
     assert allowable(plant, 1e4).lam_allowable < lam  # type: ignore[operator]
 
 
+@pytest.mark.slow
 def test_two_worker_processes_give_the_same_allowable(plant: Any, result: Any) -> None:
     """Two trials at a time on a pool of two processes: the answer within the tolerance of
     the serial one, each trial exactly what this process computes at that λ̄."""

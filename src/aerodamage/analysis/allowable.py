@@ -439,17 +439,18 @@ def _worker_trial(lam: float) -> Trial:
 @contextlib.contextmanager
 def _trial_pool(plant: Plant, life: float, d_r_ratio: float, workers: int
                 ) -> Iterator[Callable[[Sequence[float]], list[Trial]] | None]:
-    """evaluate(lams) on a pool of ``workers`` processes (each with its own plant: the
-    results equal the serial ones exactly), or None for one worker (in this process)."""
+    """evaluate(lams) on a pool of ``workers`` spawned processes (each builds its own plant
+    of the case on the undamaged basis: the results equal those of this process exactly),
+    or None for one worker (in this process)."""
     if workers <= 1:
         yield None
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    # spawned, not forked: the caller may have threads (a Dask client, a host's FMUs)
     with ProcessPoolExecutor(max_workers=workers,
-                             mp_context=multiprocessing.get_context(method),
+                             mp_context=multiprocessing.get_context("spawn"),
                              initializer=_init_worker,
                              initargs=(plant.case, plant.n, life, d_r_ratio)) as pool:
         yield lambda lams: list(pool.map(_worker_trial, lams))
