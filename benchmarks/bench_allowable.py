@@ -5,12 +5,12 @@ Run:  .venv/bin/python benchmarks/bench_allowable.py        (prints markdown tab
 
 What it measures (wall time, single-threaded BLAS, on this 2-core machine):
 
-1. ``allowable(build_plant(case, case.mesh.n_modes_dynamics), 1e5, workers=2)`` for
+1. ``allowable(build_plant(case, case.mesh.n_modes_dynamics), 1e5)`` for
    ``paper-cantilever``: the largest operating λ̄ whose cycles to failure (any failure mode)
    reach a required life of 10⁵ load cycles, to 0.1 % -- what ``aerodamage allowable
-   paper-cantilever --life 1e5`` computes with its default 2 worker processes (two trials
-   at a time, trisection; plant build + search, the CLI adds the interpreter start).
-   Target: < 60 s. The same search in one process (``workers=1``, bisection) is reported.
+   paper-cantilever --life 1e5`` computes (one trial at a time, bisection; plant build +
+   search, the CLI adds the interpreter start). Target: < 60 s. The same search on 2
+   worker processes (``workers=2``: two trials at a time, trisection) is reported.
 2. the floor: one evolution at the answer up to the life (a survivor, the most expensive
    kind of trial), measured right after the searches so that all see the same machine load;
    each search's cost in units of it ("trial-equivalents") is a load-independent figure of
@@ -61,15 +61,15 @@ def main() -> None:
 
     # ----------------------------------------------------------- 1. one case, one life
     plant, t_build = timed(build_plant, case, case.mesh.n_modes_dynamics)
-    res, t_search = timed(allowable, plant, LIFE, workers=2)
-    serial, t_serial = timed(allowable, plant, LIFE, workers=1)
+    res, t_search = timed(allowable, plant, LIFE)
+    par, t_par = timed(allowable, plant, LIFE, workers=2)
     total = t_build + t_search
     ok = total < TARGET_S
     lam = res.lam_allowable
     # ----------------------------------------------------------- 2. the floor
     floor, t_floor = timed(evolve, plant, lam, max_cycles=LIFE)
     n_fail = sum(t.failed for t in res.trials)
-    rounds = (len(res.trials) + 1) // 2
+    rounds = (len(par.trials) + 1) // 2
     print(f"{CASE}: required life {LIFE:.0e} cycles; load average at start {load0:.2f}")
     print()
     print("| quantity | value |")
@@ -79,19 +79,20 @@ def main() -> None:
           f"lambda_FL = {res.lam_fl:.4g}) |")
     print(f"| failing end of the bracket | lambda_bar = {res.lam_fail:.5g}: "
           f"{res.failure_mode} after {res.cycles_at_fail:.4g} cycles |")
-    print(f"| trials (evolutions), 2 processes | {len(res.trials)} ({n_fail} failing, "
-          f"{len(res.trials) - n_fail} surviving the life), about {rounds} rounds |")
-    print(f"| wall time, plant build + search, 2 processes | {t_build:.2f} + {t_search:.1f} = "
+    print(f"| trials (evolutions) | {len(res.trials)} ({n_fail} failing, "
+          f"{len(res.trials) - n_fail} surviving the life) |")
+    print(f"| wall time, plant build + search | {t_build:.2f} + {t_search:.1f} = "
           f"{total:.1f} s (target < {TARGET_S:.0f} s: {'met' if ok else '**missed**'}) |")
-    print(f"| the same in one process (bisection) | {t_serial:.1f} s, {len(serial.trials)} "
-          f"trials, allowable {serial.lam_allowable:.5g} "
-          f"({serial.lam_allowable / lam - 1.0:+.2e} relative) |")
+    print(f"| the same on 2 worker processes (trisection) | {t_par:.1f} s, {len(par.trials)} "
+          f"trials in about {rounds} rounds, allowable {par.lam_allowable:.5g} "
+          f"({par.lam_allowable / lam - 1.0:+.2e} relative); speed-up "
+          f"{t_search / t_par:.2f}x |")
     print(f"| floor: one evolution at the answer to the life | {t_floor:.1f} s "
           f"({'fails' if floor.failed else 'survives'}, {floor.n_evaluations} periods) |")
-    print(f"| search / floor, 2 processes / one | {t_search / t_floor:.1f} / "
-          f"{t_serial / t_floor:.1f} trial-equivalents; speed-up {t_serial / t_search:.2f}x |")
+    print(f"| search / floor, one process / 2 processes | {t_search / t_floor:.1f} / "
+          f"{t_par / t_floor:.1f} trial-equivalents |")
     print()
-    print("Trials of the 2-process search, in order (pairs evaluated together):")
+    print("Trials of the search, in order:")
     print()
     print("| trial | lambda_bar | outcome |")
     print("|---|---|---|")
@@ -127,8 +128,8 @@ def main() -> None:
               f"{b.mean:.4f}, s {b.std:.4f}) |")
     print()
     result(allowable_s=total, allowable_trials=len(res.trials), allowable_lambda=lam,
-           allowable_serial_s=t_build + t_serial, allowable_serial_trials=len(serial.trials),
-           allowable_speedup=t_serial / t_search,
+           allowable_2p_s=t_build + t_par, allowable_2p_trials=len(par.trials),
+           allowable_2p_speedup=t_search / t_par,
            allowable_floor_s=t_floor, allowable_floor_ratio=t_search / t_floor,
            allowable_scatter_s=t_scatter, allowable_scatter_samples=SCATTER_SAMPLES,
            allowable_scatter_busy=busy / t_scatter,

@@ -217,11 +217,11 @@ def summary_rows(results: dict[str, dict[str, str]]) -> list[Row]:
         lambda v: f"{v:.2f} points/s ({get(sw, 'sweep_1w_speedup'):.2f}x serial)")
     add(sw, "sweep throughput, warm LocalCluster, 2 workers", "sweep_2w_pps",
         lambda v: f"{v:.2f} points/s ({v / get(sw, 'sweep_1w_pps'):.2f}x 1 worker)")
-    add(al, "allowable paper-cantilever --life 1e5 (plant build + search, 2 processes)",
+    add(al, "allowable paper-cantilever --life 1e5 (plant build + search, one process)",
         "allowable_s", lambda v: f"{v:.1f} s ({get(al, 'allowable_trials'):.0f} evolutions, "
                                  f"{get(al, 'allowable_floor_ratio'):.1f}x one surviving "
-                                 f"evolution of {get(al, 'allowable_floor_s'):.1f} s; one "
-                                 f"process {get(al, 'allowable_serial_s'):.1f} s)",
+                                 f"evolution of {get(al, 'allowable_floor_s'):.1f} s; 2 "
+                                 f"processes {get(al, 'allowable_2p_s'):.1f} s)",
         f"< {t['allowable_s']:g} s", lambda v: v < t["allowable_s"])
     add(al, f"allowables of {get(al, 'allowable_scatter_samples'):.0f} material samples, "
             "life 1e4, 2-worker LocalCluster", "allowable_scatter_s",

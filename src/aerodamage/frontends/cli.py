@@ -32,7 +32,7 @@ from ..checks import InvalidValueError, allowed_range, check_integer, check_numb
 from ..kernels.materials import MATERIALS, Lamina, damaged_properties, xi_limit
 
 if TYPE_CHECKING:
-    from .sweep import FmuOptions, SweepPoint, SweepSummary
+    from .sweep import AllowableStatistics, FmuOptions, SweepPoint, SweepSummary
 
 PSI = 6894.757293168361
 
@@ -326,7 +326,8 @@ def cmd_allowable(args: argparse.Namespace) -> int:
     from ..analysis.allowable import allowable
     from ..model.plant import build_plant
 
-    workers = check_integer("--workers", _integer(args.workers, "--workers", 0), 0, 16)
+    workers = (1 if args.workers is None else
+               check_integer("--workers", _integer(args.workers, "--workers", 0), 0, 16))
     plant = build_plant(case, case.mesh.n_modes_dynamics)
     bar = ProgressBar(f"allowable {case.name} for {life:.4g} cycles", "trials", lines=False)
     try:
@@ -369,6 +370,8 @@ def _allowable_scatter(args: argparse.Namespace, case: Case, life: float, rtol: 
     samples = _integer(args.samples, "--samples", 1)
     pts = sweep.allowable_points(case, life, samples, scatter, _integer(args.seed, "--seed", 0),
                                  rtol=rtol, verify=verify)
+    if args.workers is None:
+        args.workers = "2"
     workers = _sweep_output(args)
     where = (args.scheduler if args.scheduler is not None else
              "this process" if workers == 0 else f"a local cluster of {workers} workers")
@@ -402,21 +405,26 @@ def _allowable_scatter(args: argparse.Namespace, case: Case, life: float, rtol: 
     else:
         print(f"{stats.n} samples with an allowable, {stats.errors} without (invalid "
               f"samples or lost tasks: {res.lost} lost); {res.elapsed_s:.1f} s")
-        for name, b, unit in (("lambda", stats.lam, ""), ("q_inf", stats.q, " Pa")):
-            if b is None:
-                continue
-            check = ("" if b.osl is None else
-                     f"; Anderson-Darling OSL {b.osl:.3f}"
-                     f"{' (normality REJECTED at 0.05)' if not b.normal else ''}")
-            print(f"  {name}: mean {b.mean:.6g}{unit}, s {b.std:.4g}{unit}, k_B {b.k_b:.4f} -> "
-                  f"B-basis {b.value:.6g}{unit} (normal model, n = {b.n}){check}")
-        if stats.lam is None:
-            print("  no B-basis value: it needs at least 2 samples with an allowable")
-        if stats.not_monotone:
-            print(f"  note: {stats.not_monotone} samples had lives not monotone in lambda")
-        if figure is not None:
-            print(f"  figure written to {figure}")
+        _print_basis(stats, figure)
     return 1 if res.lost else 0
+
+
+def _print_basis(stats: AllowableStatistics, figure: str | None) -> None:
+    """The B-basis values of ``aerodamage allowable --scatter`` as text."""
+    for name, b, unit in (("lambda", stats.lam, ""), ("q_inf", stats.q, " Pa")):
+        if b is None:
+            continue
+        check = ("" if b.osl is None else
+                 f"; Anderson-Darling OSL {b.osl:.3f}"
+                 f"{' (normality REJECTED at 0.05)' if not b.normal else ''}")
+        print(f"  {name}: mean {b.mean:.6g}{unit}, s {b.std:.4g}{unit}, k_B {b.k_b:.4f} -> "
+              f"B-basis {b.value:.6g}{unit} (normal model, n = {b.n}){check}")
+    if stats.lam is None:
+        print("  no B-basis value: it needs at least 2 samples with an allowable")
+    if stats.not_monotone:
+        print(f"  note: {stats.not_monotone} samples had lives not monotone in lambda")
+    if figure is not None:
+        print(f"  figure written to {figure}")
 
 
 def _json_tree(value: Any) -> Any:
@@ -612,10 +620,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", default="0", help="random seed of the samples (default 0)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run the samples on this Dask cluster (default: a LocalCluster)")
-    p.add_argument("--workers", default="2", metavar="N",
-                   help="worker processes (default 2): one case evaluates N trials at once "
-                        "(0 or 1: one at a time, in this process); with --scatter the "
-                        "LocalCluster's workers (0: serial, no Dask)")
+    p.add_argument("--workers", default=None, metavar="N",
+                   help="worker processes: one case evaluates N trials at once (default "
+                        "1: one at a time, in this process); with --scatter the "
+                        "LocalCluster's workers (default 2; 0: serial, no Dask)")
     p.add_argument("--out", default=None, metavar="FILE.csv|FILE.parquet",
                    help="the samples' allowables, one row each (required with --scatter; "
                         "an existing file is resumed)")
