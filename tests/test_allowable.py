@@ -127,6 +127,17 @@ def test_cli_json(case_file: Path, result: Any, capsys: pytest.CaptureFixture[st
                                 "cycles_to_failure": 0.0, "failure_mode": "flutter"}
 
 
+def test_cli_text(case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["allowable", str(case_file), "--life", "1000"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("case coarse-cantilever, required life 1000 cycles (")
+    assert out[1].startswith(f"  allowable lambda = {result.lam_allowable:.5g} (to 0.001 "
+                             f"relative), q_inf = {result.q_allowable_pa:.6g} Pa")
+    assert f"flutter margin {result.flutter_margin:.2%}" in out[1]
+    assert out[2] == (f"  at lambda = {result.lam_fail:.5g}: flutter after "
+                      f"{result.cycles_at_fail:.4g} cycles")
+
+
 @pytest.mark.parametrize(("extra", "message"), [
     (["--life", "0"], "--life: a number >= 1, got 0"),
     (["--life", "many"], "--life: a number >= 1, got 'many'"),
