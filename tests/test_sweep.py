@@ -187,6 +187,37 @@ def test_failure_mode_columns(pts: list[sweep.SweepPoint],
     assert all(flutter_map[c] is None for c in sweep.MODE_COLUMNS)
 
 
+def test_time_to_failure_figure_marks_the_material_modes(
+        serial: dict[str, dict[str, Any]], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rows that failed by a material mode get its marker and one legend entry per mode."""
+    from aerodamage.frontends.sweep import figures
+
+    rows = [dict(r) for r in serial.values() if r["failed"]]
+    rows[0].update(failure_mode="saturation")
+    rows[1].update(failure_mode="ply_strength")
+    rows[2].update(failure_mode="saturation")
+    labels: list[str] = []
+    real = figures.pyplot
+
+    def spy() -> Any:
+        plt = real()
+        save = plt.Figure.savefig
+
+        def savefig(fig: Any, *args: Any, **kwargs: Any) -> Any:
+            for ax in fig.axes:
+                labels.extend(h.get_label() for h in ax.get_legend_handles_labels()[0])
+            return save(fig, *args, **kwargs)
+
+        monkeypatch.setattr(plt.Figure, "savefig", savefig)
+        return plt
+
+    monkeypatch.setattr(figures, "pyplot", spy)
+    paths = sweep.plot_results(rows, tmp_path / "m.csv")
+    assert paths[0].name == "m-time-to-failure.png" and paths[0].stat().st_size > 1000
+    assert labels.count("saturation") == 1 and labels.count("ply strength") == 1
+
+
 def test_unphysical_sample_gives_an_error_row(case: Any) -> None:
     p = sweep.SweepPoint(case=case, lam=20.0, factors=(("nu12", 100.0),))
     row = sweep.run_point(p)

@@ -13,6 +13,10 @@ import numpy as np
 
 from ..plots import pyplot
 
+#: markers of the material failure modes in the time-to-failure figure (open, black, around
+#: the point): the characteristic damage state and ply strength; flutter is unmarked
+MODE_MARKERS = {"saturation": "s", "ply_strength": "D"}
+
 
 def plot_paths(out: str | os.PathLike[str]) -> tuple[Path, Path]:
     """The two figures written next to ``out``: FILE-time-to-failure.png and
@@ -40,8 +44,10 @@ def plot_results(rows: Sequence[Mapping[str, Any]], out: str | os.PathLike[str]
 
     * time to failure (cycles, log scale) against λ̄, one curve per layup angle θ (the
       paper's Fig. 6 at scale): with material samples, the median and the min-max band of
-      the failed samples and every sample as a faint dot; run-outs (no failure within the
-      cycle limit) as open triangles at the limit; the undamaged λ̄_FL of each layup dotted.
+      the failed samples and every sample as a faint dot; points that failed by a material
+      mode (``failure_mode`` saturation or ply_strength) circled by an open square or
+      diamond; run-outs (no failure within the cycle limit) as open triangles at the limit;
+      the undamaged λ̄_FL of each layup dotted.
     * the undamaged λ̄_FL (and λ̄_CR, dashed) against θ, the min-max band over samples.
 
     The first is left out when no row has evolution results (``--flutter-only``). Failures
@@ -101,6 +107,19 @@ def _flutter_vs_layup_figure(plt: Any, good: list[Mapping[str, Any]],
     plt.close(fig)
 
 
+def _mark_modes(ax: Any, lam: float, rows: Sequence[Mapping[str, Any]],
+                marked: set[str]) -> None:
+    """Circle the points at ``lam`` that failed by a material mode (:data:`MODE_MARKERS`),
+    each mode labelled once (``marked``)."""
+    for r in rows:
+        mode = r.get("failure_mode")
+        if r.get("failed") and mode in MODE_MARKERS and _finite(r.get("cycles_to_failure")):
+            ax.semilogy([lam], [max(float(r["cycles_to_failure"]), 1.0)], MODE_MARKERS[mode],
+                        mfc="none", color="k", ms=7, mew=0.8,
+                        label=None if mode in marked else mode.replace("_", " "))
+            marked.add(mode)
+
+
 def _time_to_failure_figure(plt: Any, good: list[Mapping[str, Any]],
                             by_theta: dict[Any, list[Mapping[str, Any]]],
                             colours: list[str], path: Path) -> None:
@@ -109,6 +128,7 @@ def _time_to_failure_figure(plt: Any, good: list[Mapping[str, Any]],
     span = (lams[-1] - lams[0]) if len(lams) > 1 else 0.0
     span = span or max(0.05 * abs(lams[0]), 0.5) if lams else 1.0
     x_lo, x_hi = (lams[0] - 0.05 * span, lams[-1] + 0.05 * span) if lams else (0.0, 1.0)
+    marked: set[str] = set()
     for i, (theta, rs) in enumerate(by_theta.items()):
         c = colours[i % len(colours)]
         label: list[str | None] = [f"θ = {theta:g}°"]
@@ -123,6 +143,7 @@ def _time_to_failure_figure(plt: Any, good: list[Mapping[str, Any]],
                      if r.get("failed") and _finite(r.get("cycles_to_failure"))]
             if len(at) > 1 and fails:
                 ax.semilogy([lam] * len(fails), fails, ".", color=c, alpha=0.3, ms=4)
+            _mark_modes(ax, lam, at, marked)
             if fails and len(fails) * 2 > len(at):
                 lam_x.append(lam)
                 med.append(float(np.median(fails)))
