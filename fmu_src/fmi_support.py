@@ -73,6 +73,7 @@ import pickle
 import platform
 import sys
 import traceback
+import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -278,6 +279,41 @@ class _HostLogger:
                      message.encode("utf-8", "replace"))
 
 
+# ================================================================= the freed heap
+#: glibc's malloc_trim, loaded on first use (False: not glibc, the release is a no-op)
+_MALLOC_TRIM: Any = None
+
+
+def release_freed_heap() -> bool:
+    """Give the memory that freed FMU instances left in the C heap back to the system:
+    glibc's ``malloc_trim(0)``; True if it ran (a no-op where the C library is not glibc).
+
+    Why: glibc raises its mmap threshold to the size of every large block freed, so the
+    numpy arrays of the next instance are carved out of the heap, and when they are freed
+    glibc keeps those pages (RSS +84 MB over 1000 instantiate/free cycles of the plate
+    FMU, +2.4 MB once trimmed). Called when an instance is created (``fmi2Instantiate``,
+    and ``fmi2Reset``, which pythonfmu 0.7.0 implements by creating the instance anew) and
+    at ``fmi2Terminate``, so the heap freed by earlier instances never accumulates. Cost:
+    well below a millisecond per call; never raises.
+    """
+    global _MALLOC_TRIM
+    try:
+        if _MALLOC_TRIM is None:
+            _MALLOC_TRIM = False
+            if sys.platform.startswith("linux"):
+                libc = ctypes.CDLL(None)
+                trim = getattr(libc, "malloc_trim", None)  # glibc only (not musl)
+                if trim is not None and getattr(libc, "gnu_get_libc_version", None):
+                    trim.argtypes = [ctypes.c_size_t]
+                    trim.restype = ctypes.c_int
+                    _MALLOC_TRIM = trim
+        if _MALLOC_TRIM:
+            _MALLOC_TRIM(0)
+            return True
+    except BaseException:
+        _MALLOC_TRIM = False
+    return False
+
 #: states of the FMI 2.0 co-simulation state machine (FMI 2.0.4 section 4.2.4)
 INSTANTIATED = "instantiated"
 INITIALIZATION_MODE = "initializationMode"
@@ -436,6 +472,7 @@ class GuardedSlave(Fmi2Slave):
         self.start_time = 0.0
         self.current_time = 0.0
         release_at_exit(self.resources, type(self).__name__)
+        release_freed_heap()  # what instances freed before this one left in the heap
         self._host = _HostLogger.attach(kwargs.get("logger"), self.instance_name,
                                         type(self).__name__)
 
@@ -492,12 +529,16 @@ class GuardedSlave(Fmi2Slave):
     def _register(self, info: VariableInfo) -> None:
         """Register ``info`` with pythonfmu (getter and setter on ``self.values``)."""
         name = info.name
+        # a weak reference: closures holding the slave would put every instance in a
+        # reference cycle, freed only by the next full garbage collection (not at
+        # fmi2FreeInstance), with all its arrays
+        ref = weakref.ref(self)
 
         def getter(key: str = name) -> Any:
-            return self.values[key]
+            return ref().values[key]  # type: ignore[union-attr]
 
         def setter(value: Any, key: str = name) -> None:
-            self.values[key] = value
+            ref().values[key] = value  # type: ignore[union-attr]
 
         settable = info.causality in ("parameter", "input")
         kwargs: dict[str, Any] = dict(
@@ -784,6 +825,7 @@ class GuardedSlave(Fmi2Slave):
                 self.illegal("fmi2Terminate", (STEP_COMPLETE, ERROR))
                 return
             self.state = TERMINATED
+            release_freed_heap()
         except BaseException as exc:
             self._log_exception("fmi2Terminate", exc)
 

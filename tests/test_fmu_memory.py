@@ -10,7 +10,10 @@ RLIMIT_AS and a timeout:
 * 50 instantiate/free cycles execute the model's module once: one live class object, one
   bundled module;
 * RSS grows < 20 MB over 200 instantiate/initialise/step/free cycles (gc.collect() each);
-* fmi2Reset reuse of one instance stays flat.
+* fmi2Reset reuse of one instance stays flat;
+* a freed instance is released by fmi2FreeInstance itself (no reference cycle waiting for
+  the garbage collector), and the heap it freed is returned to the system at the next
+  instantiation (``fmi_support.release_freed_heap``).
 
 The same child is the benchmark of 1000 cycles:
 ``python tests/test_fmu_memory.py models/DamagedCompositePlate.fmu 1000``.
@@ -81,6 +84,18 @@ def run_cycles(fmu: str, cycles: int, resets: int) -> dict[str, Any]:
                                           if isinstance(o, type) and o.__name__ == name)
             out["modules_after_50"] = sorted(m for m in sys.modules
                                              if m.startswith(f"{name}_model_"))
+    gc.collect()
+    gc.disable()  # freed at fmi2FreeInstance itself, not at a later garbage collection
+    try:
+        s = new()
+        run(s)
+        s.terminate()
+        s.freeInstance()
+        del s
+        out["alive_after_free_without_gc"] = sum(1 for o in gc.get_objects()
+                                                 if type(o).__name__ == name)
+    finally:
+        gc.enable()
     s = new()
     for _ in range(resets):
         run(s)
@@ -114,6 +129,12 @@ def test_rss_over_200_instantiations_grows_less_than_20_mb(cycles: dict[str, Any
     assert rss[-1] - rss[9] < 20.0, (rss[9], rss[-1])
 
 
+def test_a_freed_instance_is_released_at_once(cycles: dict[str, Any]) -> None:
+    """No reference cycle keeps a freed slave (and its arrays) alive until the next full
+    garbage collection: fmi2FreeInstance drops the last reference."""
+    assert cycles["alive_after_free_without_gc"] == 0
+
+
 def test_reset_reuse_is_flat(cycles: dict[str, Any]) -> None:
     """fmi2Reset and initialise again: after a warm-up, the second half of the run grows
     no more than the first (no growth per reset) and the whole run by < 10 MB."""
@@ -122,6 +143,21 @@ def test_reset_reuse_is_flat(cycles: dict[str, Any]) -> None:
     first, second = rss[n // 2] - rss[9], rss[-1] - rss[n // 2]
     assert rss[-1] - rss[9] < 10.0, (rss[9], rss[n // 2], rss[-1])
     assert second <= max(first, 0.0) + 2.0, (rss[9], rss[n // 2], rss[-1])
+
+
+def test_release_freed_heap_runs_malloc_trim_where_glibc_is() -> None:
+    """fmi_support.release_freed_heap: True on glibc Linux (malloc_trim ran), False (a
+    no-op, never an error) elsewhere, in a child so the FMU's module stays unloaded here."""
+    code = ("import sys, platform; sys.path.insert(0, sys.argv[1]); import fmi_support as f; "
+            "print(f.release_freed_heap(), f.release_freed_heap(), platform.libc_ver()[0])")
+    res = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent.parent /
+                                                          "fmu_src")],
+                         capture_output=True, text=True, timeout=120, preexec_fn=_cap,
+                         check=False)
+    assert res.returncode == 0, res.stderr
+    first, second, libc = res.stdout.split()
+    expected = str(sys.platform.startswith("linux") and libc == "glibc")
+    assert (first, second) == (expected, expected), res.stdout
 
 
 if __name__ == "__main__":
