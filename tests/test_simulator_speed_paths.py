@@ -1,13 +1,21 @@
 """The Simulator's fast paths (issue 10) against the exact paths they replace.
 
-* ``_stream_count`` (reversals found in one pass, only those counted) is bit-identical to
-  ``_stream_count_dense`` (the rainflow kernel on the whole block): on the Simulator's own
-  blocks and on random blocks with plateaus, constant and monotone signals.
+* ``rainflow.stream_count`` (reversals found in one pass, only those counted) is
+  bit-identical to ``rainflow.stream_count_dense`` (the rainflow kernel on the whole
+  block): on the Simulator's own blocks and on random blocks with plateaus, constant and
+  monotone signals.
 * ``dynamics.certainly_decays`` never claims decay for a system whose eigenvalues say it
   grows or is marginal, and proves it for the decaying operating systems of the default
-  case; the Simulator's growth check (certificate first) gives the eigenvalues' answer.
+  case; the Simulator's growth check (the n x n eigenvalues of K first, then the
+  certificate) gives the eigenvalues' answer.
 * ``ModalSystem.of_checked`` / ``operating_system`` give the same system as the checked
   constructor.
+* The approximations, each against the exact path (a setting of 0): the stress points
+  skipped by ``count_tolerance`` miss less than ε of the largest point's damage (the stated
+  bound holds on the real blocks: the skipped points counted exactly add less); the
+  Hermite-interpolated operators of ``operator_tolerance`` are within their measured error
+  of ``held_harmonic_operator`` at any λ̄, and a q∞ ramp run with both agrees with the exact
+  run to far below the tests' tolerances.
 """
 
 from __future__ import annotations
@@ -16,11 +24,19 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from aerodamage.analysis import simulator as simulator_module
-from aerodamage.analysis.simulator import Simulator
+from aerodamage.analysis.simulator import (
+    KNOT_SPACING,
+    OPERATOR_TOLERANCE,
+    Simulator,
+    SimulatorSettings,
+)
 from aerodamage.case.loader import load_case
-from aerodamage.kernels import dynamics
+from aerodamage.kernels import dynamics, rainflow
 from aerodamage.model.plant import grows, operating_system
+
+
+def _args(sim: Simulator, seq: np.ndarray) -> tuple[np.ndarray, float, float]:
+    return seq, sim.law.exponent, sim.law.sigma_ref
 
 
 def _same(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> bool:
@@ -45,8 +61,8 @@ def test_stream_count_is_bit_identical_on_simulator_blocks(sim: Simulator) -> No
         st = sim._s
         eta = np.concatenate(st.buffer, axis=0)
         seq = np.vstack([reversal[None], eta @ sig2.T])
-        fast = simulator_module._stream_count(sim.law, seq)
-        dense = simulator_module._stream_count_dense(sim.law, seq)
+        fast = rainflow.stream_count(*_args(sim, seq))
+        dense = rainflow.stream_count_dense(*_args(sim, seq))
         assert _same(fast, dense)
         reversal = fast[2]
 
@@ -64,8 +80,8 @@ def test_stream_count_is_bit_identical_on_random_blocks(sim: Simulator) -> None:
             x = np.cumsum(np.abs(x), axis=0)  # monotone signals
         if trial % 11 == 0:
             x[0] = x[1]  # carried reversal equal to the first sample
-        assert _same(simulator_module._stream_count(sim.law, x),
-                     simulator_module._stream_count_dense(sim.law, x)), trial
+        assert _same(rainflow.stream_count(*_args(sim, x)),
+                     rainflow.stream_count_dense(*_args(sim, x))), trial
 
 
 def test_certainly_decays_never_contradicts_the_eigenvalues() -> None:
@@ -105,3 +121,115 @@ def test_operating_system_equals_the_checked_constructor(sim: Simulator) -> None
     assert not fast.K.flags.writeable and not fast.C.flags.writeable
     with pytest.raises(ValueError, match="K"), np.errstate(invalid="ignore"):
         operating_system(s.plant, sim._kr(s), float("inf"))  # still refused, naming K
+
+
+# ------------------------------------------------------------------ the approximations
+def _settings(**kw: float) -> SimulatorSettings:
+    return SimulatorSettings(**kw)  # type: ignore[arg-type]
+
+
+def test_eigenvalues_uniform_damping_are_those_of_a() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        n = int(rng.integers(1, 10))
+        k = rng.normal(size=(n, n)) + np.eye(n) * rng.uniform(0.0, 5.0)
+        g = float(rng.uniform(0.0, 1.0))
+        sys_ = dynamics.ModalSystem(k, g * np.eye(n))
+        fast = dynamics.eigenvalues_uniform_damping(k, g)
+        exact = np.linalg.eigvals(sys_.A)
+        dist = np.abs(fast[:, None] - exact[None, :])  # the same set (multiplicities too)
+        tol = 1e-7 * max(1.0, float(np.abs(exact).max()))
+        assert fast.size == exact.size
+        assert dist.min(axis=0).max() < tol and dist.min(axis=1).max() < tol
+
+
+def test_skipped_points_miss_less_than_the_stated_bound() -> None:
+    """On the Simulator's own blocks (λ̄ = 18 and 19.5, built-in gust): the points that
+    ``_screen`` skips, counted exactly, add less than ε times the largest increment of the
+    block -- the docstring's bound -- and their stress never exceeds the ellipsoid bound."""
+    case = load_case("paper-cantilever")
+    eps = 1e-4
+    checked = 0
+    for lam in (18.0, 19.5):
+        sim = Simulator(case, _settings(count_tolerance=eps))
+        sim.set_inputs(q_pa=case.q_of_lambda(lam))
+        for _ in range(4):
+            for _ in range(24):
+                assert sim.advance(0.002)
+            s = sim._s
+            eta = np.concatenate(s.buffer, axis=0)
+            sig2 = sim._ops(s)[1]
+            screen = sim._screen(s, eta, sig2)
+            assert screen is not None
+            keep, bound = screen
+            sigma = eta @ sig2.T
+            full = rainflow.stream_count(np.vstack([s.reversal[None], sigma]),
+                                         sim.law.exponent, sim.law.sigma_ref)[0]
+            skipped = ~keep & (bound < eps * full[keep].max())
+            assert skipped.sum() > 100  # the screen does skip
+            assert np.all(full[skipped] < eps * full.max())
+            assert np.all(full <= bound * (1 + 1e-9))  # the bound holds for every point
+            assert sim.advance(0.002)  # the update: counted with the screen
+            checked += 1
+    assert checked == 8
+
+
+def test_screened_count_agrees_with_the_exact_count() -> None:
+    """ξ after 0.6 s (12 updates) with count_tolerance 1e-4 against 0 (every point): the
+    cycles equal, every ξ within 1e-4 of the largest growth, the largest ξ within 1e-6."""
+    case = load_case("paper-cantilever")
+    runs = []
+    for eps in (0.0, 1e-4):
+        sim = Simulator(case, _settings(count_tolerance=eps, time_scale=1e3))
+        sim.set_inputs(q_pa=case.q_of_lambda(19.0))
+        assert sim.advance(0.6)
+        runs.append(sim)
+    exact, fast = runs
+    growth = exact.xi - exact._xi0
+    assert growth.max() > 1e-3
+    assert fast.outputs["cycles"] == exact.outputs["cycles"]
+    # the largest point is counted exactly; it differs only through the stiffness of the
+    # skipped points (their damage below 1e-4 of its own)
+    assert fast.outputs["xi_max"] == pytest.approx(exact.outputs["xi_max"], rel=1e-6)
+    assert np.abs(fast.xi - exact.xi).max() <= 1e-4 * growth.max()
+
+
+@pytest.mark.parametrize("lam", [0.7, 3.3, 12.25, 18.0, 18.37, 19.6, 20.1])
+def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: float) -> None:
+    """The Hermite-interpolated chunk operator at any λ̄ >= KNOT_SPACING (knots, midpoints,
+    anywhere between) equals the exact ``held_harmonic_operator`` to a few times
+    OPERATOR_TOLERANCE of its largest entry (the tolerance is measured at the midpoint,
+    where the interpolation error peaks)."""
+    case = sim.case
+    fresh = Simulator(case, plant=sim._plant0)
+    fresh.set_inputs(q_pa=case.q_of_lambda(lam))
+    s = fresh._s
+    assert lam * 1.0 >= KNOT_SPACING
+    h = float(f"{0.002 / 15:.12e}")
+    approx = fresh._operator(s, h, 16)
+    exact = fresh._operator(s, h, 16, exact=True)
+    assert approx is not exact
+    err = np.abs(approx - exact).max() / np.abs(exact).max()
+    assert err < 3 * OPERATOR_TOLERANCE, err
+
+
+def test_q_ramp_with_interpolated_operators_agrees_with_the_exact_run() -> None:
+    """λ̄ = 18 + sin(2πk/500) every 2 ms step for 0.6 s, operators interpolated in λ̄ (no
+    matrix exponential per step) against operator_tolerance 0 (an exact discretisation per
+    step): tip displacement within 1e-8 of its amplitude, ξ within 1e-8 relative, the same
+    cycles and λ̄_FL."""
+    case = load_case("paper-cantilever")
+    runs = []
+    for tol in (0.0, OPERATOR_TOLERANCE):
+        sim = Simulator(case, _settings(operator_tolerance=tol, count_tolerance=0.0,
+                                        time_scale=1e3))
+        for k in range(300):
+            sim.set_inputs(q_pa=case.q_of_lambda(18.0 + np.sin(2 * np.pi * k / 500)))
+            assert sim.advance(0.002)
+        runs.append(sim.outputs | {"xi": sim.xi})
+    exact, fast = runs
+    assert abs(fast["tip_displacement"] - exact["tip_displacement"]) < 1e-8 * 0.036
+    assert fast["xi_max"] > 1e-3
+    np.testing.assert_allclose(fast["xi"], exact["xi"], rtol=1e-8, atol=1e-12)
+    assert fast["cycles"] == exact["cycles"]
+    assert fast["lambda_fl"] == pytest.approx(exact["lambda_fl"], rel=1e-10)

@@ -91,7 +91,7 @@ _INJECT = [
     # (module attribute, call that fails): inside the second damage update's rainflow count,
     # the third flutter re-evaluation, the growth of the second update, a new step operator
     # after a refresh
-    ("_stream_count", 2),
+    ("rainflow.stream_count", 2),
     ("flutter_estimate", 3),
     ("damage.grow", 2),
     ("dynamics.held_harmonic_operator", 2),
@@ -327,7 +327,7 @@ def _stream(hist: np.ndarray, cuts: np.ndarray, law: DamageLaw
         if j <= i:
             continue
         seq = np.concatenate([reversal[None], hist[i:j + 1]])
-        added, counted, reversal = simulator_module._stream_count(law, seq)
+        added, counted, reversal = rainflow.stream_count(seq, law.exponent, law.sigma_ref)
         damage += added
         cycles += counted
     return damage, cycles

@@ -81,12 +81,13 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import InvalidValueError, check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics, failure
+from ..kernels import aero, damage, dynamics, failure, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
@@ -104,7 +105,8 @@ from ..model.plant import (
 from .evolution import gust_pressure_per_unit, strength_index
 from .stability import FlutterEstimate, flutter_estimate
 
-__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "MAX_BUFFER", "MAX_SUBSTEPS",
+__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "KNOT_SPACING",
+           "MAX_KNOT_LEVEL", "OPERATOR_TOLERANCE", "MAX_BUFFER", "MAX_SUBSTEPS",
            "OPERATOR_DXI", "SIGMA_LIMIT", "Simulator", "SimulatorSettings", "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
@@ -127,6 +129,24 @@ SIGMA_LIMIT = 1.0e12
 #: internal steps one call of advance may take: a bound on the time of one call (~20 s at
 #: the default mesh; dt <= 280 s with the automatic max_substep of paper-cantilever)
 MAX_SUBSTEPS = 2 * 10**6
+#: default ε of ``SimulatorSettings.count_tolerance``: a point whose damage in an update
+#: interval is bounded below 1e-4 of the largest point's is not counted there. The ξ it
+#: misses per update is then < 1e-4 of the largest growth (the points that matter for the
+#: stiffness and λ̄_FL are counted exactly); measured at the default case (λ̄ = 18, 1.2 s):
+#: ~800 of the 1760 points counted, ξ within 2e-7 of the largest ξ of the exact count
+COUNT_TOLERANCE = 1.0e-4
+#: default of ``SimulatorSettings.operator_tolerance``: the interpolated step operators
+#: differ from the exact ones by at most 1e-10 of their largest entry (measured at the
+#: middle of every knot interval, where the cubic Hermite error peaks), 10^3 times the
+#: round-off of the exact ones and far below the tests' tolerances of the response (1e-9)
+OPERATOR_TOLERANCE = 1.0e-10
+#: coarsest spacing of the knots in λ̄ (the intervals are halved, up to MAX_KNOT_LEVEL
+#: times, where the interpolant misses operator_tolerance; at the default case the error at
+#: this spacing is 2e-11, so the first level serves); operators at λ̄ below it are exact
+#: (the aerodynamic damping ḡ ∝ √λ̄ is not smooth at 0)
+KNOT_SPACING = 0.5
+#: finest knot level (spacing KNOT_SPACING / 2^MAX_KNOT_LEVEL); beyond it: exact operators
+MAX_KNOT_LEVEL = 6
 #: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
 _COUNT_ROWS_MAX = 4096
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
@@ -152,6 +172,15 @@ class SimulatorSettings:
         ``mesh.n_modes_dynamics``. (λ̄_FL always uses the case's ``mesh.n_modes``.)
     initial_state : "periodic" (the periodic steady state of the built-in gust at the
         q∞ of the first step) or "rest".
+    count_tolerance : ε in [0, 0.01]: a stress point is not counted over an update
+        interval when a bound of the damage it could add there is below ε times the
+        damage of the largest point (``Simulator._screen``); 0 counts every point (the
+        exact path). Default ``COUNT_TOLERANCE``.
+    operator_tolerance : in [0, 1e-6]: the step operators at a λ̄ >= KNOT_SPACING are
+        interpolated in λ̄ between cached knots when the interpolant's measured error is
+        at most this (relative to the operator's largest entry; ``Simulator._operator``),
+        so that a q∞ that changes every step costs no matrix exponential; 0 computes every
+        operator exactly. Default ``OPERATOR_TOLERANCE``.
     """
 
     time_scale: float = 1.0
@@ -160,6 +189,8 @@ class SimulatorSettings:
     max_substep: float | None = None
     n_modes: int | None = None
     initial_state: str = "periodic"
+    count_tolerance: float = COUNT_TOLERANCE
+    operator_tolerance: float = OPERATOR_TOLERANCE
 
     def __post_init__(self) -> None:
         check_number("time_scale", self.time_scale, 0.0, lo_open=True)
@@ -168,6 +199,8 @@ class SimulatorSettings:
         if self.max_substep is not None:
             check_number("max_substep", self.max_substep, MAX_SUBSTEP_MIN, unit="s")
         check_choice("initial_state", self.initial_state, INITIAL_STATES)
+        check_number("count_tolerance", self.count_tolerance, 0.0, 1e-2)
+        check_number("operator_tolerance", self.operator_tolerance, 0.0, 1e-6)
 
 
 @dataclass
@@ -274,95 +307,6 @@ class _Cache:
         return len(self._items)
 
 
-def _stream_count(law: DamageLaw, seq: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`_stream_count_dense`, bit for bit, at about half its cost: one pass over the
-    block finds every signal's reversals, and the rainflow kernel counts only those
-    (the block's first and last rows and the samples where the differences change sign:
-    what the kernel would reduce the block to itself), packed into a short dense array
-    padded with each signal's last value (a trailing plateau, which the kernel drops).
-    Signals with a plateau in the block (zero differences) are counted from the block."""
-    m, n_sig = seq.shape
-    up = seq[1:] > seq[:-1]
-    zero = seq[1:] == seq[:-1]
-    flat = np.flatnonzero(zero.any(axis=0)) if np.count_nonzero(zero) else \
-        np.zeros(0, dtype=np.intp)
-    row, col = np.divmod(np.flatnonzero(up[:-1] != up[1:]), n_sig)  # reversal at row + 1
-    order = np.argsort(col, kind="stable")  # by signal, in time order
-    row, col = row[order], col[order]
-    n_rev = np.bincount(col, minlength=n_sig)  # inner reversals of every signal
-    end = np.cumsum(n_rev)
-    pos = np.arange(col.size) - (end - n_rev)[col]
-    # one kernel call: the packed block, then the history up to row 1 (padded likewise)
-    packed = np.empty((int(n_rev.max(initial=0)) + 2, 2 * n_sig))
-    packed[0, :n_sig] = seq[0]
-    packed[1:, :n_sig] = seq[m - 1]
-    packed[1 + pos, col] = seq[row + 1, col]
-    packed[0, n_sig:] = seq[0]
-    packed[1:, n_sig:] = seq[1]
-    both = damage.block_damage_sum(law, packed)
-    damage_sum, before = both[:n_sig], both[n_sig:]
-    last = np.zeros(n_sig, dtype=np.intp)
-    has = n_rev > 0
-    last[has] = row[end[has] - 1] + 1
-    ranges = n_rev + 1.0
-    if flat.size:
-        damage_sum[flat] = damage.block_damage_sum(law, seq[:, flat])
-        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
-    added = damage_sum - before
-    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
-    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), seq[last, np.arange(n_sig)]
-
-
-def _stream_count_dense(law: DamageLaw,
-                        seq: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """One block of a streaming rainflow count of many signals (the reference of
-    :func:`_stream_count`, which the Simulator uses).
-
-    ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
-    last sample of the previous block (or the first sample), then the block. Returns what
-    the block adds to the rainflow damage sum (S,) and to the cycles (S,) of the history so
-    far -- the count (full cycles + half the residue) of the history up to the block's end
-    less that of the history up to row 1, so that the increments add up to the count of
-    the whole history --, and the last reversal before the last row (S,), to carry to the
-    next block.
-    """
-    added = damage.block_damage_sum(law, seq) - damage.block_damage_sum(law, seq[:2])
-    last, ranges = _reversals(seq)
-    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
-    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), last
-
-
-def _reversals(seq: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(S,) the last reversal of every column of ``seq`` (m, S) before its last row (where
-    the differences change sign last; the first row where they never do) and (S,) the
-    number of ranges between its reversals (a plateau counts once, as in
-    ``kernels/rainflow.py``: rainflow cycles = ranges / 2)."""
-    n_sig = seq.shape[1]
-    cols = np.arange(n_sig)
-    up = seq[1:] > seq[:-1]
-    turn = up[:-1] != up[1:]  # (m - 2, S): the differences change sign at row i + 1
-    last = (turn * np.arange(1, seq.shape[0] - 1, dtype=np.uint16)[:, None]).max(axis=0)
-    ranges = turn.sum(axis=0, dtype=np.float64) + 1.0
-    flat = np.flatnonzero((seq[1:] == seq[:-1]).any(axis=0))  # plateaus: these exactly
-    if flat.size:
-        last = last.astype(np.intp)
-        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
-    return seq[last, cols], ranges
-
-
-def _reversals_exact(seq: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
-    """:func:`_reversals` (row index of the last reversal) for columns with plateaus: zero
-    differences carry the sign before them; a column that never moves has no range."""
-    d = np.sign(np.diff(seq, axis=0))
-    rows = np.arange(d.shape[0])[:, None]
-    d = np.take_along_axis(d, np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0),
-                           axis=0)
-    turn = d[:-1] * d[1:] < 0.0
-    last = (turn * np.arange(1, d.shape[0], dtype=np.intp)[:, None]).max(axis=0)
-    moved = (d != 0.0).any(axis=0)
-    return last, np.where(moved, turn.sum(axis=0) + 1.0, 0.0)
-
-
 def _chunk_rows(n: int) -> int:
     """Rows of the operator for a chunk of n sub-steps: a power of two, at most CHUNK."""
     return min(CHUNK, 1 << max(0, n - 1).bit_length())
@@ -409,7 +353,7 @@ class Simulator:
         self._xi0 = damage_field(self._plant0.model, case.xi_uniform)
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache = _Cache(CACHE_BYTES)
-        self._work = np.empty((0, 0))
+        self._work = np.empty(0)
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
         self._sigma_end: tuple[FloatArray | None, int, FloatArray] = (None, -1, np.zeros(0))
         self._next_token = 1  # token 0: the operators of the initial damage state
@@ -543,19 +487,19 @@ class Simulator:
     def _grows(self, s: SimulatorState, h: float | None = None, rows: int = 1) -> bool:
         """Whether the operating system at the held q∞ has a growing root.
 
-        With a sub-step ``h`` [s], first from the chunk operator the step needs anyway:
-        ``dynamics.certainly_decays`` of its last power e^{A h̄ rows} proves decay with a few
-        GEMMs (the usual case, e.g. a q∞ that changes every step); only what it cannot
-        prove (growing, marginal, barely decaying) takes the eigenvalues. The answer is the
-        eigenvalues' either way (a proof of decay is one), so it does not depend on the
-        cache or on h."""
+        First by :meth:`_certainly_decays` (the n x n eigenvalues of K, no operator:
+        the interpolated operators need none); then, with a sub-step ``h`` [s], from the exact chunk
+        operator: ``dynamics.certainly_decays`` of its last power e^{A h̄ rows} proves decay
+        with a few GEMMs; only what neither can prove (growing, marginal, barely decaying)
+        takes the eigenvalues. The answer is the eigenvalues' either way (a proof of decay
+        is one), so it does not depend on the cache or on h."""
         key = ("grows", s.token, s.q)
         hit = self._cache.get(key)
         if hit is None:
-            decays = False
-            if h is not None:
+            decays = self._certainly_decays(s)
+            if not decays and h is not None:
                 try:
-                    op = self._operator(s, h, rows)
+                    op = self._operator(s, h, rows, exact=True)
                 except (InvalidValueError, np.linalg.LinAlgError):  # overflow: growing fast
                     op = None
                 n2 = 2 * s.plant.n
@@ -564,19 +508,108 @@ class Simulator:
                                   grows(dynamics.eigenvalues(self._system(s))))
         return bool(hit)
 
-    def _operator(self, s: SimulatorState, h: float, rows: int) -> FloatArray:
+    def _certainly_decays(self, s: SimulatorState) -> bool:
+        """True if the spectrum proves, with a margin, that the system at s.q decays.
+
+        The operating system has C = ḡ I, so its roots follow from the eigenvalues of the
+        n x n K (``dynamics.eigenvalues_uniform_damping``: 4x cheaper than those of the
+        2n x 2n A, and no operator needed). True when the largest real part is below
+        -1e-6 of the spectral radius (far beyond the round-off of either route, so that
+        the answer is the one :func:`.plant.grows` gives on the eigenvalues of A); False:
+        not proven (decide otherwise)."""
+        lam = s.q * self._lam_per_q
+        if self.settings.operator_tolerance == 0.0 or lam < KNOT_SPACING:
+            return False
+        g = math.sqrt(lam * s.plant.damping_per_lambda)
+        k = self._kr(s) + lam * s.plant.KAr
+        if not np.all(np.isfinite(k)):
+            return False
+        roots = dynamics.eigenvalues_uniform_damping(k, g)
+        return bool(np.max(roots.real) < -1e-6 * max(float(np.max(np.abs(roots))), 1.0))
+
+    def _operator(self, s: SimulatorState, h: float, rows: int,
+                  exact: bool = False) -> FloatArray:
         """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
-        sub-step h [s] (rows' >= rows: a cached longer one serves too)."""
+        sub-step h [s] (rows' >= rows: a cached longer one serves too).
+
+        At λ̄ >= KNOT_SPACING (unless ``exact`` or operator_tolerance is 0) it is the cubic
+        Hermite interpolant in λ̄ (``dynamics.hermite_operator``) between two knots of
+        :meth:`_knot_interval`, on the coarsest level whose measured error is within
+        operator_tolerance: a q∞ that changes every step then costs one GEMV per step,
+        no matrix exponential. The choice depends only on (damage state, q∞, h, rows), so
+        a run is reproducible whatever the cache holds."""
+        interp = not exact and self.settings.operator_tolerance > 0.0 and \
+            s.q * self._lam_per_q >= KNOT_SPACING
+        kind = "op" if interp else "exact-op"
         r = rows
         while r <= CHUNK:
-            hit = self._cache.get(("op", s.token, s.q, h, r))
+            hit = self._cache.get((kind, s.token, s.q, h, r))
             if hit is not None:
                 return hit
             r *= 2
+        if interp:
+            op = self._interpolated_operator(s, h, rows)
+            if op is not None:
+                return self._cache.put(("op", s.token, s.q, h, rows), op)
         sys_ = self._system(s)
         op = dynamics.held_harmonic_operator(sys_, self.case.omega0 * h, s.plant.load,
                                              self.case.gust.omega / self.case.omega0, rows)
-        return self._cache.put(("op", s.token, s.q, h, rows), op)
+        self._cache.put(("exact-op", s.token, s.q, h, rows), op)
+        if interp:  # no interval within the tolerance: the exact operator serves
+            self._cache.put(("op", s.token, s.q, h, rows), op)
+        return op
+
+    def _interpolated_operator(self, s: SimulatorState, h: float,
+                               rows: int) -> FloatArray | None:
+        """The Hermite-interpolated chunk operator at s.q, or None when no knot interval
+        down to MAX_KNOT_LEVEL meets operator_tolerance."""
+        lam = s.q * self._lam_per_q
+        for level in range(MAX_KNOT_LEVEL + 1):
+            w = KNOT_SPACING / 2**level
+            j = math.floor(lam / w)
+            stack, err = self._knot_interval(s, h, rows, j * w, w)
+            if err <= self.settings.operator_tolerance:
+                return dynamics.hermite_operator(stack, (lam - j * w) / w, w)
+        return None
+
+    def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
+                       w: float) -> tuple[FloatArray, float]:
+        """(4, rows, 2n, 2n+3) knot data of the interval [a, a + w] in λ̄ (Φ, dΦ/dλ̄ at both
+        ends, ``dynamics.held_harmonic_operator_knot``) and the interpolant's measured
+        error at its middle (relative to max|Φ| there; ∞ where a knot overflows)."""
+        key = ("interval", s.token, h, rows, a, w)
+        hit = self._cache.get(key)
+        if hit is None:
+            try:
+                ka, kb = self._knot(s, h, rows, a), self._knot(s, h, rows, a + w)
+                stack = np.stack([ka[0], ka[1], kb[0], kb[1]])
+                mid = dynamics.held_harmonic_operator(
+                    operating_system(s.plant, self._kr(s), a + 0.5 * w),
+                    self.case.omega0 * h, s.plant.load,
+                    self.case.gust.omega / self.case.omega0, rows)
+                scale = float(np.max(np.abs(mid)))
+                err = float(np.max(np.abs(dynamics.hermite_operator(stack, 0.5, w) - mid)))
+                err = err / scale if scale > 0.0 and math.isfinite(err) else math.inf
+            except InvalidValueError:  # overflow at a knot: growing fast there
+                stack, err = np.zeros(0), math.inf
+            hit = self._cache.put(key, (stack, err))
+        return hit
+
+    def _knot(self, s: SimulatorState, h: float, rows: int,
+              lam: float) -> tuple[FloatArray, FloatArray]:
+        """Φ and dΦ/dλ̄ of the chunk operator at the knot λ̄ = lam (> 0)."""
+        key = ("knot", s.token, h, rows, lam)
+        hit = self._cache.get(key)
+        if hit is None:
+            p = s.plant
+            n = p.n
+            d_a = np.zeros((2 * n, 2 * n))
+            d_a[n:, :n] = -p.KAr
+            d_a[n:, n:] = -0.5 * math.sqrt(p.damping_per_lambda / lam) * np.eye(n)  # dḡ/dλ̄
+            hit = self._cache.put(key, dynamics.held_harmonic_operator_knot(
+                operating_system(p, self._kr(s), lam), d_a, self.case.omega0 * h, p.load,
+                self.case.gust.omega / self.case.omega0, rows))
+        return hit
 
     def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray]:
         """Stress operators of the operators' damage state and σ2 as an (n_sig, n) matrix."""
@@ -755,39 +788,119 @@ class Simulator:
         """Rainflow-count the buffered response into ``s.dsum``, the lifetime damage and
         cycles of every signal, and ``s.cycles`` (time_scale x the cycles of the signal with
         the most damage); streaming: the result does not depend on how the history is cut.
+        Only the signals :meth:`_screen` keeps are counted (all with count_tolerance 0).
         The buffer keeps its last sample."""
         eta = np.concatenate(s.buffer, axis=0)
-        n_t = eta.shape[0]
-        if n_t < 2:
+        if eta.shape[0] < 2:
             return
         sig2 = self._ops(s)[1]
-        rows = min(_COUNT_ROWS_MAX, max(2, COUNT_BYTES // (8 * sig2.shape[0])))
-        dsum = s.dsum.reshape(-1)
-        reversal, total, cycles = s.reversal, s.damage_total, s.signal_cycles
+        screen = self._screen(s, eta, sig2)
+        if screen is None:
+            added, counted, reversal = self._count_signals(s, eta, sig2, None)
+            s.dsum = s.dsum + added.reshape(s.dsum.shape)
+            s.reversal = reversal
+            s.damage_total = s.damage_total + added
+            s.signal_cycles = s.signal_cycles + counted
+        else:
+            keep, bound = screen
+            idx = np.flatnonzero(keep)
+            added, counted, reversal = self._count_signals(s, eta, sig2, idx)
+            # a-posteriori: the skipped signals' bounds against the largest increment
+            late = np.flatnonzero(~keep & (bound >= self.settings.count_tolerance *
+                                           float(added.max(initial=0.0))))
+            if late.size:
+                more = self._count_signals(s, eta, sig2, late)
+                idx = np.concatenate([idx, late])
+                added, counted, reversal = (np.concatenate([a, b]) for a, b in
+                                            zip((added, counted, reversal), more, strict=True))
+            dsum = s.dsum.reshape(-1).copy()  # never in place: states share arrays
+            dsum[idx] += added
+            s.dsum = dsum.reshape(s.dsum.shape)
+            rev, total, cyc = s.reversal.copy(), s.damage_total.copy(), s.signal_cycles.copy()
+            rev[idx] = reversal
+            total[idx] += added
+            cyc[idx] += counted
+            s.reversal, s.damage_total, s.signal_cycles = rev, total, cyc
+        total = s.damage_total
+        if total.max() > 0.0:
+            s.cycles = self.settings.time_scale * float(s.signal_cycles[int(np.argmax(total))])
+        s.buffer = (eta[-1:].copy(),)
+        s.n_buffered = 1
+
+    def _count_signals(self, s: SimulatorState, eta: FloatArray, sig2: FloatArray,
+                       idx: NDArray[np.intp] | None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The streaming count of the block ``eta`` (n_t, n) for the signals ``idx`` (None:
+        all), in pieces of at most COUNT_BYTES: (damage added, cycles added, last reversal)."""
+        rev = s.reversal if idx is None else s.reversal[idx]
+        sig = sig2 if idx is None else sig2[idx]
+        n_t, n_s = eta.shape[0], sig.shape[0]
+        rows = min(_COUNT_ROWS_MAX, max(2, COUNT_BYTES // (8 * n_s)))
+        law = self.law
+        added = np.zeros(n_s)
+        counted = np.zeros(n_s)
         i = 0
         while i < n_t - 1:
             j = min(n_t - 1, i + rows)
-            seq = self._scratch(j - i + 2, sig2.shape[0])
-            seq[0] = reversal
-            np.matmul(eta[i:j + 1], sig2.T, out=seq[1:])
-            added, counted, reversal = _stream_count(self.law, seq)
-            dsum = dsum + added
-            total = total + added
-            cycles = cycles + counted
+            seq = self._scratch(j - i + 2, n_s)
+            seq[0] = rev
+            np.matmul(eta[i:j + 1], sig.T, out=seq[1:])
+            a, c, rev = rainflow.stream_count(seq, law.exponent, law.sigma_ref)
+            added = added + a
+            counted = counted + c
             i = j
-        s.dsum = dsum.reshape(s.dsum.shape)
-        s.reversal, s.damage_total, s.signal_cycles = reversal, total, cycles
-        if total.max() > 0.0:
-            s.cycles = self.settings.time_scale * float(cycles[int(np.argmax(total))])
-        s.buffer = (eta[-1:].copy(),)
-        s.n_buffered = 1
+        return added, counted, rev
+
+    def _screen(self, s: SimulatorState, eta: FloatArray,
+                sig2: FloatArray) -> tuple[NDArray[np.bool_], FloatArray] | None:
+        """Which signals to count in the block ``eta`` (n_t, n): (keep (n_sig,), bound
+        (n_sig,)), or None to count all (``count_tolerance`` 0, or nothing to skip).
+
+        Error bound. Every sample of the block lies in the ellipsoid ηᵀ G⁻¹ η <= c, with
+        G = Σ η_t η_tᵀ (+ a tiny ridge, so that it is positive definite) and c the largest
+        ηᵀ G⁻¹ η of the block, so (Cauchy-Schwarz) every stress of signal i in the block is
+        |σ_i(t)| <= b_i = sqrt(c · S_i G S_iᵀ), S_i its row of σ2 -- tight for a response
+        in one harmonic. With its carried reversal r_i, the block can add at most
+        B_i = ½ n_t max(max(b_i, r_i) - σ_ref, 0)^m to its damage sum (at most n_t ranges
+        in the block, each at most a half cycle weighing the peak's σ̄^m). :meth:`_count`
+        counts the signals kept here -- those with B_i >= ε · (half a cycle at the largest
+        stress of the signal with the largest b), ε = ``count_tolerance``, and the one with
+        the most damage so far (whose cycles are ``cycles``) -- and then, a posteriori, every
+        skipped one whose B_i >= ε · A, A the largest increment counted. So a skipped
+        signal misses less than ε times the largest point's damage of the block. It keeps
+        its carried reversal (|r_i| <= b_i: its later count misses only the block's small
+        cycles, within the same bound). Cost: a (n_sig, n) x (n, n) product."""
+        eps = self.settings.count_tolerance
+        n_sig, n = sig2.shape
+        if eps == 0.0 or n_sig < 64:
+            return None
+        g = eta.T @ eta
+        g[np.diag_indices(n)] += 1e-12 * max(float(np.trace(g)), 1e-300) / n + 1e-300
+        try:
+            chol = np.linalg.cholesky(g)
+        except np.linalg.LinAlgError:
+            return None
+        w = sla.solve_triangular(chol, eta.T, lower=True, check_finite=False)  # L⁻¹ η_t
+        c = float(np.max(np.einsum("ij,ij->j", w, w)))
+        sl = sig2 @ chol  # |σ_i| <= ||S_i L|| sqrt(c)
+        b = np.sqrt(c * np.einsum("ij,ij->i", sl, sl)) * (1.0 + 1e-9)  # round-off margin
+        law = self.law
+        peak = np.maximum(np.maximum(b, s.reversal) - law.sigma_ref, 0.0)
+        bound = 0.5 * eta.shape[0] * rainflow.power(peak, law.exponent)
+        top = int(np.argmax(b))
+        est = 0.5 * max(float(np.max(eta @ sig2[top])) - law.sigma_ref, 0.0) ** law.exponent
+        keep = bound >= eps * est
+        keep[top] = True
+        keep[int(np.argmax(s.damage_total))] = True
+        if keep.all():
+            return None
+        return keep, bound
 
     def _scratch(self, rows: int, cols: int) -> FloatArray:
         """A (rows, cols) work array, reused from count to count (not state: no page faults
         of a new allocation every count)."""
-        if self._work.shape[0] < rows or self._work.shape[1] != cols:
-            self._work = np.empty((max(rows, self._work.shape[0]), cols))
-        return self._work[:rows]
+        if self._work.size < rows * cols:
+            self._work = np.empty(max(rows * cols, 2 * self._work.size))
+        return self._work[: rows * cols].reshape(rows, cols)
 
     def _update(self, s: SimulatorState) -> bool:
         """A damage update at s.time: count, grow ξ by the damage counted since the last

@@ -112,6 +112,18 @@ product, chunk after chunk, with memory independent of the length of the run. Th
 particular solution ``x_p(t̄) = Im(X e^{iω t̄})``, ``X = (iω I - A)⁻¹ B b a`` where that
 exists (:func:`harmonic_steady_state`), without forming X.
 
+Operators between knots in a parameter (:func:`held_harmonic_operator_knot`)
+----------------------------------------------------------------------------
+When A depends smoothly on a parameter p (λ̄ for a q∞ that changes every step), the chunk
+operator Φ(p) of :func:`held_harmonic_operator` is interpolated between knots instead of a new
+matrix exponential per value: at a knot the exponential and its Fréchet derivative in the
+direction ∂A/∂p (:func:`scipy.linalg.expm_frechet`) give E and dE/dp, and the doubling carries
+the derivative with the powers (d(E^(i+k)) = d(E^i) E^k + E^i d(E^k)); between two knots a, b
+:func:`hermite_operator` is the cubic Hermite interpolant of Φ and dΦ/dp, whose error is
+(p-a)²(p-b)² Φ⁗(ζ)/24: largest at the midpoint, where the caller measures it against the exact
+operator (the a-posteriori estimate; on the default case it is 2e-11 of max|Φ| for knots
+0.5 apart in λ̄ at λ̄ = 18, at round-off for 0.25).
+
 Bad arguments raise :class:`aerodamage.checks.InvalidValueError` (a ValueError) naming the
 argument: ``dt: a number > 0, got 0``.
 """
@@ -137,9 +149,12 @@ __all__ = [
     "certainly_decays",
     "discretise",
     "eigenvalues",
+    "eigenvalues_uniform_damping",
     "growth_rate",
     "harmonic_steady_state",
     "held_harmonic_operator",
+    "held_harmonic_operator_knot",
+    "hermite_operator",
     "hold_gain",
     "is_stable",
     "modal_energy",
@@ -263,6 +278,17 @@ def eigenvalues(system: ModalSystem) -> NDArray[np.inexact[Any]]:
     """
     s = np.linalg.eigvals(system.A)
     return s[np.argsort(-s.real, kind="stable")]
+
+
+def eigenvalues_uniform_damping(K: ArrayLike, g: float) -> NDArray[np.complex128]:
+    """Eigenvalues ``s`` (2n,) of A = [[0, I], [-K, -g I]] from those of K (n, n): with a
+    uniform damping C = g I (the plate of uniform mass, Eqs. 7-8) every eigenvalue κ of K
+    gives the two roots of s² + g s + κ = 0, s = -g/2 ± √(g²/4 - κ). One eigensolution of
+    size n instead of 2n (about 4x cheaper); the same spectrum as :func:`eigenvalues` up to
+    round-off (unsorted)."""
+    kappa = np.linalg.eigvals(np.asarray(K, dtype=np.float64)).astype(np.complex128)
+    root = np.sqrt(0.25 * g * g - kappa)
+    return np.concatenate([-0.5 * g + root, -0.5 * g - root])
 
 
 def certainly_decays(power: ArrayLike, max_squarings: int = 16) -> bool:
@@ -816,3 +842,68 @@ def held_harmonic_operator(
         fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
              f"{growth_rate(system):.3g})", dtv)
     return np.ascontiguousarray(powers[:, :m, :])
+
+
+def held_harmonic_operator_knot(
+    system: ModalSystem, d_a: ArrayLike, dt: float, b: ArrayLike, omega: float, n_steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`held_harmonic_operator` (Φ, shape (n_steps, 2n, 2n + 3)) and its derivative
+    dΦ/dp (same shape) with respect to a parameter p of which ``d_a`` (2n, 2n) = ∂A/∂p
+    (the load b and the harmonic do not depend on p): the knot data of
+    :func:`hermite_operator`. Cost: one ``expm_frechet`` (about 3 matrix exponentials) of
+    size 2n + 3 and two GEMMs per doubling."""
+    if not isinstance(system, ModalSystem):
+        fail("system", "a ModalSystem", type(system).__name__)
+    dtv = check_number("dt", dt, 0.0, lo_open=True)
+    om = check_number("omega", omega, 0.0)
+    n = system.n
+    m = 2 * n
+    mm = m + 3
+    bv = _real_array("b", b)
+    _check_shape("b", bv, (n,))
+    da = _real_array("d_a", d_a)
+    _check_shape("d_a", da, (m, m))
+    if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
+        fail("n_steps", "an integer >= 1", n_steps)
+    M = np.zeros((mm, mm))
+    M[:m, :m] = system.A
+    M[n:m, m] = bv
+    M[n:m, m + 1] = bv
+    M[m + 1, m + 2] = -om
+    M[m + 2, m + 1] = om
+    dM = np.zeros((mm, mm))
+    dM[:m, :m] = da
+    ns = int(n_steps)
+    with np.errstate(over="ignore", invalid="ignore"):
+        E, dE = sla.expm_frechet(M * dtv, dM * dtv)
+        powers = np.empty((ns, mm, mm))
+        derivs = np.empty((ns, mm, mm))
+        powers[0], derivs[0] = E, dE
+        k = 1
+        while k < ns:  # E^(i+1+k) = E^(i+1) E^k, and its derivative by the product rule
+            j = min(k, ns - k)
+            pk, dk = powers[k - 1], derivs[k - 1]
+            powers[k : k + j] = (powers[:j].reshape(j * mm, mm) @ pk).reshape(j, mm, mm)
+            derivs[k : k + j] = ((derivs[:j].reshape(j * mm, mm) @ pk).reshape(j, mm, mm)
+                                 + powers[:j] @ dk)
+            k += j
+    if not (np.all(np.isfinite(powers[-1])) and np.all(np.isfinite(derivs[-1]))):
+        fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
+             f"{growth_rate(system):.3g})", dtv)
+    return np.ascontiguousarray(powers[:, :m, :]), np.ascontiguousarray(derivs[:, :m, :])
+
+
+def hermite_operator(stack: ArrayLike, u: float, width: float) -> NDArray[np.float64]:
+    """Cubic Hermite interpolant between two knots a < b = a + ``width`` at
+    p = a + u·width (u in [0, 1]) of operators given at the knots with their derivatives.
+
+    ``stack`` (4, ...): Φ(a), dΦ/dp(a), Φ(b), dΦ/dp(b). Returns an array of the trailing
+    shape: h00 Φ(a) + h10 w Φ'(a) + h01 Φ(b) + h11 w Φ'(b) (one GEMV over the stack). Exact
+    at the knots; the error is (p-a)²(p-b)² Φ⁗(ζ)/24 (see the module docstring)."""
+    st = np.asarray(stack, dtype=np.float64)
+    uu = float(u)
+    u2, u3 = uu * uu, uu * uu * uu
+    w = float(width)
+    coef = np.array([2.0 * u3 - 3.0 * u2 + 1.0, (u3 - 2.0 * u2 + uu) * w,
+                     -2.0 * u3 + 3.0 * u2, (u3 - u2) * w])
+    return np.asarray((coef @ st.reshape(4, -1)).reshape(st.shape[1:]))

@@ -34,6 +34,16 @@ does not grow damage. ``endurance`` is a cut-off (the fatigue threshold of
 ``kernels/damage.py``): a cycle whose peak (or tensile range, for "range") is below it adds
 exactly nothing, one at or above it its full sigma_bar^m.
 
+Streaming counts of many signals
+---------------------------------
+:func:`stream_count` counts a long history block by block (the time-domain Simulator's
+counting): each block carries every signal's last reversal from the previous one, and the
+increments add up to the count (full cycles + half the residue) of the whole history, however
+it is cut. With peak driving a closed cycle and its two residue halves weigh the same, so the
+count of the history up to its last reversal changes only by what the new samples add.
+:func:`stream_count_dense` is its reference (the kernel on the whole block), and
+``tests/test_simulator_speed_paths.py`` checks that the two agree bit for bit.
+
 ``periodic=True`` treats the history as one period of a repeating load (the case for a
 block that a cycle jump repeats). Each signal is rotated to start and end at its highest
 peak, so all cycles close (no residue half cycles).
@@ -50,8 +60,12 @@ from ..checks import check_array, check_choice, check_number, fail
 
 __all__ = [
     "Driving",
+    "last_reversals",
+    "power",
     "rainflow_cycles",
     "rainflow_damage_sum",
+    "stream_count",
+    "stream_count_dense",
 ]
 
 #: driving stress of a cycle: its peak tensile stress, or the tensile part of its range
@@ -166,7 +180,7 @@ def _rotate_to_max(
     return _drop_non_reversals(v2, sg2)
 
 
-def _power(x: NDArray[np.float64], m: float) -> NDArray[np.float64]:
+def power(x: NDArray[np.float64], m: float) -> NDArray[np.float64]:
     """x**m for x >= 0; exponentiation by squaring for integer m (faster than np.power)."""
     if m == int(m) and 1 <= m <= 64:
         e = int(m)
@@ -209,7 +223,7 @@ def _cycle_damage(
     np.maximum(sb, 0.0, out=sb)
     if below is not None:
         sb[below] = 0.0
-    dmg = _power(sb, exponent)
+    dmg = power(sb, exponent)
     if weight != 1.0:
         dmg *= weight
     # consecutive reversals always differ, so ranges are > 0 and min_range = 0 drops nothing
@@ -386,3 +400,111 @@ def rainflow_cycles(
         return empty, empty.copy(), empty.copy()
     arr = np.asarray(lo_hi, dtype=np.float64)
     return np.abs(arr[:, 0] - arr[:, 1]), 0.5 * (arr[:, 0] + arr[:, 1]), arr[:, 2].copy()
+
+
+# --------------------------------------------------------------------------------------
+# Streaming (block by block) counts of many signals
+# --------------------------------------------------------------------------------------
+
+
+def stream_count(
+    seq: NDArray[np.float64], exponent: float, threshold: float = 0.0, endurance: float = 0.0
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One block of a streaming rainflow count of S signals (peak driving): what
+    :func:`stream_count_dense` returns, bit for bit, at about half its cost.
+
+    ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
+    last sample of the previous block (or the first sample), then the block [Pa].
+    ``exponent`` m = 2n + 1, ``threshold`` σ_ref [Pa], ``endurance`` the cut-off [Pa]
+    (``DamageLaw``; see :func:`rainflow_damage_sum`). Returns (S,) the
+    damage sum the block adds, (S,) the cycles it adds, (S,) the last reversal before the
+    last row (to carry to the next block).
+
+    One pass over the block finds every signal's reversals, and the kernel counts only
+    those (the block's first and last rows and the samples where the differences change
+    sign: what the kernel would reduce the block to itself), packed into a short dense
+    array padded with each signal's last value (a trailing plateau, which the kernel
+    drops). Signals with a plateau in the block (zero differences) are counted from the
+    block itself.
+    """
+    m, n_sig = seq.shape
+    up = seq[1:] > seq[:-1]
+    zero = seq[1:] == seq[:-1]
+    flat = np.flatnonzero(zero.any(axis=0)) if np.count_nonzero(zero) else \
+        np.zeros(0, dtype=np.intp)
+    row, col = np.divmod(np.flatnonzero(up[:-1] != up[1:]), n_sig)  # reversal at row + 1
+    order = np.argsort(col, kind="stable")  # by signal, in time order
+    row, col = row[order], col[order]
+    n_rev = np.bincount(col, minlength=n_sig)  # inner reversals of every signal
+    end = np.cumsum(n_rev)
+    pos = np.arange(col.size) - (end - n_rev)[col]
+    # one kernel call: the packed block, then the history up to row 1 (padded likewise)
+    packed = np.empty((int(n_rev.max(initial=0)) + 2, 2 * n_sig))
+    packed[0, :n_sig] = seq[0]
+    packed[1:, :n_sig] = seq[m - 1]
+    packed[1 + pos, col] = seq[row + 1, col]
+    packed[0, n_sig:] = seq[0]
+    packed[1:, n_sig:] = seq[1]
+    both = rainflow_damage_sum(packed, exponent, threshold=threshold, endurance=endurance)
+    damage_sum, before = both[:n_sig], both[n_sig:]
+    last = np.zeros(n_sig, dtype=np.intp)
+    has = n_rev > 0
+    last[has] = row[end[has] - 1] + 1
+    ranges = n_rev + 1.0
+    if flat.size:
+        damage_sum[flat] = rainflow_damage_sum(seq[:, flat], exponent, threshold=threshold,
+                                               endurance=endurance)
+        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
+    added = damage_sum - before
+    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
+    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), seq[last, np.arange(n_sig)]
+
+
+def stream_count_dense(
+    seq: NDArray[np.float64], exponent: float, threshold: float = 0.0, endurance: float = 0.0
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One block of a streaming rainflow count of many signals (the reference of
+    :func:`stream_count`; same arguments and returns).
+
+    What the block adds to the rainflow damage sum (S,) and to the cycles (S,) of the
+    history so far -- the count (full cycles + half the residue) of the history up to the
+    block's end less that of the history up to row 1, so that the increments add up to the
+    count of the whole history --, and the last reversal before the last row (S,), to carry
+    to the next block.
+    """
+    added = (rainflow_damage_sum(seq, exponent, threshold=threshold, endurance=endurance)
+             - rainflow_damage_sum(seq[:2], exponent, threshold=threshold, endurance=endurance))
+    last, ranges = last_reversals(seq)
+    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
+    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), last
+
+
+def last_reversals(seq: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(S,) the last reversal of every column of ``seq`` (m, S) before its last row (where
+    the differences change sign last; the first row where they never do) and (S,) the
+    number of ranges between its reversals (a plateau counts once, as in
+    :func:`rainflow_damage_sum`: rainflow cycles = ranges / 2)."""
+    n_sig = seq.shape[1]
+    cols = np.arange(n_sig)
+    up = seq[1:] > seq[:-1]
+    turn = up[:-1] != up[1:]  # (m - 2, S): the differences change sign at row i + 1
+    last = (turn * np.arange(1, seq.shape[0] - 1, dtype=np.uint16)[:, None]).max(axis=0)
+    ranges = turn.sum(axis=0, dtype=np.float64) + 1.0
+    flat = np.flatnonzero((seq[1:] == seq[:-1]).any(axis=0))  # plateaus: these exactly
+    if flat.size:
+        last = last.astype(np.intp)
+        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
+    return seq[last, cols], ranges
+
+
+def _reversals_exact(seq: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`last_reversals` (row index of the last reversal) for columns with plateaus:
+    zero differences carry the sign before them; a column that never moves has no range."""
+    d = np.sign(np.diff(seq, axis=0))
+    rows = np.arange(d.shape[0])[:, None]
+    d = np.take_along_axis(d, np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0),
+                           axis=0)
+    turn = d[:-1] * d[1:] < 0.0
+    last = (turn * np.arange(1, d.shape[0], dtype=np.intp)[:, None]).max(axis=0)
+    moved = (d != 0.0).any(axis=0)
+    return last, np.where(moved, turn.sum(axis=0) + 1.0, 0.0)
