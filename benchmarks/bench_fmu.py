@@ -27,8 +27,9 @@ What it does:
    enter+exitInitializationMode / doStep / terminate / freeInstance cycles, each FMU in a
    fresh child process (after one warm-up cycle that pays the imports), also after
    ``gc.collect()`` + glibc ``malloc_trim(0)`` (what is left once the allocator returns its
-   free pages). The plate uses its default mesh unless the projected run exceeds 5 minutes;
-   then the small parameter set ``SMALL`` (reported in the output).
+   free pages); then as many fmi2Reset cycles of one instance (reset, set up, initialise,
+   step: "flat", < 5 MB). The plate uses its default mesh unless the projected run exceeds
+   5 minutes; then the small parameter set ``SMALL`` (reported in the output).
 
 Targets: RSS growth over 1000 cycles < 20 MB; a 10 s and a 100 s step in < 300 MB peak RSS.
 
@@ -90,6 +91,8 @@ STEP_TARGET = 3.0
 #: q_inf changing every step: at most this times the held-q step
 SINE_TARGET = 1.5
 MEMORY_TARGET_MB = 20.0
+#: fmi2Reset reuse of one instance: "flat", i.e. less than this over the whole run
+RESET_TARGET_MB = 5.0
 #: one communication step of each length [s] (issue 9), and the peak-RSS target [MB]
 LONG_STEPS = (10.0, 100.0)
 LONG_RSS_TARGET_MB = 300.0
@@ -334,19 +337,30 @@ PARTS = (
     ("    Simulator._propagate (response of a segment, chunk by chunk)", "sim", "_propagate"),
     ("      Simulator._grows (new q or damage: growing root? proof of decay, else eig)",
      "sim", "_grows"),
+    ("        Simulator._certainly_decays (n x n eigenvalues of K, no operator)", "sim",
+     "_certainly_decays"),
     ("        dynamics.certainly_decays (repeated squares of the step operator)", "dynamics",
      "certainly_decays"),
-    ("        dynamics.eigenvalues (only what the proof cannot decide)", "dynamics",
+    ("        dynamics.eigenvalues (only what the proofs cannot decide)", "dynamics",
      "eigenvalues"),
     ("      Simulator._system (new q or damage: operating system)", "sim", "_system"),
     ("        plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
     ("      Simulator._operator (new q, step or damage: new chunk operator)", "sim",
      "_operator"),
-    ("        dynamics.held_harmonic_operator (expm, powers)", "dynamics",
+    ("        Simulator._interpolated_operator (Hermite in lambda_bar between knots)", "sim",
+     "_interpolated_operator"),
+    ("          dynamics.hermite_operator (one GEMV over the knot data)", "dynamics",
+     "hermite_operator"),
+    ("          Simulator._knot_interval (new knot interval: knots + midpoint check)", "sim",
+     "_knot_interval"),
+    ("        dynamics.held_harmonic_operator (expm, powers: exact operators)", "dynamics",
      "held_harmonic_operator"),
     ("    Simulator._update (every 0.05 s)", "sim", "_update"),
-    ("      Simulator._count (streaming rainflow of every point)", "sim", "_count"),
-    ("        damage.block_damage_sum (rainflow kernel)", "damage", "block_damage_sum"),
+    ("      Simulator._count (streaming rainflow of the points that matter)", "sim", "_count"),
+    ("        Simulator._screen (ellipsoid bound of every point's damage)", "sim", "_screen"),
+    ("        Simulator._count_signals (stress product + streaming rainflow)", "sim",
+     "_count_signals"),
+    ("          rainflow.stream_count (rainflow kernel)", "rainflow", "stream_count"),
     ("      Simulator._refresh_operators (after a damage change)", "sim",
      "_refresh_operators"),
     ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
@@ -364,7 +378,7 @@ def _live_slave(class_name: str) -> Any:
     model identifier, or a per-build name starting with it) and a live simulator
     (:func:`_simulator`): it does not matter which module the FMU's slave class is defined
     in."""
-    gc.collect()  # freed instances sit in reference cycles until the next collection
+    gc.collect()  # (older builds: freed instances sat in reference cycles until then)
     found = [o for o in gc.get_objects() if type(o).__name__.startswith(class_name)
              and _simulator(o) is not None]
     if len(found) != 1:
@@ -404,7 +418,8 @@ def breakdown(f: Fmu, u: Inputs) -> dict[str, float]:
         core = getattr(slave, "core", None)
         owners = {"slave": type(slave), "sim": type(sim), "simulator": mod,
                   "dynamics": mod.dynamics, "damage": mod.damage, "aero": mod.aero,
-                  "core": None if core is None else type(core)}
+                  "core": None if core is None else type(core),
+                  "rainflow": getattr(mod, "rainflow", None)}
         for label, where, names in PARTS:
             owner = owners[where]
             for name in names.split():
@@ -510,7 +525,36 @@ def memory_child(fmu_path: Path, n_cycles: int) -> dict[str, Any]:
                        if isinstance(o, type) and o.__name__ == slave_name)
         trimmed = _malloc_trim()
         rss_trim = rss_mb()
+        # fmi2Reset reuse: one instance, n_cycles x (reset, set up, initialise, step)
+        fmu = f.instance(params)
+        fmu.setReal(vr_in, [u0])
+        fmu.doStep(0.0, DT)
+        rss_r0 = rss_mb()
+        reset_samples = []
+        t0 = time.perf_counter()
+        for k in range(1, n_cycles + 1):
+            fmu.reset()
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            for name, value in (params or {}).items():
+                var = f.vars[name]
+                if var.type == "Real":
+                    fmu.setReal([var.valueReference], [float(value)])
+                else:
+                    fmu.setInteger([var.valueReference], [int(value)])
+            fmu.exitInitializationMode()
+            fmu.setReal(vr_in, [u0])
+            fmu.doStep(0.0, DT)
+            fmu.getReal(vr_out)
+            if k % max(1, n_cycles // 10) == 0:
+                reset_samples.append((k, round(rss_mb() - rss_r0, 2)))
+        reset_elapsed = time.perf_counter() - t0
+        reset_growth = rss_mb() - rss_r0
+        fmu.terminate()
+        fmu.freeInstance()
     return {"fmu": fmu_path.name, "cycles": n_cycles, "params": params,
+            "reset_growth_mb": reset_growth, "reset_samples": reset_samples,
+            "ms_per_reset": 1e3 * reset_elapsed / n_cycles,
             "first_cycle_s": t_first, "ms_per_cycle": 1e3 * elapsed / n_cycles,
             "rss0_mb": rss0, "growth_mb": rss_end - rss0,
             "growth_after_trim_mb": (rss_trim - rss0) if trimmed else math.nan,
@@ -714,6 +758,7 @@ def main() -> None:
             results.update(mem_cycles=args.cycles, mem_growth_mb=p_mem["growth_mb"],
                            mem_growth_trim_mb=p_mem["growth_after_trim_mb"],
                            mem_growth_empty_mb=e_mem["growth_mb"],
+                           mem_reset_growth_mb=p_mem["reset_growth_mb"],
                            mem_small_mesh=int(p_mem["params"] is not None))
     if not args.no_long:
         results.update(run_long_steps())
@@ -760,6 +805,11 @@ def print_memory(e: dict[str, Any], p: dict[str, Any], n_cycles: int) -> None:
          f"< {MEMORY_TARGET_MB:.0f} MB: {verdict(p['growth_mb'] < MEMORY_TARGET_MB)}"),
         ("RSS growth after gc + malloc_trim(0) [MB]", f"{e['growth_after_trim_mb']:.1f}",
          f"{p['growth_after_trim_mb']:.1f}", ""),
+        (f"fmi2Reset reuse, {n_cycles} x reset/set up/initialise/step of one instance: "
+         "RSS growth [MB]", f"{e['reset_growth_mb']:.1f}", f"{p['reset_growth_mb']:.1f}",
+         f"flat (< {RESET_TARGET_MB:.0f} MB): {verdict(p['reset_growth_mb'] < RESET_TARGET_MB)}"),
+        ("time per reset cycle [ms]", f"{e['ms_per_reset']:.1f}", f"{p['ms_per_reset']:.1f}",
+         ""),
         ("sys.path entries added (pythonfmu inserts resources/ per instance)",
          str(e["sys_path_added"]), str(p["sys_path_added"]), ""),
         ("slave class objects added (still alive after gc)", str(e["slave_classes_added"]),
@@ -774,6 +824,8 @@ def print_memory(e: dict[str, Any], p: dict[str, Any], n_cycles: int) -> None:
           + ", ".join(f"{k}: {v:.1f}" for k, v in p["samples"]))
     print("RSS growth [MB] after k cycles, empty: "
           + ", ".join(f"{k}: {v:.1f}" for k, v in e["samples"]))
+    print("RSS growth [MB] after k fmi2Reset cycles, plate: "
+          + ", ".join(f"{k}: {v:.1f}" for k, v in p["reset_samples"]))
 
 
 if __name__ == "__main__":

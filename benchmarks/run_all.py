@@ -47,7 +47,8 @@ BENCHMARKS = ("bench_flutter.py", "bench_evolve.py", "bench_fmu.py", "bench_swee
 ARGS: dict[str, tuple[str, ...]] = {"bench_fmu.py": ("--rebuild",)}
 #: the issue's targets (also in the benchmarks' docstrings)
 TARGETS = {"lambda_fl_ms": 20.0, "cli_s": 0.5, "step_ratio": 3.0, "sine_over_held": 1.5,
-           "mem_growth_mb": 20.0, "evolve18_s": 60.0, "allowable_s": 60.0}
+           "mem_growth_mb": 20.0, "reset_growth_mb": 5.0, "evolve18_s": 60.0,
+           "allowable_s": 60.0}
 TIMEOUT_S = 3600
 HEADER = """# Benchmark results
 
@@ -200,6 +201,9 @@ def summary_rows(results: dict[str, dict[str, str]]) -> list[Row]:
                                    f"gc + malloc_trim; empty FMU "
                                    f"{get(fm, 'mem_growth_empty_mb'):.1f} MB)",
         f"< {t['mem_growth_mb']:g} MB", lambda v: v < t["mem_growth_mb"])
+    add(fm, f"RSS growth over {cycles:.0f} fmi2Reset cycles of one plate instance{mesh}",
+        "mem_reset_growth_mb", lambda v: f"{v:.1f} MB", f"flat (< {t['reset_growth_mb']:g} MB)",
+        lambda v: v < t["reset_growth_mb"])
     end = ("fails" if get(ev, "evolve18_failed") == 1 else
            f"no failure by {get(ev, 'evolve18_cycles'):.3g} cycles")
     add(ev, "evolve lambda_bar = 18, cycle-jump, plant build + evolve", "evolve18_s",

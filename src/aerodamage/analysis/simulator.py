@@ -39,6 +39,25 @@ Steps
   weigh the same, so the count of the history up to its last reversal changes only by what
   the new samples add.)
 
+Fast paths (controlled approximations)
+--------------------------------------
+Two settings trade an error far below the tests' tolerances for speed; 0 selects the exact
+path for each (``tests/test_simulator_speed_paths.py`` compares both):
+
+* ``count_tolerance`` ε (default ``COUNT_TOLERANCE`` = 1e-4): a stress point whose damage in
+  an update interval is bounded (an ellipsoid bound of the modal samples, Cauchy-Schwarz)
+  below ε times the largest point's increment is not counted there (:meth:`Simulator._screen`,
+  checked a posteriori against the increment counted): it misses less than ε of the largest
+  point's damage of the interval. ~800 of the default case's 1760 points are counted.
+* ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): at λ̄ >= KNOT_SPACING the
+  step operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
+  Fréchet derivative), with the error of each knot interval measured at its middle against
+  the exact operator and the interval halved (or the exact operator used) where it misses
+  the tolerance (:meth:`Simulator._operator`): a q∞ that changes every step costs one GEMV,
+  no matrix exponential. The growth check of a new q∞ uses the n x n eigenvalues of K (the
+  uniform damping ḡ I gives A's spectrum from them) with a margin, and the exact route
+  otherwise, so its answer is the eigenvalues' of A.
+
 Initial state and fatigue time scaling
 --------------------------------------
 With ``time_scale`` ≫ 1 every response cycle stands for ``time_scale`` fatigue cycles, and
@@ -261,6 +280,14 @@ def _copy_state(st: SimulatorState) -> SimulatorState:
     return copy.deepcopy(st, memo)
 
 
+def _shallow_copy(st: SimulatorState) -> SimulatorState:
+    """A shallow copy of ``st`` (its arrays are never modified in place: a snapshot), at
+    a fraction of the cost of copy.copy of a dataclass."""
+    new = object.__new__(SimulatorState)
+    new.__dict__.update(st.__dict__)
+    return new
+
+
 def _nbytes(value: Any) -> int:
     """Bytes of the arrays in a cache entry (an array, a tuple or a dataclass of them)."""
     if isinstance(value, np.ndarray):
@@ -355,7 +382,7 @@ class Simulator:
         self._cache = _Cache(CACHE_BYTES)
         self._work = np.empty(0)
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
-        self._sigma_end: tuple[FloatArray | None, int, FloatArray] = (None, -1, np.zeros(0))
+        self._sigma_end: tuple[FloatArray | None, int, float] = (None, -1, 0.0)
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
@@ -433,7 +460,7 @@ class Simulator:
             check_number("gust_pressure", gust_pressure)
         s = self._s
         if q_pa is not None and not s.started and float(q_pa) != s.q:
-            new = copy.copy(s)
+            new = _shallow_copy(s)
             new.q = float(q_pa)
             self._initial_condition(new)
             self._s = s = new
@@ -689,7 +716,9 @@ class Simulator:
         why. Transactional: if it raises (a bad dt, or any error inside), the state is
         exactly as before the call.
         """
-        dtv = check_number("dt", dt, 0.0, lo_open=True, unit="s")
+        # the usual float passes without the general check (NaN, inf, <= 0 do not)
+        dtv = dt if type(dt) is float and 0.0 < dt < math.inf else \
+            check_number("dt", dt, 0.0, lo_open=True, unit="s")
         s = self._s
         if s.failed:
             return False
@@ -697,13 +726,12 @@ class Simulator:
             fail("dt", f"a step of at most {MAX_SUBSTEPS:g} internal steps of max_substep = "
                  f"{self.max_substep:.6g} s, i.e. <= {MAX_SUBSTEPS * self.max_substep:.6g} s",
                  dtv)
-        new = copy.copy(s)
+        new = _shallow_copy(s)
         ok = self._run(new, dtv)
         new.started = True
         memo = self._sigma_end
-        sigma = memo[2] if memo[0] is new.x and memo[1] == new.token else \
-            self._ops(new)[1] @ new.x[: new.plant.n]  # the operators changed at the end
-        new.max_sigma2 = float(sigma.max())
+        new.max_sigma2 = memo[2] if memo[0] is new.x and memo[1] == new.token else \
+            float((self._ops(new)[1] @ new.x[: new.plant.n]).max())  # operators changed
         self._s = new
         return ok
 
@@ -762,10 +790,13 @@ class Simulator:
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
         sigma = self._ops(s)[1] @ x[:n]
-        if not (np.all(np.isfinite(x)) and float(np.max(np.abs(sigma))) <= SIGMA_LIMIT):
+        smax, smin = float(sigma.max()), float(sigma.min())
+        # a sum is finite only if every entry is (NaN and inf propagate; an overflow of
+        # finite entries means stresses far beyond SIGMA_LIMIT anyway)
+        if not (math.isfinite(float(x.sum())) and max(smax, -smin) <= SIGMA_LIMIT):
             self._too_large(s)
         s.x = x.copy()
-        self._sigma_end = (s.x, s.token, sigma)  # σ2 at the end, for advance's max_sigma2
+        self._sigma_end = (s.x, s.token, smax)  # max σ2 at the end, for max_sigma2
         return True
 
     def _too_large(self, s: SimulatorState) -> None:

@@ -286,7 +286,9 @@ def eigenvalues_uniform_damping(K: ArrayLike, g: float) -> NDArray[np.complex128
     gives the two roots of s² + g s + κ = 0, s = -g/2 ± √(g²/4 - κ). One eigensolution of
     size n instead of 2n (about 4x cheaper); the same spectrum as :func:`eigenvalues` up to
     round-off (unsorted)."""
-    kappa = np.linalg.eigvals(np.asarray(K, dtype=np.float64)).astype(np.complex128)
+    k = np.asarray(K, dtype=np.float64)
+    wr, wi, _, _, info = sla.lapack.dgeev(k, compute_vl=0, compute_vr=0)  # no wrapper cost
+    kappa = wr + 1j * wi if info == 0 else np.linalg.eigvals(k).astype(np.complex128)
     root = np.sqrt(0.25 * g * g - kappa)
     return np.concatenate([-0.5 * g + root, -0.5 * g - root])
 
