@@ -204,7 +204,8 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     fresh = Simulator(case, plant=sim._plant0)
     fresh.set_inputs(q_pa=case.q_of_lambda(lam))
     s = fresh._s
-    assert lam * 1.0 >= KNOT_SPACING
+    s.q_moves = 2  # as after two steps with a new q∞: a changing q∞
+    assert lam >= KNOT_SPACING and fresh._interpolating(s)
     h = float(f"{0.002 / 15:.12e}")
     approx = fresh._operator(s, h, 16)
     exact = fresh._operator(s, h, 16, exact=True)
@@ -233,3 +234,20 @@ def test_q_ramp_with_interpolated_operators_agrees_with_the_exact_run() -> None:
     np.testing.assert_allclose(fast["xi"], exact["xi"], rtol=1e-8, atol=1e-12)
     assert fast["cycles"] == exact["cycles"]
     assert fast["lambda_fl"] == pytest.approx(exact["lambda_fl"], rel=1e-10)
+
+
+def test_a_held_q_takes_the_exact_operators() -> None:
+    """With q∞ held (one change, at the start) the run is bit-identical to the exact path
+    (operator_tolerance 0): the knots are for a changing q∞ only; after a refresh of the
+    operators the count of changes starts again."""
+    case = load_case("paper-cantilever")
+    outs = []
+    for tol in (0.0, OPERATOR_TOLERANCE):
+        sim = Simulator(case, _settings(operator_tolerance=tol, time_scale=3e5))
+        sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+        assert all(sim.advance(0.002) for _ in range(60))
+        assert sim._s.damage_version > 0 and sim._s.q_moves == 0  # refreshed meanwhile
+        assert not sim._interpolating(sim._s)
+        outs.append((sim.outputs, sim.xi))
+    assert outs[0][0] == outs[1][0]
+    assert np.array_equal(outs[0][1], outs[1][1])

@@ -49,8 +49,9 @@ path for each (``tests/test_simulator_speed_paths.py`` compares both):
   below ε times the largest point's increment is not counted there (:meth:`Simulator._screen`,
   checked a posteriori against the increment counted): it misses less than ε of the largest
   point's damage of the interval. ~800 of the default case's 1760 points are counted.
-* ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): at λ̄ >= KNOT_SPACING the
-  step operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
+* ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ that changes
+  from step to step (twice since the last operator refresh) at λ̄ >= KNOT_SPACING the step
+  operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
   Fréchet derivative), with the error of each knot interval measured at its middle against
   the exact operator and the interval halved (or the exact operator used) where it misses
   the tolerance (:meth:`Simulator._operator`): a q∞ that changes every step costs one GEMV,
@@ -124,9 +125,10 @@ from ..model.plant import (
 from .evolution import gust_pressure_per_unit, strength_index
 from .stability import FlutterEstimate, flutter_estimate
 
-__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "KNOT_SPACING",
-           "MAX_KNOT_LEVEL", "OPERATOR_TOLERANCE", "MAX_BUFFER", "MAX_SUBSTEPS",
-           "OPERATOR_DXI", "SIGMA_LIMIT", "Simulator", "SimulatorSettings", "SimulatorState"]
+__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "INTERP_ROWS_MAX",
+           "KNOT_SPACING", "MAX_BUFFER", "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI",
+           "OPERATOR_TOLERANCE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
+           "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
 
@@ -166,6 +168,10 @@ OPERATOR_TOLERANCE = 1.0e-10
 KNOT_SPACING = 0.5
 #: finest knot level (spacing KNOT_SPACING / 2^MAX_KNOT_LEVEL); beyond it: exact operators
 MAX_KNOT_LEVEL = 6
+#: longest chunk (sub-steps) of an interpolated operator: the Hermite error grows as the
+#: fourth power of the chunk's length (1e-6 of max|Φ| at the coarsest spacing for 256
+#: sub-steps), and long communication steps have few values of q∞ to share knots over
+INTERP_ROWS_MAX = 64
 #: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
 _COUNT_ROWS_MAX = 4096
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
@@ -195,11 +201,12 @@ class SimulatorSettings:
         interval when a bound of the damage it could add there is below ε times the
         damage of the largest point (``Simulator._screen``); 0 counts every point (the
         exact path). Default ``COUNT_TOLERANCE``.
-    operator_tolerance : in [0, 1e-6]: the step operators at a λ̄ >= KNOT_SPACING are
-        interpolated in λ̄ between cached knots when the interpolant's measured error is
-        at most this (relative to the operator's largest entry; ``Simulator._operator``),
-        so that a q∞ that changes every step costs no matrix exponential; 0 computes every
-        operator exactly. Default ``OPERATOR_TOLERANCE``.
+    operator_tolerance : in [0, 1e-6]: for a q∞ that changes from step to step (at
+        λ̄ >= KNOT_SPACING) the step operators are interpolated in λ̄ between cached knots
+        where the interpolant's measured error is at most this (relative to the operator's
+        largest entry; ``Simulator._operator``), so that a new q∞ costs no matrix
+        exponential; a held q∞ always takes the exact operator; 0 computes every operator
+        exactly. Default ``OPERATOR_TOLERANCE``.
     """
 
     time_scale: float = 1.0
@@ -244,6 +251,8 @@ class SimulatorState:
     damage_version : counter of operator refreshes; token : key of the operators in the
     cache (unique per operator state); xi_ops : the damage of the operators;
     started : a step has been taken (before it, the periodic initial state follows q∞).
+    q_last, q_moves : the q∞ of the last step and how many steps since the operators were
+    refreshed had a new q∞ (from 2 on, a changing q∞: the operators are interpolated).
 
     Arrays are never modified in place (steps build new ones), so a shallow copy is a
     snapshot.
@@ -272,6 +281,8 @@ class SimulatorState:
     token: int = 0
     xi_ops: FloatArray = field(default_factory=lambda: np.zeros(0))
     started: bool = False
+    q_last: float = 0.0
+    q_moves: int = 0
 
 
 def _copy_state(st: SimulatorState) -> SimulatorState:
@@ -535,6 +546,15 @@ class Simulator:
                                   grows(dynamics.eigenvalues(self._system(s))))
         return bool(hit)
 
+    def _interpolating(self, s: SimulatorState) -> bool:
+        """Whether the operators at s.q are interpolated in λ̄: operator_tolerance > 0,
+        λ̄ >= KNOT_SPACING and a changing q∞ (at least two steps with a new q∞ since the
+        operators were refreshed). A held q∞ (or a single change) takes the exact operator,
+        which it reuses: knots pay off only over many values of q∞. A function of the
+        state, so a restored state continues exactly as the original."""
+        return (self.settings.operator_tolerance > 0.0 and s.q_moves >= 2
+                and s.q * self._lam_per_q >= KNOT_SPACING)
+
     def _certainly_decays(self, s: SimulatorState) -> bool:
         """True if the spectrum proves, with a margin, that the system at s.q decays.
 
@@ -544,9 +564,9 @@ class Simulator:
         -1e-6 of the spectral radius (far beyond the round-off of either route, so that
         the answer is the one :func:`.plant.grows` gives on the eigenvalues of A); False:
         not proven (decide otherwise)."""
-        lam = s.q * self._lam_per_q
-        if self.settings.operator_tolerance == 0.0 or lam < KNOT_SPACING:
+        if not self._interpolating(s):  # exact operators: their own certificate
             return False
+        lam = s.q * self._lam_per_q
         g = math.sqrt(lam * s.plant.damping_per_lambda)
         k = self._kr(s) + lam * s.plant.KAr
         if not np.all(np.isfinite(k)):
@@ -559,14 +579,13 @@ class Simulator:
         """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
         sub-step h [s] (rows' >= rows: a cached longer one serves too).
 
-        At λ̄ >= KNOT_SPACING (unless ``exact`` or operator_tolerance is 0) it is the cubic
+        For a changing q∞ (:meth:`_interpolating`; not with ``exact``) it is the cubic
         Hermite interpolant in λ̄ (``dynamics.hermite_operator``) between two knots of
         :meth:`_knot_interval`, on the coarsest level whose measured error is within
         operator_tolerance: a q∞ that changes every step then costs one GEMV per step,
-        no matrix exponential. The choice depends only on (damage state, q∞, h, rows), so
+        no matrix exponential. The choice depends only on the state (and q∞, h, rows), so
         a run is reproducible whatever the cache holds."""
-        interp = not exact and self.settings.operator_tolerance > 0.0 and \
-            s.q * self._lam_per_q >= KNOT_SPACING
+        interp = not exact and rows <= INTERP_ROWS_MAX and self._interpolating(s)
         kind = "op" if interp else "exact-op"
         r = rows
         while r <= CHUNK:
@@ -737,6 +756,9 @@ class Simulator:
 
     def _run(self, s: SimulatorState, dt: float) -> bool:
         """Advance ``s`` (a copy) by dt: segments between the damage-update times."""
+        if s.q != s.q_last:
+            s.q_last = s.q
+            s.q_moves += 1
         t1 = s.time + dt
         interval = self.settings.flutter_update_interval
         tol = _UPDATE_RTOL * interval  # a time summed from 50000 steps is off by ~1e-10 s
@@ -989,6 +1011,7 @@ class Simulator:
         beats with the gust response)."""
         transient = s.x - self._steady(s, s.time, held=True)
         s.xi_ops = s.xi.copy()
+        s.q_moves = 0  # new operators: exact ones until q∞ moves again
         s.damage_version += 1
         s.token = self._next_token
         self._next_token += 1
