@@ -45,10 +45,11 @@ Two settings trade an error far below the tests' tolerances for speed; 0 selects
 path for each (``tests/test_simulator_speed_paths.py`` compares both):
 
 * ``count_tolerance`` ε (default ``COUNT_TOLERANCE`` = 1e-4): a stress point whose damage in
-  an update interval is bounded (an ellipsoid bound of the modal samples, Cauchy-Schwarz)
-  below ε times the largest point's increment is not counted there (:meth:`Simulator._screen`,
+  an update interval is bounded (its stresses at every SCREEN_STRIDE-th sample plus an
+  ellipsoid bound of the modal samples' differences to those, Cauchy-Schwarz) below ε
+  times the largest point's increment is not counted there (:meth:`Simulator._screen`,
   checked a posteriori against the increment counted): it misses less than ε of the largest
-  point's damage of the interval. ~800 of the default case's 1760 points are counted.
+  point's damage of the interval. ~820 of the default case's 1760 points are counted.
 * ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ that changes
   from step to step (twice since the last operator refresh) at λ̄ >= KNOT_SPACING the step
   operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
@@ -127,7 +128,7 @@ from .stability import FlutterEstimate, flutter_estimate
 
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "INTERP_ROWS_MAX",
            "KNOT_SPACING", "MAX_BUFFER", "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI",
-           "OPERATOR_TOLERANCE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
+           "OPERATOR_TOLERANCE", "SCREEN_STRIDE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
            "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
@@ -154,7 +155,7 @@ MAX_SUBSTEPS = 2 * 10**6
 #: interval is bounded below 1e-4 of the largest point's is not counted there. The ξ it
 #: misses per update is then < 1e-4 of the largest growth (the points that matter for the
 #: stiffness and λ̄_FL are counted exactly); measured at the default case (λ̄ = 18, 1.2 s):
-#: ~800 of the 1760 points counted, ξ within 2e-7 of the largest ξ of the exact count
+#: ~820 of the 1760 points counted, ξ within 3e-7 of the largest ξ of the exact count
 COUNT_TOLERANCE = 1.0e-4
 #: default of ``SimulatorSettings.operator_tolerance``: the interpolated step operators
 #: differ from the exact ones by at most 1e-10 of their largest entry (measured at the
@@ -172,6 +173,12 @@ MAX_KNOT_LEVEL = 6
 #: fourth power of the chunk's length (1e-6 of max|Φ| at the coarsest spacing for 256
 #: sub-steps), and long communication steps have few values of q∞ to share knots over
 INTERP_ROWS_MAX = 64
+#: every SCREEN_STRIDE-th sample's stresses bound the others' in ``Simulator._screen``
+#: (with an ellipsoid of the differences to them). At the default case 8 (a quarter of the
+#: 6th mode's period) skips as many points as 4 (816 of 1760 counted, q held; 860 with q∞
+#: changing every step, where the ellipsoid of the samples themselves kept 1150) for half
+#: the cost of the coarse stresses
+SCREEN_STRIDE = 8
 #: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
 _COUNT_ROWS_MAX = 4096
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
@@ -908,39 +915,49 @@ class Simulator:
         """Which signals to count in the block ``eta`` (n_t, n): (keep (n_sig,), bound
         (n_sig,)), or None to count all (``count_tolerance`` 0, or nothing to skip).
 
-        Error bound. Every sample of the block lies in the ellipsoid ηᵀ G⁻¹ η <= c, with
-        G = Σ η_t η_tᵀ (+ a tiny ridge, so that it is positive definite) and c the largest
-        ηᵀ G⁻¹ η of the block, so (Cauchy-Schwarz) every stress of signal i in the block is
-        |σ_i(t)| <= b_i = sqrt(c · S_i G S_iᵀ), S_i its row of σ2 -- tight for a response
-        in one harmonic. With its carried reversal r_i, the block can add at most
-        B_i = ½ n_t max(max(b_i, r_i) - σ_ref, 0)^m to its damage sum (at most n_t ranges
-        in the block, each at most a half cycle weighing the peak's σ̄^m). :meth:`_count`
-        counts the signals kept here -- those with B_i >= ε · (half a cycle at the largest
-        stress of the signal with the largest b), ε = ``count_tolerance``, and the one with
-        the most damage so far (whose cycles are ``cycles``) -- and then, a posteriori, every
-        skipped one whose B_i >= ε · A, A the largest increment counted. So a skipped
-        signal misses less than ε times the largest point's damage of the block. It keeps
-        its carried reversal (|r_i| <= b_i: its later count misses only the block's small
-        cycles, within the same bound). Cost: a (n_sig, n) x (n, n) product."""
+        Error bound. The stresses are computed at every SCREEN_STRIDE-th sample (and the
+        last); every other sample η_t differs from its nearest such sample by d_t, and all
+        d_t lie in the ellipsoid dᵀ G⁻¹ d <= c (G = Σ d_t d_tᵀ + a tiny ridge, c the largest
+        dᵀ G⁻¹ d), so (Cauchy-Schwarz) every stress of signal i in the block is at most
+        u_i = max of its coarse samples + sqrt(c · S_i G S_iᵀ), S_i its row of σ2. With its
+        carried reversal r_i, the block can add at most
+        B_i = ½ n_t max(max(u_i, r_i) - σ_ref, 0)^m to its damage sum (at most n_t ranges
+        in the block, each at most a half cycle weighing its peak's σ̄^m; peak driving).
+        :meth:`_count` counts the signals kept here -- those with B_i >= ε · (half a cycle
+        at the largest coarse stress of the signal with the largest u), ε =
+        ``count_tolerance``, and the one with the most damage so far (whose cycles are
+        ``cycles``) -- and then, a posteriori, every skipped one whose B_i >= ε · A, A the
+        largest increment counted. So a skipped signal misses less than ε times the largest
+        point's damage of the block. It keeps its carried reversal (r_i <= u_i: its later
+        count misses only the block's small cycles, within the same bound). Cost: the
+        stresses of 1/SCREEN_STRIDE of the samples and a (n_sig, n) x (n, n) product."""
         eps = self.settings.count_tolerance
         n_sig, n = sig2.shape
+        n_t = eta.shape[0]
         if eps == 0.0 or n_sig < 64:
             return None
-        g = eta.T @ eta
+        coarse = np.arange(0, n_t + SCREEN_STRIDE - 1, SCREEN_STRIDE)
+        coarse[-1] = n_t - 1  # the last sample is always one
+        near = coarse[np.minimum(np.searchsorted(coarse, np.arange(n_t) - SCREEN_STRIDE // 2),
+                                 coarse.size - 1)]
+        d = eta - eta[near]
+        g = d.T @ d
         g[np.diag_indices(n)] += 1e-12 * max(float(np.trace(g)), 1e-300) / n + 1e-300
         try:
             chol = np.linalg.cholesky(g)
         except np.linalg.LinAlgError:
             return None
-        w = sla.solve_triangular(chol, eta.T, lower=True, check_finite=False)  # L⁻¹ η_t
+        w = sla.solve_triangular(chol, d.T, lower=True, check_finite=False)  # L⁻¹ d_t
         c = float(np.max(np.einsum("ij,ij->j", w, w)))
-        sl = sig2 @ chol  # |σ_i| <= ||S_i L|| sqrt(c)
-        b = np.sqrt(c * np.einsum("ij,ij->i", sl, sl)) * (1.0 + 1e-9)  # round-off margin
+        sl = sig2 @ chol  # S_i d_t <= ||S_i L|| sqrt(c)
+        spread = np.sqrt(c * np.einsum("ij,ij->i", sl, sl))
+        peak_c = (eta[coarse] @ sig2.T).max(axis=0)
+        upper = (peak_c + spread) + 1e-9 * (np.abs(peak_c) + spread)  # round-off margin
         law = self.law
-        peak = np.maximum(np.maximum(b, s.reversal) - law.sigma_ref, 0.0)
-        bound = 0.5 * eta.shape[0] * rainflow.power(peak, law.exponent)
-        top = int(np.argmax(b))
-        est = 0.5 * max(float(np.max(eta @ sig2[top])) - law.sigma_ref, 0.0) ** law.exponent
+        peak = np.maximum(np.maximum(upper, s.reversal) - law.sigma_ref, 0.0)
+        bound = 0.5 * n_t * rainflow.power(peak, law.exponent)
+        top = int(np.argmax(upper))
+        est = 0.5 * max(float(peak_c[top]) - law.sigma_ref, 0.0) ** law.exponent
         keep = bound >= eps * est
         keep[top] = True
         keep[int(np.argmax(s.damage_total))] = True
