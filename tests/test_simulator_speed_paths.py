@@ -25,6 +25,7 @@ import pytest
 import scipy.linalg as sla
 
 from aerodamage.analysis.simulator import (
+    KNOT_AFTER_MOVES,
     KNOT_SPACING,
     OPERATOR_TOLERANCE,
     Simulator,
@@ -111,6 +112,12 @@ def test_growth_check_is_the_eigenvalues_answer(sim: Simulator, lam: float) -> N
     assert fresh._grows(s, h, 16) == exact
     fresh._cache.clear()
     assert fresh._grows(s) == exact
+    fresh._cache.clear()
+    s.q_moves = KNOT_AFTER_MOVES  # a changing q∞: the time-response λ̄_FL, then K's roots
+    assert fresh._interpolating(s) == (lam >= KNOT_SPACING)
+    assert fresh._grows(s, h, 16) == exact
+    if lam >= KNOT_SPACING:
+        assert (lam < fresh._lam_fl_dyn(s)) == (not exact)
 
 
 def test_operating_system_equals_the_checked_constructor(sim: Simulator) -> None:
@@ -204,7 +211,7 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     fresh = Simulator(case, plant=sim._plant0)
     fresh.set_inputs(q_pa=case.q_of_lambda(lam))
     s = fresh._s
-    s.q_moves = 2  # as after two steps with a new q∞: a changing q∞
+    s.q_moves = KNOT_AFTER_MOVES  # as after so many steps with a new q∞: a changing q∞
     assert lam >= KNOT_SPACING and fresh._interpolating(s)
     h = float(f"{0.002 / 15:.12e}")
     approx = fresh._operator(s, h, 16)

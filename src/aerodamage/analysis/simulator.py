@@ -51,14 +51,16 @@ path for each (``tests/test_simulator_speed_paths.py`` compares both):
   checked a posteriori against the increment counted): it misses less than ε of the largest
   point's damage of the interval. ~820 of the default case's 1760 points are counted.
 * ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ that changes
-  from step to step (twice since the last operator refresh) at λ̄ >= KNOT_SPACING the step
+  from step to step (KNOT_AFTER_MOVES times since the last operator refresh) at
+  λ̄ >= KNOT_SPACING the step
   operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
   Fréchet derivative), with the error of each knot interval measured at its middle against
   the exact operator and the interval halved (or the exact operator used) where it misses
   the tolerance (:meth:`Simulator._operator`): a q∞ that changes every step costs one GEMV,
-  no matrix exponential. The growth check of a new q∞ uses the n x n eigenvalues of K (the
-  uniform damping ḡ I gives A's spectrum from them) with a margin, and the exact route
-  otherwise, so its answer is the eigenvalues' of A.
+  no matrix exponential. The growth check of such a q∞ compares λ̄ with the flutter
+  boundary of the time-response system itself (computed once per operator state by the
+  solver of λ̄_FL); near or beyond it, the n x n eigenvalues of K (the uniform damping ḡ I
+  gives A's spectrum from them) with a margin, and the exact route otherwise.
 
 Initial state and fatigue time scaling
 --------------------------------------
@@ -108,7 +110,7 @@ from numpy.typing import NDArray
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import InvalidValueError, check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics, failure, rainflow
+from ..kernels import aero, damage, dynamics, failure, flutter, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
@@ -120,15 +122,17 @@ from ..model.plant import (
     grows,
     operating_system,
     reduced_stiffness,
+    reduced_system,
     stress_operators,
     transfer,
 )
 from .evolution import gust_pressure_per_unit, strength_index
 from .stability import FlutterEstimate, flutter_estimate
 
-__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "INTERP_ROWS_MAX",
-           "KNOT_SPACING", "MAX_BUFFER", "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI",
-           "OPERATOR_TOLERANCE", "SCREEN_STRIDE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
+__all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "DECAY_MARGIN",
+           "INTERP_ROWS_MAX", "KNOT_AFTER_MOVES", "KNOT_SPACING", "MAX_BUFFER",
+           "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI", "OPERATOR_TOLERANCE",
+           "SCREEN_STRIDE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
            "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
@@ -169,6 +173,14 @@ OPERATOR_TOLERANCE = 1.0e-10
 KNOT_SPACING = 0.5
 #: finest knot level (spacing KNOT_SPACING / 2^MAX_KNOT_LEVEL); beyond it: exact operators
 MAX_KNOT_LEVEL = 6
+#: steps with a new q∞ since the last operator refresh after which the operators are
+#: interpolated: a knot interval (two knots and an exact midpoint, ~3 ms at the default
+#: case) costs as much as ~40 exact operators (~75 us each), so knots are built only for a
+#: q∞ that keeps changing over a damage state that lasts
+KNOT_AFTER_MOVES = 32
+#: relative margin below the time-response system's own λ̄_FL within which a changing q∞
+#: is taken to decay without an eigensolution (the flutter solver's rtol is 1e-8)
+DECAY_MARGIN = 1.0e-6
 #: longest chunk (sub-steps) of an interpolated operator: the Hermite error grows as the
 #: fourth power of the chunk's length (1e-6 of max|Φ| at the coarsest spacing for 256
 #: sub-steps), and long communication steps have few values of q∞ to share knots over
@@ -259,7 +271,8 @@ class SimulatorState:
     cache (unique per operator state); xi_ops : the damage of the operators;
     started : a step has been taken (before it, the periodic initial state follows q∞).
     q_last, q_moves : the q∞ of the last step and how many steps since the operators were
-    refreshed had a new q∞ (from 2 on, a changing q∞: the operators are interpolated).
+    refreshed had a new q∞ (from KNOT_AFTER_MOVES on, a changing q∞: the operators are
+    interpolated).
 
     Arrays are never modified in place (steps build new ones), so a shallow copy is a
     snapshot.
@@ -532,12 +545,14 @@ class Simulator:
     def _grows(self, s: SimulatorState, h: float | None = None, rows: int = 1) -> bool:
         """Whether the operating system at the held q∞ has a growing root.
 
-        First by :meth:`_certainly_decays` (the n x n eigenvalues of K, no operator:
-        the interpolated operators need none); then, with a sub-step ``h`` [s], from the exact chunk
-        operator: ``dynamics.certainly_decays`` of its last power e^{A h̄ rows} proves decay
-        with a few GEMMs; only what neither can prove (growing, marginal, barely decaying)
-        takes the eigenvalues. The answer is the eigenvalues' either way (a proof of decay
-        is one), so it does not depend on the cache or on h."""
+        First by :meth:`_certainly_decays` (for a changing q∞: below the time-response
+        system's own λ̄_FL, else the n x n eigenvalues of K; no operator needed); then,
+        with a sub-step ``h`` [s], from the exact chunk operator:
+        ``dynamics.certainly_decays`` of its last power e^{A h̄ rows} proves decay with a
+        few GEMMs; only what neither can prove (growing, marginal, barely decaying) takes
+        the eigenvalues. The answer is the eigenvalues' (a proof of decay is one; for
+        a changing q∞ below the time-response λ̄_FL, the flutter solver's), so it does not
+        depend on the cache or on h."""
         key = ("grows", s.token, s.q)
         hit = self._cache.get(key)
         if hit is None:
@@ -555,25 +570,46 @@ class Simulator:
 
     def _interpolating(self, s: SimulatorState) -> bool:
         """Whether the operators at s.q are interpolated in λ̄: operator_tolerance > 0,
-        λ̄ >= KNOT_SPACING and a changing q∞ (at least two steps with a new q∞ since the
-        operators were refreshed). A held q∞ (or a single change) takes the exact operator,
-        which it reuses: knots pay off only over many values of q∞. A function of the
-        state, so a restored state continues exactly as the original."""
-        return (self.settings.operator_tolerance > 0.0 and s.q_moves >= 2
+        λ̄ >= KNOT_SPACING and a changing q∞ (at least KNOT_AFTER_MOVES steps with a new q∞
+        since the operators were refreshed). A held q∞ (or a few changes) takes the exact
+        operator, which it reuses: knots pay off only over many values of q∞. A function of
+        the state, so a restored state continues exactly as the original."""
+        return (self.settings.operator_tolerance > 0.0 and s.q_moves >= KNOT_AFTER_MOVES
                 and s.q * self._lam_per_q >= KNOT_SPACING)
 
-    def _certainly_decays(self, s: SimulatorState) -> bool:
-        """True if the spectrum proves, with a margin, that the system at s.q decays.
+    def _lam_fl_dyn(self, s: SimulatorState) -> float:
+        """λ̄_FL of the n-mode time-response system itself (its operators' damage state; all
+        n modes searched, ``flutter.flutter_lambda`` as for λ̄_FL), once per operator state;
+        0 where the search finds none (then no shortcut)."""
+        key = ("lam-fl-dyn", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
+            try:
+                res = flutter.flutter_lambda(reduced_system(s.plant, s.xi_ops),
+                                             s.plant.damping_per_lambda, n_low=s.plant.n)
+                hit = float(res.lam_fl)
+            except (flutter.NoInstabilityError, ValueError, np.linalg.LinAlgError):
+                hit = 0.0
+            self._cache.put(key, hit)
+        return float(hit)
 
-        The operating system has C = ḡ I, so its roots follow from the eigenvalues of the
+    def _certainly_decays(self, s: SimulatorState) -> bool:
+        """True if the system at s.q decays (a changing q∞ only: :meth:`_interpolating`).
+
+        Below the time-response system's own flutter boundary (:meth:`_lam_fl_dyn`, less
+        DECAY_MARGIN) it decays: that is the flutter solver's answer, the same search that
+        gives λ̄_FL (the first λ̄ at which a root loses its damping). Elsewhere: the
+        operating system has C = ḡ I, so its roots follow from the eigenvalues of the
         n x n K (``dynamics.eigenvalues_uniform_damping``: 4x cheaper than those of the
-        2n x 2n A, and no operator needed). True when the largest real part is below
+        2n x 2n A, and no operator needed); True when the largest real part is below
         -1e-6 of the spectral radius (far beyond the round-off of either route, so that
         the answer is the one :func:`.plant.grows` gives on the eigenvalues of A); False:
         not proven (decide otherwise)."""
         if not self._interpolating(s):  # exact operators: their own certificate
             return False
         lam = s.q * self._lam_per_q
+        if lam < self._lam_fl_dyn(s) * (1.0 - DECAY_MARGIN):
+            return True
         g = math.sqrt(lam * s.plant.damping_per_lambda)
         k = self._kr(s) + lam * s.plant.KAr
         if not np.all(np.isfinite(k)):
