@@ -219,6 +219,14 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     assert approx is not exact
     err = np.abs(approx - exact).max() / np.abs(exact).max()
     assert err < 3 * OPERATOR_TOLERANCE, err
+    # the chunk response without forming the operator: the same, to round-off
+    z = np.random.default_rng(1).normal(size=approx.shape[2])
+    for k in (16, 11, 1):
+        eta, x_end = fresh._interpolated_chunk(s, h, 16, k, z)
+        xs = approx[:k] @ z
+        np.testing.assert_allclose(eta, xs[:, : s.plant.n], rtol=1e-12,
+                                   atol=1e-13 * np.abs(xs).max())
+        np.testing.assert_allclose(x_end, xs[-1], rtol=1e-12, atol=1e-13 * np.abs(xs).max())
 
 
 def test_q_ramp_with_interpolated_operators_agrees_with_the_exact_run() -> None:

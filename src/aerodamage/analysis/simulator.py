@@ -656,16 +656,40 @@ class Simulator:
         for level in range(MAX_KNOT_LEVEL + 1):
             w = KNOT_SPACING / 2**level
             j = math.floor(lam / w)
-            stack, err = self._knot_interval(s, h, rows, j * w, w)
+            st_eta, st_vel, err = self._knot_interval(s, h, rows, j * w, w)
             if err <= self.settings.operator_tolerance:
+                stack = np.concatenate([st_eta, st_vel], axis=2)
                 return dynamics.hermite_operator(stack, (lam - j * w) / w, w)
         return None
 
+    def _interpolated_chunk(self, s: SimulatorState, h: float, rows: int, k: int,
+                            z: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """The response of one chunk of k <= rows sub-steps from z = [x_0; u; c_0; s_0]
+        with the interpolated operator of :meth:`_interpolated_operator`, without forming
+        it: (k, n) η of the sub-steps and the (2n,) state at the end -- the Hermite
+        combination of the knot data applied to z (the η rows of all k sub-steps, the
+        velocities of the last only: about a third of the knot data is read). None when no
+        knot interval meets operator_tolerance."""
+        lam = s.q * self._lam_per_q
+        for level in range(MAX_KNOT_LEVEL + 1):
+            w = KNOT_SPACING / 2**level
+            j = math.floor(lam / w)
+            st_eta, st_vel, err = self._knot_interval(s, h, rows, j * w, w)
+            if err <= self.settings.operator_tolerance:
+                coef = dynamics.hermite_coefficients((lam - j * w) / w, w)
+                n, m3 = st_eta.shape[2], st_eta.shape[3]
+                ye = np.matmul(st_eta.reshape(4, rows * n, m3)[:, : k * n], z)  # (4, k n)
+                eta = (coef @ ye).reshape(k, n)
+                vel = coef @ (st_vel[:, k - 1] @ z)
+                return eta, np.concatenate([eta[-1], vel])
+        return None
+
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
-                       w: float) -> tuple[FloatArray, float]:
-        """(4, rows, 2n, 2n+3) knot data of the interval [a, a + w] in λ̄ (Φ, dΦ/dλ̄ at both
-        ends, ``dynamics.held_harmonic_operator_knot``) and the interpolant's measured
-        error at its middle (relative to max|Φ| there; ∞ where a knot overflows)."""
+                       w: float) -> tuple[FloatArray, FloatArray, float]:
+        """Knot data of the interval [a, a + w] in λ̄ -- Φ, dΦ/dλ̄ at both ends
+        (``dynamics.held_harmonic_operator_knot``), split into the η rows and the velocity
+        rows, each (4, rows, n, 2n+3) -- and the interpolant's measured error at its middle
+        (relative to max|Φ| there; ∞ where a knot overflows)."""
         key = ("interval", s.token, h, rows, a, w)
         hit = self._cache.get(key)
         if hit is None:
@@ -679,9 +703,12 @@ class Simulator:
                 scale = float(np.max(np.abs(mid)))
                 err = float(np.max(np.abs(dynamics.hermite_operator(stack, 0.5, w) - mid)))
                 err = err / scale if scale > 0.0 and math.isfinite(err) else math.inf
+                n = s.plant.n
+                parts = (np.ascontiguousarray(stack[:, :, :n]),
+                         np.ascontiguousarray(stack[:, :, n:]))
             except InvalidValueError:  # overflow at a knot: growing fast there
-                stack, err = np.zeros(0), math.inf
-            hit = self._cache.put(key, (stack, err))
+                parts, err = (np.zeros(0), np.zeros(0)), math.inf
+            hit = self._cache.put(key, (*parts, err))
         return hit
 
     def _knot(self, s: SimulatorState, h: float, rows: int,
@@ -844,12 +871,19 @@ class Simulator:
         done = 0
         while done < n_sub:
             k = min(CHUNK, n_sub - done)
-            op = self._operator(s, h, _chunk_rows(k))
+            rows = _chunk_rows(k)
             tc = ta + done * h
             z_in[1:] = [amp * math.sin(om * tc), -amp * math.cos(om * tc)]
-            xs = (op[:k].reshape(k * 2 * n, -1) @ np.concatenate([x, z_in])).reshape(k, 2 * n)
-            x = xs[-1]
-            s.buffer += (xs[:, :n],)
+            z = np.concatenate([x, z_in])
+            chunk = self._interpolated_chunk(s, h, rows, k, z) \
+                if rows <= INTERP_ROWS_MAX and self._interpolating(s) else None
+            if chunk is None:
+                op = self._operator(s, h, rows)
+                xs = (op[:k].reshape(k * 2 * n, -1) @ z).reshape(k, 2 * n)
+                eta, x = xs[:, :n], xs[-1]
+            else:
+                eta, x = chunk
+            s.buffer += (eta,)
             s.n_buffered += k
             done += k
             if s.n_buffered > MAX_BUFFER:

@@ -154,6 +154,7 @@ __all__ = [
     "harmonic_steady_state",
     "held_harmonic_operator",
     "held_harmonic_operator_knot",
+    "hermite_coefficients",
     "hermite_operator",
     "hold_gain",
     "is_stable",
@@ -903,9 +904,15 @@ def hermite_operator(stack: ArrayLike, u: float, width: float) -> NDArray[np.flo
     shape: h00 Φ(a) + h10 w Φ'(a) + h01 Φ(b) + h11 w Φ'(b) (one GEMV over the stack). Exact
     at the knots; the error is (p-a)²(p-b)² Φ⁗(ζ)/24 (see the module docstring)."""
     st = np.asarray(stack, dtype=np.float64)
+    coef = hermite_coefficients(u, width)
+    return np.asarray((coef @ st.reshape(4, -1)).reshape(st.shape[1:]))
+
+
+def hermite_coefficients(u: float, width: float) -> NDArray[np.float64]:
+    """(4,) weights of Φ(a), dΦ/dp(a), Φ(b), dΦ/dp(b) in the cubic Hermite interpolant at
+    p = a + u·width (:func:`hermite_operator`): h00, width·h10, h01, width·h11."""
     uu = float(u)
     u2, u3 = uu * uu, uu * uu * uu
     w = float(width)
-    coef = np.array([2.0 * u3 - 3.0 * u2 + 1.0, (u3 - 2.0 * u2 + uu) * w,
+    return np.array([2.0 * u3 - 3.0 * u2 + 1.0, (u3 - 2.0 * u2 + uu) * w,
                      -2.0 * u3 + 3.0 * u2, (u3 - u2) * w])
-    return np.asarray((coef @ st.reshape(4, -1)).reshape(st.shape[1:]))
