@@ -413,7 +413,8 @@ class Simulator:
         self._cache = _Cache(CACHE_BYTES)
         self._work = np.empty(0)
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
-        self._sigma_end: tuple[FloatArray | None, int, float] = (None, -1, 0.0)
+        self._sigma_end: tuple[FloatArray | None, int, float, FloatArray] = \
+            (None, -1, 0.0, np.zeros(0))
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
 
@@ -895,7 +896,7 @@ class Simulator:
         if not (math.isfinite(float(x.sum())) and max(smax, -smin) <= SIGMA_LIMIT):
             self._too_large(s)
         s.x = x.copy()
-        self._sigma_end = (s.x, s.token, smax)  # max σ2 at the end, for max_sigma2
+        self._sigma_end = (s.x, s.token, smax, sigma)  # σ2 at the end and its max
         return True
 
     def _too_large(self, s: SimulatorState) -> None:
@@ -1166,7 +1167,7 @@ class Simulator:
         s = self._s
         pm = s.plant.model
         memo = self._sigma_end
-        sigma = memo[2] if memo[0] is s.x and memo[1] == s.token else \
+        sigma = memo[3] if memo[0] is s.x and memo[1] == s.token else \
             self._ops(s)[1] @ s.x[: s.plant.n]
         peak = sigma.reshape(pm.n_elem, -1, pm.n_ply).max(axis=1)
         mesh = pm.mesh
