@@ -67,6 +67,7 @@ from __future__ import annotations
 import atexit
 import copy
 import ctypes
+import gc
 import math
 import os
 import pickle
@@ -284,9 +285,12 @@ class _HostLogger:
 _MALLOC_TRIM: Any = None
 
 
-def release_freed_heap() -> bool:
+def release_freed_heap(collect: bool = False) -> bool:
     """Give the memory that freed FMU instances left in the C heap back to the system:
-    glibc's ``malloc_trim(0)``; True if it ran (a no-op where the C library is not glibc).
+    glibc's ``malloc_trim(0)``, after a full garbage collection with ``collect`` (at an
+    instantiation: a freed instance that a subclass keeps in a reference cycle -- e.g. a
+    model object holding one of the slave's bound methods -- is collected there at the
+    latest, ~15 ms); True if the trim ran (a no-op where the C library is not glibc).
 
     Why: glibc raises its mmap threshold to the size of every large block freed, so the
     numpy arrays of the next instance are carved out of the heap, and when they are freed
@@ -298,6 +302,8 @@ def release_freed_heap() -> bool:
     """
     global _MALLOC_TRIM
     try:
+        if collect:
+            gc.collect()
         if _MALLOC_TRIM is None:
             _MALLOC_TRIM = False
             if sys.platform.startswith("linux"):
@@ -472,7 +478,7 @@ class GuardedSlave(Fmi2Slave):
         self.start_time = 0.0
         self.current_time = 0.0
         release_at_exit(self.resources, type(self).__name__)
-        release_freed_heap()  # what instances freed before this one left in the heap
+        release_freed_heap(collect=True)  # what instances freed before this one left
         self._host = _HostLogger.attach(kwargs.get("logger"), self.instance_name,
                                         type(self).__name__)
 

@@ -11,9 +11,9 @@ RLIMIT_AS and a timeout:
   bundled module;
 * RSS grows < 20 MB over 200 instantiate/initialise/step/free cycles (gc.collect() each);
 * fmi2Reset reuse of one instance stays flat;
-* a freed instance is released by fmi2FreeInstance itself (no reference cycle waiting for
-  the garbage collector), and the heap it freed is returned to the system at the next
-  instantiation (``fmi_support.release_freed_heap``).
+* a freed instance is released by the next instantiation at the latest, also with the
+  host's garbage collector off, and the heap it freed is returned to the system there
+  (``fmi_support.release_freed_heap``).
 
 The same child is the benchmark of 1000 cycles:
 ``python tests/test_fmu_memory.py models/DamagedCompositePlate.fmu 1000``.
@@ -85,15 +85,19 @@ def run_cycles(fmu: str, cycles: int, resets: int) -> dict[str, Any]:
             out["modules_after_50"] = sorted(m for m in sys.modules
                                              if m.startswith(f"{name}_model_"))
     gc.collect()
-    gc.disable()  # freed at fmi2FreeInstance itself, not at a later garbage collection
+    gc.disable()  # no automatic collection: released by the FMU's own doing, or not at all
     try:
         s = new()
         run(s)
         s.terminate()
         s.freeInstance()
         del s
-        out["alive_after_free_without_gc"] = sum(1 for o in gc.get_objects()
-                                                 if type(o).__name__ == name)
+        s = new()  # the next instantiation collects and trims what the freed one left
+        out["alive_after_next_instantiation"] = sum(1 for o in gc.get_objects()
+                                                    if type(o).__name__ == name)
+        s.terminate()
+        s.freeInstance()
+        del s
     finally:
         gc.enable()
     s = new()
@@ -129,10 +133,13 @@ def test_rss_over_200_instantiations_grows_less_than_20_mb(cycles: dict[str, Any
     assert rss[-1] - rss[9] < 20.0, (rss[9], rss[-1])
 
 
-def test_a_freed_instance_is_released_at_once(cycles: dict[str, Any]) -> None:
-    """No reference cycle keeps a freed slave (and its arrays) alive until the next full
-    garbage collection: fmi2FreeInstance drops the last reference."""
-    assert cycles["alive_after_free_without_gc"] == 0
+def test_a_freed_instance_is_released_by_the_next_instantiation(
+        cycles: dict[str, Any]) -> None:
+    """With the host's automatic garbage collection off, a freed slave (and its arrays) is
+    gone once the next instance exists: the variables' getters and setters hold no strong
+    reference to it, and fmi2Instantiate collects what a model object's cycle keeps (the
+    plate's core holds a bound method of its slave) before trimming the heap."""
+    assert cycles["alive_after_next_instantiation"] == 1
 
 
 def test_reset_reuse_is_flat(cycles: dict[str, Any]) -> None:
