@@ -36,8 +36,8 @@ from aerodamage.kernels import dynamics, rainflow
 from aerodamage.model.plant import grows, operating_system
 
 
-def _args(sim: Simulator, seq: np.ndarray) -> tuple[np.ndarray, float, float]:
-    return seq, sim.law.exponent, sim.law.sigma_ref
+def _args(sim: Simulator, seq: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    return seq, sim.law.exponent, sim.law.sigma_ref, sim.law.endurance
 
 
 def _same(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> bool:
@@ -171,7 +171,8 @@ def test_skipped_points_miss_less_than_the_stated_bound() -> None:
             keep, bound = screen
             sigma = eta @ sig2.T
             full = rainflow.stream_count(np.vstack([s.reversal[None], sigma]),
-                                         sim.law.exponent, sim.law.sigma_ref)[0]
+                                         sim.law.exponent, sim.law.sigma_ref,
+                                         sim.law.endurance)[0]
             skipped = ~keep & (bound < eps * full[keep].max())
             assert skipped.sum() > 100  # the screen does skip
             assert np.all(full[skipped] < eps * full.max())

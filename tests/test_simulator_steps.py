@@ -327,7 +327,8 @@ def _stream(hist: np.ndarray, cuts: np.ndarray, law: DamageLaw
         if j <= i:
             continue
         seq = np.concatenate([reversal[None], hist[i:j + 1]])
-        added, counted, reversal = rainflow.stream_count(seq, law.exponent, law.sigma_ref)
+        added, counted, reversal = rainflow.stream_count(seq, law.exponent, law.sigma_ref,
+                                                         law.endurance)
         damage += added
         cycles += counted
     return damage, cycles

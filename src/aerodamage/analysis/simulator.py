@@ -975,7 +975,8 @@ class Simulator:
             seq = self._scratch(j - i + 2, n_s)
             seq[0] = rev
             np.matmul(eta[i:j + 1], sig.T, out=seq[1:])
-            a, c, rev = rainflow.stream_count(seq, law.exponent, law.sigma_ref)
+            a, c, rev = rainflow.stream_count(seq, law.exponent, law.sigma_ref,
+                                              law.endurance)
             added = added + a
             counted = counted + c
             i = j
