@@ -64,7 +64,6 @@ folder after a run while the module stays cached).
 
 from __future__ import annotations
 
-import atexit
 import copy
 import ctypes
 import gc
@@ -90,6 +89,7 @@ from fmu_common import (
     ParameterError,
     check_finite,
     check_range,
+    release_binary_at_exit,
     split_step,
 )
 
@@ -358,51 +358,17 @@ def _foreign_modules(resources: str, names: Iterable[str]) -> list[str]:
     return out
 
 
-#: binaries whose pythonfmu state this module releases at interpreter exit (their paths)
-_RELEASED_AT_EXIT: set[str] = set()
-
-
 def release_at_exit(resources: str | None, model_identifier: str) -> bool:
     """In a Python host, have the interpreter's exit call ``finalizePythonInterpreter`` of
-    this FMU's binary (found next to ``resources``) if the binary is still loaded then;
-    registered once per binary; True if registered.
-
-    pythonfmu 0.7.0's library destructor resets a static ``shared_ptr`` that the C++ exit
-    handlers have already destroyed when the library is still loaded at process exit (a
-    read of freed memory that aborts some processes after all results are written; a host
-    that unloads the library earlier is not affected). Released earlier -- by the Python
-    exit handlers, which run before the C++ ones -- that destructor finds nothing to do. No
-    handle is kept meanwhile (``RTLD_NOLOAD`` at exit), so a host that unloads and reloads
-    FMUs keeps unloading them. Only where the host started the interpreter
-    (``sys.orig_argv`` is set): where pythonfmu started it (C hosts), its own ``Py_Finalize``
-    runs inside that function, which must not call itself.
-    """
-    if not resources or not getattr(sys, "orig_argv", None) or \
-            not sys.platform.startswith("linux"):
+    this FMU's binary (``binaries/linux64/<model_identifier>.so`` next to ``resources``) if
+    the binary is still loaded then (:func:`fmu_common.release_binary_at_exit`, which says
+    why: pythonfmu 0.7.0's library destructor reads freed memory at process exit); True if
+    registered."""
+    if not resources:
         return False
     lib = os.path.join(os.path.dirname(os.path.abspath(resources)), "binaries", "linux64",
                        f"{model_identifier}.so")
-    if lib in _RELEASED_AT_EXIT:
-        return True
-    if not os.path.isfile(lib) or len(_RELEASED_AT_EXIT) >= 4096:
-        return False
-    _RELEASED_AT_EXIT.add(lib)
-    atexit.register(_release_if_loaded, lib)
-    return True
-
-
-def _release_if_loaded(lib: str) -> None:
-    """``finalizePythonInterpreter()`` of the binary ``lib`` if it is still loaded."""
-    mode = getattr(os, "RTLD_NOLOAD", 4) | getattr(os, "RTLD_LAZY", 1)
-    for name in dict.fromkeys((lib, os.path.realpath(lib))):
-        try:
-            handle = ctypes.CDLL(name, mode=mode)
-            func = handle.finalizePythonInterpreter
-        except (OSError, AttributeError):
-            continue
-        func.restype = None
-        func()
-        return
+    return release_binary_at_exit(lib)
 
 
 #: (base class, variant, start values) -> the class made by :func:`start_value_variant`

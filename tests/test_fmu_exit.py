@@ -102,7 +102,7 @@ class _Master:
         for binary in self.binaries:
             finalize_pythonfmu(binary)
         released = sum(len(getattr(m, "_RELEASED_AT_EXIT", ())) for name, m in
-                       list(sys.modules.items()) if name.startswith("fmi_support_"))
+                       list(sys.modules.items()) if name.startswith("fmu_common_"))
         print(f"done; {released} binaries released at exit by the FMUs", flush=True)
         sys.stderr.flush()
         if self.fix == "exit":
