@@ -53,6 +53,24 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         elif module in KERNEL_MODULES and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.kernel)
 
+# ================================================================================ shared cases
+@pytest.fixture(scope="session")
+def coarse_case_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``paper-cantilever`` preset on a coarse 6 x 7 mesh (12 flutter / 8 dynamics
+    modes), named ``coarse-cantilever``: the cheap case of the sweep and allowable tests."""
+    import re
+
+    from aerodamage.case.loader import preset_path
+
+    text = preset_path("paper-cantilever").read_text(encoding="utf-8")
+    text = re.sub(r"\[mesh\][\s\S]*", "[mesh]\nnx = 6\nny = 7\nn_modes = 12\n"
+                  "n_modes_dynamics = 8\n", text)
+    text = text.replace('name = "paper-cantilever"', 'name = "coarse-cantilever"')
+    path = tmp_path_factory.mktemp("coarse") / "coarse.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
 # ================================================================================ FMU build
 # FMU-building session fixtures (owned by the FMI work: build_fmu.py, tests/test_fmu_*.py).
 # Keep this section self-contained; nothing outside it depends on it.

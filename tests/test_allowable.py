@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +19,7 @@ import pytest
 from aerodamage.analysis.allowable import allowable, b_basis, k_factor_normal
 from aerodamage.analysis.evolution import evolve
 from aerodamage.analysis.stability import flutter_summary
-from aerodamage.case.loader import load_case, preset_path
+from aerodamage.case.loader import load_case
 from aerodamage.frontends import sweep
 from aerodamage.frontends.cli import main
 from aerodamage.model.assembly import build_model
@@ -31,19 +30,8 @@ SCATTER = {"E2": 0.05, "k": 0.2}
 
 
 @pytest.fixture(scope="module")
-def case_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    text = preset_path("paper-cantilever").read_text(encoding="utf-8")
-    text = re.sub(r"\[mesh\][\s\S]*", "[mesh]\nnx = 6\nny = 7\nn_modes = 12\n"
-                  "n_modes_dynamics = 8\n", text)
-    text = text.replace('name = "paper-cantilever"', 'name = "coarse-cantilever"')
-    path = tmp_path_factory.mktemp("allowable") / "coarse.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
-@pytest.fixture(scope="module")
-def case(case_file: Path) -> Any:
-    return load_case(case_file)
+def case(coarse_case_file: Path) -> Any:
+    return load_case(coarse_case_file)
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +97,8 @@ def test_allowable_rejects_bad_input(plant: Any) -> None:
         allowable(plant, LIFE, workers=0)
 
 
-def test_cli_json(case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["allowable", str(case_file), "--life", "1e3", "--workers", "1",
+def test_cli_json(coarse_case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["allowable", str(coarse_case_file), "--life", "1e3", "--workers", "1",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"case", "life", "lambda_allowable", "q_allowable_pa", "lambda_fl",
@@ -127,8 +115,8 @@ def test_cli_json(case_file: Path, result: Any, capsys: pytest.CaptureFixture[st
                                 "cycles_to_failure": 0.0, "failure_mode": "flutter"}
 
 
-def test_cli_text(case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["allowable", str(case_file), "--life", "1000"]) == 0
+def test_cli_text(coarse_case_file: Path, result: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["allowable", str(coarse_case_file), "--life", "1000"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("case coarse-cantilever, required life 1000 cycles (")
     assert out[1].startswith(f"  allowable lambda = {result.lam_allowable:.5g} (to 0.001 "
@@ -156,11 +144,11 @@ def test_cli_text(case_file: Path, result: Any, capsys: pytest.CaptureFixture[st
      "--samples: an integer >= 1, got 0"),
     ([], "the following arguments are required: --life"),
 ])
-def test_cli_errors_name_the_option(case_file: Path, tmp_path: Path, extra: list[str],
+def test_cli_errors_name_the_option(coarse_case_file: Path, tmp_path: Path, extra: list[str],
                                     message: str, capsys: pytest.CaptureFixture[str],
                                     monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    assert main(["allowable", str(case_file), *extra]) == 2
+    assert main(["allowable", str(coarse_case_file), *extra]) == 2
     err = capsys.readouterr().err
     assert err.startswith("aerodamage: error: ") and message in err, err
     assert len(err.strip().splitlines()) == 1
@@ -236,9 +224,9 @@ def test_scatter_on_a_local_cluster_equals_serial(
 
 @pytest.mark.slow
 def test_cli_scatter_writes_rows_statistics_and_figure(
-        case_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        coarse_case_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "allow.csv"
-    args = ["allowable", str(case_file), "--life", "1e3", "--samples", "2", "--scatter",
+    args = ["allowable", str(coarse_case_file), "--life", "1e3", "--samples", "2", "--scatter",
             "E2=5%,k=20%", "--seed", "1", "--workers", "0", "--out", str(out), "--json"]
     assert main(args) == 0
     got = json.loads(capsys.readouterr().out)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -21,8 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from aerodamage.case.loader import preset_path
 
 pytest.importorskip("distributed")
 
@@ -55,19 +52,8 @@ def deadline() -> Any:
 
 
 @pytest.fixture(scope="module")
-def case_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    text = preset_path("paper-cantilever").read_text(encoding="utf-8")
-    text = re.sub(r"\[mesh\][\s\S]*", "[mesh]\nnx = 6\nny = 7\nn_modes = 12\n"
-                  "n_modes_dynamics = 8\n", text)
-    text = text.replace('name = "paper-cantilever"', 'name = "coarse-cantilever"')
-    path = tmp_path_factory.mktemp("sweep") / "coarse.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
-@pytest.fixture(scope="module")
-def case(case_file: Path) -> Any:
-    return load_case(case_file)
+def case(coarse_case_file: Path) -> Any:
+    return load_case(coarse_case_file)
 
 
 @pytest.fixture(scope="module")
@@ -366,13 +352,13 @@ os._exit(0)
     (20.15, {"geometry.chord": -2.0}, "geometry.chord"),  # refused at initialisation
 ])
 def test_fmu_backend_gives_an_error_row_not_a_short_result(
-        case_file: Path, plate_fmu: Path, lam: float, extra: dict[str, Any],
+        coarse_case_file: Path, plate_fmu: Path, lam: float, extra: dict[str, Any],
         named: str) -> None:
     """A point the FMU refuses gives a row whose error is the FMU's message (naming the
     input or parameter), not a row of results cut short."""
     import json
 
-    res = subprocess.run([sys.executable, "-c", FMU_POINT, str(case_file), str(plate_fmu),
+    res = subprocess.run([sys.executable, "-c", FMU_POINT, str(coarse_case_file), str(plate_fmu),
                           repr(lam), json.dumps(extra)], capture_output=True, text=True,
                          timeout=100, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
                          check=False)
@@ -383,10 +369,10 @@ def test_fmu_backend_gives_an_error_row_not_a_short_result(
     assert row["failed"] is None and row["cycles"] is None  # no results reported
 
 
-def test_cli_sweep_writes_csv_and_figures(case_file: Path, client: Any, tmp_path: Path,
+def test_cli_sweep_writes_csv_and_figures(coarse_case_file: Path, client: Any, tmp_path: Path,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli" / "s.csv"
-    rc = main(["sweep", str(case_file), "--lambda", "20.15:20.3:2", "--layup-angles", "0",
+    rc = main(["sweep", str(coarse_case_file), "--lambda", "20.15:20.3:2", "--layup-angles", "0",
                "--max-cycles", "1e4", "--out", str(out), "--workers", "1"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
@@ -396,7 +382,7 @@ def test_cli_sweep_writes_csv_and_figures(case_file: Path, client: Any, tmp_path
     for png in sweep.plot_paths(out):
         assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     # the same command against an existing cluster: everything is already there
-    rc = main(["sweep", str(case_file), "--lambda", "20.15:20.3:2", "--layup-angles", "0",
+    rc = main(["sweep", str(coarse_case_file), "--lambda", "20.15:20.3:2", "--layup-angles", "0",
                "--max-cycles", "1e4", "--out", str(out), "--no-plots",
                "--scheduler", client.scheduler.address])
     assert rc == 0 and "0 points computed, 2 already" in capsys.readouterr().out
@@ -414,12 +400,12 @@ def test_cli_sweep_writes_csv_and_figures(case_file: Path, client: Any, tmp_path
     (["--lambda", "18", "--backend", "fmu", "--fmu", "missing.fmu"], "--fmu"),
     (["--lambda", "18", "--out", "x.txt"], "--out"),
 ])
-def test_cli_bad_arguments_exit_2_with_one_line(case_file: Path, tmp_path: Path,
+def test_cli_bad_arguments_exit_2_with_one_line(coarse_case_file: Path, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str],
                                                 args: list[str], option: str) -> None:
     if "--out" not in args:
         args = [*args, "--out", str(tmp_path / "x.csv")]
-    rc = main(["sweep", str(case_file), *args])
+    rc = main(["sweep", str(coarse_case_file), *args])
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith(f"aerodamage: error: {option}:"), err
