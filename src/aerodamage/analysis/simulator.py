@@ -653,14 +653,24 @@ class Simulator:
                                rows: int) -> FloatArray | None:
         """The Hermite-interpolated chunk operator at s.q, or None when no knot interval
         down to MAX_KNOT_LEVEL meets operator_tolerance."""
+        knot = self._knot_within_tolerance(s, h, rows)
+        if knot is None:
+            return None
+        st_eta, st_vel, u, w = knot
+        return dynamics.hermite_operator(np.concatenate([st_eta, st_vel], axis=2), u, w)
+
+    def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int
+                               ) -> tuple[FloatArray, FloatArray, float, float] | None:
+        """The knot data (η and velocity rows) of the coarsest knot interval around s.q's λ̄
+        (down to MAX_KNOT_LEVEL) whose measured error meets operator_tolerance, with λ̄'s
+        position u in [0, 1) in it and the interval's width; None when no level meets it."""
         lam = s.q * self._lam_per_q
         for level in range(MAX_KNOT_LEVEL + 1):
             w = KNOT_SPACING / 2**level
             j = math.floor(lam / w)
             st_eta, st_vel, err = self._knot_interval(s, h, rows, j * w, w)
             if err <= self.settings.operator_tolerance:
-                stack = np.concatenate([st_eta, st_vel], axis=2)
-                return dynamics.hermite_operator(stack, (lam - j * w) / w, w)
+                return st_eta, st_vel, (lam - j * w) / w, w
         return None
 
     def _interpolated_chunk(self, s: SimulatorState, h: float, rows: int, k: int,
@@ -671,19 +681,16 @@ class Simulator:
         combination of the knot data applied to z (the η rows of all k sub-steps, the
         velocities of the last only: about a third of the knot data is read). None when no
         knot interval meets operator_tolerance."""
-        lam = s.q * self._lam_per_q
-        for level in range(MAX_KNOT_LEVEL + 1):
-            w = KNOT_SPACING / 2**level
-            j = math.floor(lam / w)
-            st_eta, st_vel, err = self._knot_interval(s, h, rows, j * w, w)
-            if err <= self.settings.operator_tolerance:
-                coef = dynamics.hermite_coefficients((lam - j * w) / w, w)
-                n, m3 = st_eta.shape[2], st_eta.shape[3]
-                ye = np.matmul(st_eta.reshape(4, rows * n, m3)[:, : k * n], z)  # (4, k n)
-                eta = (coef @ ye).reshape(k, n)
-                vel = coef @ (st_vel[:, k - 1] @ z)
-                return eta, np.concatenate([eta[-1], vel])
-        return None
+        knot = self._knot_within_tolerance(s, h, rows)
+        if knot is None:
+            return None
+        st_eta, st_vel, u, w = knot
+        coef = dynamics.hermite_coefficients(u, w)
+        n, m3 = st_eta.shape[2], st_eta.shape[3]
+        ye = np.matmul(st_eta.reshape(4, rows * n, m3)[:, : k * n], z)  # (4, k n)
+        eta = (coef @ ye).reshape(k, n)
+        vel = coef @ (st_vel[:, k - 1] @ z)
+        return eta, np.concatenate([eta[-1], vel])
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
                        w: float) -> tuple[FloatArray, FloatArray, float]:

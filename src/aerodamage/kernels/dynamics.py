@@ -826,12 +826,7 @@ def held_harmonic_operator(
         fail("n_steps", "an integer >= 1", n_steps)
     m = 2 * n
     mm = m + 3
-    M = np.zeros((mm, mm))
-    M[:m, :m] = system.A
-    M[n:m, m] = bv
-    M[n:m, m + 1] = bv
-    M[m + 1, m + 2] = -om
-    M[m + 2, m + 1] = om
+    M = _augmented_matrix(system, bv, om)
     with np.errstate(over="ignore", invalid="ignore"):
         E = sla.expm(M * dtv)
         powers = np.empty((int(n_steps), mm, mm))
@@ -845,6 +840,22 @@ def held_harmonic_operator(
         fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
              f"{growth_rate(system):.3g})", dtv)
     return np.ascontiguousarray(powers[:, :m, :])
+
+
+def _augmented_matrix(system: ModalSystem, b: NDArray[np.float64],
+                      omega: float) -> NDArray[np.float64]:
+    """The (2n + 3)² generator of the state [x; u; c; s]: ẋ = A x + [0; b] (u + c), u held,
+    (c, s) the harmonic cos/sin pair of frequency ``omega``
+    (:func:`held_harmonic_operator`)."""
+    n = system.n
+    m = 2 * n
+    M = np.zeros((m + 3, m + 3))
+    M[:m, :m] = system.A
+    M[n:m, m] = b
+    M[n:m, m + 1] = b
+    M[m + 1, m + 2] = -omega
+    M[m + 2, m + 1] = omega
+    return M
 
 
 def held_harmonic_operator_knot(
@@ -868,12 +879,7 @@ def held_harmonic_operator_knot(
     _check_shape("d_a", da, (m, m))
     if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
         fail("n_steps", "an integer >= 1", n_steps)
-    M = np.zeros((mm, mm))
-    M[:m, :m] = system.A
-    M[n:m, m] = bv
-    M[n:m, m + 1] = bv
-    M[m + 1, m + 2] = -om
-    M[m + 2, m + 1] = om
+    M = _augmented_matrix(system, bv, om)
     dM = np.zeros((mm, mm))
     dM[:m, :m] = da
     ns = int(n_steps)
