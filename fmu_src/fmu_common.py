@@ -144,12 +144,17 @@ class _BlasThreads:
     more than one thread to one, and sets it back on leaving; nested and interleaved calls
     (several instances in one process) restore only when the outermost call ends. The
     libraries are found once (:meth:`refresh`, ~0.2 ms, at each initialisation); a call then
-    costs a get_num_threads per library (plus two set_num_threads in a threaded host).
+    costs one read of the thread count per library (plus two set_num_threads in a threaded
+    host): the host may change its setting between any two calls of the FMU, so it is read
+    at every call, with OpenBLAS's own C function (:meth:`_reader`: ~0.15 us, against
+    ~0.4 us for threadpoolctl's ``get_num_threads``, which looks the symbol up each time).
     Without threadpoolctl nothing is limited and :attr:`missing` says why.
     """
 
     def __init__(self) -> None:
         self._libs: list[Any] | None = None
+        #: (library controller, its thread-count reader) of each BLAS library
+        self._readers: list[tuple[Any, Any]] = []
         self._depth = 0
         self._saved: list[tuple[Any, int]] = []
         self.missing: str | None = None
@@ -165,6 +170,7 @@ class _BlasThreads:
             from threadpoolctl import ThreadpoolController
         except ImportError:
             self._libs = []
+            self._readers = []
             self.missing = ("threadpoolctl is not installed where the FMU runs: BLAS runs "
                             "with the host's threads and results may differ in the last "
                             "digits between hosts (pip install threadpoolctl)")
@@ -175,6 +181,25 @@ class _BlasThreads:
         except BaseException as exc:
             self._libs = []
             self.missing = f"threadpoolctl could not inspect the BLAS libraries: {exc}"
+        self._readers = [(lib, self._reader(lib)) for lib in self._libs]
+
+    @staticmethod
+    def _reader(lib: Any) -> Any:
+        """A callable that returns ``lib.get_num_threads()``: for OpenBLAS the C function
+        that threadpoolctl's method calls (``[prefix]openblas_get_num_threads[suffix]``, or
+        ``omp_get_max_threads`` for an OpenMP build), found once; kept only if it gives the
+        method's answer now, else (another library, another threadpoolctl) the method."""
+        method = lib.get_num_threads
+        try:
+            if type(lib).__name__ == "OpenBLASController":
+                name = ("omp_get_max_threads" if getattr(lib, "threading_layer", None)
+                        == "openmp" else "openblas_get_num_threads")
+                function = lib._get_symbol(name)
+                if function is not None and function() == method():
+                    return function
+        except BaseException:
+            pass
+        return method
 
     def __enter__(self) -> _BlasThreads:
         self._depth += 1
@@ -182,8 +207,8 @@ class _BlasThreads:
             try:
                 if self._libs is None:
                     self.refresh()
-                for lib in self._libs or ():
-                    n = lib.get_num_threads()
+                for lib, read in self._readers:
+                    n = read()
                     if n is not None and n != 1:
                         lib.set_num_threads(1)
                         self._saved.append((lib, n))
