@@ -113,6 +113,8 @@ __all__ = [
 _BASE_UNIT_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+#: the Python type a value of each FMI type is stored and returned as
+_COERCE: dict[str, Any] = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 
 # FMI 2.0 section 2.2.7: legal variability per causality, and legal initial per causality
 # (None = attribute not given; the first entry is the default the slave writes out).
@@ -436,6 +438,11 @@ class GuardedSlave(Fmi2Slave):
         self.values: dict[str, Any] = {}
         self.var_info: dict[str, VariableInfo] = {}
         self._info_by_vr: dict[int, VariableInfo] = {}
+        #: FMI type -> {value reference: name} of every variable (the getters' table)
+        self._names_by_type: dict[str, dict[int, str]] = {t: {} for t in _TYPES}
+        #: state -> FMI type -> {value reference: name} of the variables a set may change
+        #: in that state unconditionally (the setters' table, made on first use per state)
+        self._settable_names: dict[str, dict[str, dict[int, str]]] = {}
         #: the state of the FMI state machine (INSTANTIATED ... ERROR)
         self.state = INSTANTIATED
         #: why the slave is in ERROR (the illegal call or the invalid parameter)
@@ -528,6 +535,8 @@ class GuardedSlave(Fmi2Slave):
         info.value_reference = var.value_reference
         self.var_info[name] = info
         self._info_by_vr[var.value_reference] = info
+        self._names_by_type[info.type][var.value_reference] = name
+        self._settable_names.clear()
 
     def parameter(self, name: str, start: Any, **kwargs: Any) -> VariableInfo:
         """Declare a parameter (variability ``fixed`` unless given)."""
@@ -543,13 +552,8 @@ class GuardedSlave(Fmi2Slave):
 
     @staticmethod
     def _coerce(type_: str, value: Any) -> Any:
-        if type_ == "Real":
-            return float(value)
-        if type_ == "Integer":
-            return int(value)
-        if type_ == "Boolean":
-            return bool(value)
-        return str(value)
+        """``value`` as the Python type of FMI type ``type_`` (float, int, bool or str)."""
+        return _COERCE.get(type_, str)(value)
 
     def check_choice(self, name: str) -> str:
         """The value of String parameter ``name``, or :class:`ParameterError` if not allowed."""
@@ -633,10 +637,6 @@ class GuardedSlave(Fmi2Slave):
             self.error = why
             self.state = ERROR
         self.log_error(why)
-
-    def _time_matches(self, t: float) -> bool:
-        """``t`` is the FMU's time to a few ulps (relative 1e-9, absolute near 0)."""
-        return abs(t - self.current_time) <= 1e-9 * max(1.0, abs(self.current_time))
 
     #: modules the FMU bundles in resources/ (a subclass adds its own packages); the names
     #: as imported: build_fmu.py bundles them as ``fmi_support_<hash>`` etc.
@@ -752,11 +752,12 @@ class GuardedSlave(Fmi2Slave):
                 return False
 
     def _do_step(self, t: float, dt: float) -> bool:
-        where = f"fmi2DoStep at t={t!r}"
+        # the per-step path: the checks are comparisons, the messages are built only when
+        # a check fails
         if self.state != STEP_COMPLETE:
             if self.state == ERROR:
-                self.log_error(f"{where}: no step taken, the FMU is in the error state: "
-                               f"{self.error}")
+                self.log_error(f"fmi2DoStep at t={t!r}: no step taken, the FMU is in the "
+                               f"error state: {self.error}")
             else:
                 self.illegal("fmi2DoStep", (STEP_COMPLETE,),
                              "call fmi2ExitInitializationMode first" if self.state in
@@ -766,25 +767,28 @@ class GuardedSlave(Fmi2Slave):
             self.illegal("fmi2DoStep", (STEP_COMPLETE,),
                          f"communicationStepSize: a finite number > 0 s, got {dt!r}")
             return False
-        if not self._time_matches(t):
+        now = self.current_time
+        if not abs(t - now) <= 1e-9 * max(1.0, abs(now)):  # the FMU's time to a few ulps
             self.illegal("fmi2DoStep", (STEP_COMPLETE,),
-                         f"currentCommunicationPoint: the FMU's time {self.current_time!r} s "
+                         f"currentCommunicationPoint: the FMU's time {now!r} s "
                          f"(or the time of an FMU state restored with fmi2SetFMUstate), "
                          f"got {t!r}")
             return False
         if self.stopped is not None:
-            self.log_discard(f"{where}: {self.stopped}")
+            self.log_discard(f"fmi2DoStep at t={t!r}: {self.stopped}")
             return False
         saved = dict(self.values)
         try:
             ok = bool(self.step(t, dt))
         except InputError as exc:
             self.values = saved
-            self.log_error(f"{where}: invalid input, step not taken (state unchanged): {exc}")
+            self.log_error(f"fmi2DoStep at t={t!r}: invalid input, step not taken (state "
+                           f"unchanged): {exc}")
             return False
         except BaseException as exc:
             self.values = saved
-            self._log_exception(f"{where}: step not taken (state unchanged)", exc)
+            self._log_exception(f"fmi2DoStep at t={t!r}: step not taken (state unchanged)",
+                                exc)
             return False
         if ok:
             self.current_time = t + dt
@@ -801,8 +805,23 @@ class GuardedSlave(Fmi2Slave):
         except BaseException as exc:
             self._log_exception("fmi2Terminate", exc)
 
-    # getters/setters: never raise (a bad reference is an illegal call)
+    # getters/setters: never raise (a bad reference is an illegal call). Each tries the
+    # common case first -- every reference valid for the call -- with one table lookup per
+    # value and nothing else; anything else (an unknown reference, one of another type, a
+    # variable not settable now, a value that does not convert) takes the checked path,
+    # which does the whole call again, one reference at a time, and names what is wrong.
     def _get(self, vrs: Sequence[int], type_: str, default: Any) -> list[Any]:
+        """The values of ``vrs`` (variables of FMI type ``type_``); ``default`` for a bad
+        reference (an illegal call)."""
+        try:
+            names = self._names_by_type[type_]
+            store = self.values
+            coerce = _COERCE[type_]
+            return [coerce(store[names[vr]]) for vr in vrs]
+        except BaseException:  # the checked path says what is wrong
+            return self._get_checked(vrs, type_, default)
+
+    def _get_checked(self, vrs: Sequence[int], type_: str, default: Any) -> list[Any]:
         out: list[Any] = []
         for vr in vrs:
             try:
@@ -819,18 +838,43 @@ class GuardedSlave(Fmi2Slave):
                 out.append(default)
         return out
 
+    @staticmethod
+    def _set_rule(info: VariableInfo, state: str) -> str:
+        """What a set of ``info`` is in ``state``: "ok" (always allowed), "causality" (not
+        settable at all), "state" (not in this state) or "fixed" (a fixed parameter after
+        initialisation: allowed only with the value it has). The one rule of
+        :meth:`_settable` and of the setters' table."""
+        if info.causality not in ("parameter", "input"):
+            return "causality"
+        if state == TERMINATED or (state == ERROR and info.causality != "input"):
+            return "state"
+        if (info.causality == "parameter" and info.variability == "fixed"
+                and state not in (INSTANTIATED, INITIALIZATION_MODE)):
+            return "fixed"
+        return "ok"
+
+    def _settable_table(self, state: str) -> dict[str, dict[int, str]]:
+        """FMI type -> {value reference: name} of the variables whose set is "ok" in
+        ``state`` (:meth:`_set_rule`), made once per state (until a new declaration)."""
+        table: dict[str, dict[int, str]] = {t: {} for t in _TYPES}
+        for vr, info in self._info_by_vr.items():
+            if self._set_rule(info, state) == "ok":
+                table[info.type][vr] = info.name
+        self._settable_names[state] = table
+        return table
+
     def _settable(self, call: str, info: VariableInfo, value: Any) -> bool:
         """Whether ``info`` may be set to ``value`` now; an illegal set is refused here."""
-        before_init = self.state in (INSTANTIATED, INITIALIZATION_MODE)
-        if info.causality not in ("parameter", "input"):
+        rule = self._set_rule(info, self.state)
+        if rule == "causality":
             self.illegal(call, ("no state: it is not settable",),
                          f"{info.name} has causality {info.causality}")
             return False
-        if self.state == TERMINATED or (self.state == ERROR and info.causality != "input"):
+        if rule == "state":
             self.illegal(call, (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE),
                          f"{info.name} not set")
             return False
-        if info.causality == "parameter" and info.variability == "fixed" and not before_init:
+        if rule == "fixed":
             if value == self.values[info.name]:
                 return False  # the value it has: nothing to do
             self.illegal(call, (INSTANTIATED, INITIALIZATION_MODE),
@@ -840,6 +884,25 @@ class GuardedSlave(Fmi2Slave):
         return True
 
     def _set(self, vrs: Sequence[int], values: Sequence[Any], type_: str) -> None:
+        """Set the variables ``vrs`` (FMI type ``type_``) to ``values``; an illegal set is
+        refused (logged, the slave goes to ERROR), the others are done in order."""
+        try:
+            tables = self._settable_names.get(self.state)
+            if tables is None:
+                tables = self._settable_table(self.state)
+            names = tables[type_]
+            store = self.values
+            coerce = _COERCE[type_]
+            for vr, value in zip(vrs, values, strict=False):
+                store[names[vr]] = coerce(value)
+            return
+        except BaseException:
+            # the checked path redoes the call from the first value: the values set here
+            # are set again to the same value, in the same state, as it would have done
+            pass
+        self._set_checked(vrs, values, type_)
+
+    def _set_checked(self, vrs: Sequence[int], values: Sequence[Any], type_: str) -> None:
         call = f"fmi2Set{type_}"
         try:
             pairs = list(zip(vrs, values, strict=False))
