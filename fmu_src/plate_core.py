@@ -116,7 +116,16 @@ class OutputsLost(RuntimeError):
 
 #: ((name, type), ...) of OUTPUTS, for the per-step loop
 _OUTPUT_TYPES = tuple((name, kind) for name, (kind, _, _) in OUTPUTS.items())
+#: the names of the Real, Boolean and Integer OUTPUTS (each in declaration order)
+_REAL_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Real")
+_BOOLEAN_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Boolean")
+_INTEGER_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Integer")
+assert len(_REAL_OUTPUTS) + len(_BOOLEAN_OUTPUTS) + len(_INTEGER_OUTPUTS) == len(OUTPUTS)
 _INPUT_CHECKS = tuple((name, lo, hi, unit) for name, (unit, lo, hi, _) in INPUTS.items())
+#: the inputs' bounds are finite, so ``lo <= v <= hi`` is False for NaN and inf: the whole
+#: check of check_range (the per-step test of :meth:`PlateCore.check_inputs`)
+assert all(math.isfinite(lo) and math.isfinite(hi) for _, lo, hi, _ in _INPUT_CHECKS)
+assert tuple(INPUTS) == ("q_inf", "gust_velocity", "gust_pressure")
 
 
 class PlateCore:
@@ -187,6 +196,9 @@ class PlateCore:
         is NaN, infinite or out of its range: ``q_inf: a number in [0, 1e+07] Pa, got 1e+30``.
         """
         (n0, lo0, hi0, u0), (n1, lo1, hi1, u1), (n2, lo2, hi2, u2) = _INPUT_CHECKS
+        q, wg, pg = float(values[n0]), float(values[n1]), float(values[n2])
+        if lo0 <= q <= hi0 and lo1 <= wg <= hi1 and lo2 <= pg <= hi2:  # finite, in range
+            return q, wg, pg
         return (check_range(n0, values[n0], lo0, hi0, unit=u0, error=InputError),
                 check_range(n1, values[n1], lo1, hi1, unit=u1, error=InputError),
                 check_range(n2, values[n2], lo2, hi2, unit=u2, error=InputError))
@@ -255,8 +267,26 @@ class PlateCore:
 
     def outputs(self, values: Mapping[str, Any]) -> dict[str, Any]:
         """The simulator's outputs as FMU values (a non-finite Real keeps its last value in
-        ``values``, logged at error level)."""
+        ``values``, logged at error level).
+
+        The per-step case -- every Real finite -- is one conversion per output and one
+        sum: a sum of floats is finite only if every term is (an inf or a NaN term makes
+        it inf or NaN); a sum that is not finite (a non-finite term, or finite terms whose
+        sum overflows) takes the output-by-output path, which keeps and logs each
+        non-finite one."""
         out = self.sim.outputs
+        new: dict[str, Any] = {name: float(out[name]) for name in _REAL_OUTPUTS}
+        if not math.isfinite(sum(new.values())):
+            return self._checked_outputs(out, values)
+        for name in _BOOLEAN_OUTPUTS:
+            new[name] = bool(out[name])
+        for name in _INTEGER_OUTPUTS:
+            new[name] = int(out[name])
+        return new
+
+    def _checked_outputs(self, out: Mapping[str, Any],
+                         values: Mapping[str, Any]) -> dict[str, Any]:
+        """:meth:`outputs` one output at a time: a non-finite Real keeps its last value."""
         new: dict[str, Any] = {}
         for name, kind in _OUTPUT_TYPES:
             raw = out[name]
