@@ -72,6 +72,8 @@ class DamagedCompositePlate(Fmi2Slave):
     #: the modules this FMU bundles in resources/ (checked against modelDescription.xml)
     bundled_modules = (Fmi2Slave.__module__, PlateCore.__module__, ParameterError.__module__,
                        Simulator.__module__.partition(".")[0])
+    #: :meth:`step` commits the new outputs last (fmi2DoStep keeps no copy of the values)
+    step_commits_last = True
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -125,17 +127,23 @@ class DamagedCompositePlate(Fmi2Slave):
         """Advance the simulator by ``step_size`` with the inputs held over the step
         (:meth:`PlateCore.advance`, transactional); the outputs are committed only when the
         step succeeded. A failure beyond flutter commits the outputs with ``failed = true``
-        and stops the FMU."""
+        and stops the FMU.
+
+        ``self.values`` is written last, by ``dict.update`` (after it only the logging,
+        which never raises): a step that raises has not changed it
+        (:attr:`step_commits_last`)."""
         try:
             ok, new = self.core.advance(self.values, step_size)
         except OutputsLost as exc:
             self.enter_error(f"fmi2DoStep at t={current_time!r}: {exc}")
             return False
-        self.values.update(new)
         if ok:
+            self.values.update(new)
             return True
-        self.stopped = self.core.failure_message(self.values, current_time + step_size)
-        self.log_error(f"fmi2DoStep at t={current_time!r}: {self.stopped}")
+        stopped = self.core.failure_message({**self.values, **new}, current_time + step_size)
+        self.values.update(new)
+        self.stopped = stopped
+        self.log_error(f"fmi2DoStep at t={current_time!r}: {stopped}")
         return False
 
     def get_model_state(self) -> Any:

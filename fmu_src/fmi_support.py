@@ -419,7 +419,9 @@ class GuardedSlave(Fmi2Slave):
     * :meth:`step` -- advance from ``t`` by ``dt``; return ``False`` for a step that could not
       be completed (fmi2Discard); raise :class:`InputError` for a bad input. A step that
       raises must leave the model state as it was (``self.values`` and the time are restored
-      here); a step that returns False may change the outputs (e.g. ``failed``);
+      here, from a copy of ``self.values`` taken before the step unless the subclass sets
+      :attr:`step_commits_last`); a step that returns False may change the outputs (e.g.
+      ``failed``);
     * :meth:`get_model_state` / :meth:`set_model_state` -- the Python state beyond
       ``self.values`` (both optional; the default keeps nothing else).
 
@@ -638,6 +640,12 @@ class GuardedSlave(Fmi2Slave):
             self.state = ERROR
         self.log_error(why)
 
+    #: True if the subclass's :meth:`step` writes ``self.values`` only once nothing can
+    #: raise any more (it computes its new values first and commits them last): a step that
+    #: raises has then left ``self.values`` as it was, and fmi2DoStep takes no copy of it to
+    #: restore (a copy of every variable per step, ~75 for the plate). False: the copy.
+    step_commits_last: bool = False
+
     #: modules the FMU bundles in resources/ (a subclass adds its own packages); the names
     #: as imported: build_fmu.py bundles them as ``fmi_support_<hash>`` etc.
     bundled_modules: tuple[str, ...] = (__name__,)
@@ -777,7 +785,7 @@ class GuardedSlave(Fmi2Slave):
         if self.stopped is not None:
             self.log_discard(f"fmi2DoStep at t={t!r}: {self.stopped}")
             return False
-        saved = dict(self.values)
+        saved = self.values if self.step_commits_last else dict(self.values)
         try:
             ok = bool(self.step(t, dt))
         except InputError as exc:

@@ -264,3 +264,40 @@ def test_blas_readers_give_threadpoolctls_answer(plate_slave_module: ModuleType)
         with blas:
             assert [lib.get_num_threads() for lib in libs] == [1] * len(libs)
         assert [lib.get_num_threads() for lib in libs] == host
+
+
+# ==================================================================== transactional steps
+def test_a_step_that_writes_then_raises_is_undone_unless_it_commits_last(
+        plate_slave_module: ModuleType) -> None:
+    """fmi2DoStep restores ``self.values`` from its copy after a step that wrote a value
+    and raised; a subclass that declares ``step_commits_last`` gets no copy (the plate's
+    step writes last, so it needs none: its raising steps are tested in
+    test_fmu_state_machine.py)."""
+    from test_fmu_state_machine import SMALL, set_values
+
+    base = plate_slave_module.DamagedCompositePlate
+    assert base.step_commits_last
+
+    class WritesThenRaises(base):  # type: ignore[misc, valid-type]
+        step_commits_last = False
+
+        def step(self, current_time: float, step_size: float) -> bool:
+            self.values["tip_displacement"] = 99.0
+            raise RuntimeError("injected after a write")
+
+    for commits_last in (False, True):
+        WritesThenRaises.step_commits_last = commits_last
+        s = WritesThenRaises(instance_name="writes",
+                             resources=str(ROOT / "src" / "aerodamage" / "case"))
+        s.setup_experiment(0.0)
+        s.enter_initialization_mode()
+        set_values(s, SMALL)
+        s.exit_initialization_mode()
+        before = dict(s.values)
+        assert not s.do_step(0.0, 0.005)
+        assert any("injected after a write" in m.msg for m in s.log_queue)
+        assert s.current_time == 0.0
+        if commits_last:  # the promise broken: nothing restores the write
+            assert s.values["tip_displacement"] == 99.0
+        else:
+            assert s.values == before
