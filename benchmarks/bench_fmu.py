@@ -332,7 +332,11 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]
 #: where = slave class, simulator class, the simulator's module (the names it imported) or a
 #: module of the FMU's bundled aerodamage
 PARTS = (
+    ("fmi2SetReal: GuardedSlave.set_real (the 3 inputs, Python side)", "slave", "set_real"),
+    ("fmi2GetReal: GuardedSlave.get_real (the 11 outputs, Python side)", "slave", "get_real"),
     ("fmi2DoStep: GuardedSlave.do_step (whole step inside the FMU)", "slave", "do_step"),
+    ("  DamagedCompositePlate.step (PlateCore.advance, the outputs committed)", "slave",
+     "step"),
     ("  Simulator.advance", "sim", "advance"),
     ("    Simulator._propagate (response of a segment, chunk by chunk)", "sim", "_propagate"),
     ("      Simulator._grows (new q or damage: growing root? proof of decay, else eig)",
