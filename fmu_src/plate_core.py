@@ -21,8 +21,10 @@ A new output is one line in :data:`OUTPUTS` (the Simulator's ``outputs`` must su
 name): both FMUs declare, fill and document it from there.
 
 The per-step path does no re-validation of the parameters and builds no dict it can avoid:
-three range checks of the inputs, one comparison with the held inputs, the Simulator's
-step and one pass over :data:`OUTPUTS`.
+three interval tests of the inputs, one comparison with the held inputs, the Simulator's
+step, one conversion of each output and one sum that proves the Real ones finite; the
+checked code (check_range's messages, the output-by-output path that keeps a non-finite
+Real) runs only when a test fails.
 """
 
 from __future__ import annotations
