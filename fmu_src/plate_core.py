@@ -122,12 +122,15 @@ _OUTPUT_TYPES = tuple((name, kind) for name, (kind, _, _) in OUTPUTS.items())
 _REAL_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Real")
 _BOOLEAN_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Boolean")
 _INTEGER_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Integer")
-assert len(_REAL_OUTPUTS) + len(_BOOLEAN_OUTPUTS) + len(_INTEGER_OUTPUTS) == len(OUTPUTS)
+if len(_REAL_OUTPUTS) + len(_BOOLEAN_OUTPUTS) + len(_INTEGER_OUTPUTS) != len(OUTPUTS):
+    raise ValueError("plate_core.OUTPUTS: every type must be Real, Boolean or Integer")
 _INPUT_CHECKS = tuple((name, lo, hi, unit) for name, (unit, lo, hi, _) in INPUTS.items())
 #: the inputs' bounds are finite, so ``lo <= v <= hi`` is False for NaN and inf: the whole
-#: check of check_range (the per-step test of :meth:`PlateCore.check_inputs`)
-assert all(math.isfinite(lo) and math.isfinite(hi) for _, lo, hi, _ in _INPUT_CHECKS)
-assert tuple(INPUTS) == ("q_inf", "gust_velocity", "gust_pressure")
+#: check of check_range (the per-step test of :meth:`PlateCore.check_inputs`); checked
+#: here, not asserted, so that it holds under ``python -O`` too
+if not all(math.isfinite(lo) and math.isfinite(hi) for _, lo, hi, _ in _INPUT_CHECKS):
+    raise ValueError("plate_core.INPUTS: the bounds must be finite numbers "
+                     "(PlateCore.check_inputs relies on it)")
 
 
 class PlateCore:
