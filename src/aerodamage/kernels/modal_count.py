@@ -1,0 +1,275 @@
+"""Streaming rainflow damage of many stress signals that are linear in a few modal amplitudes,
+evaluated only where a peak can add damage (the time-domain Simulator's count).
+
+The signals are σ_i(t) = S_i · η(t): row i of a (n_sig, n) stress operator ``sig2`` times the
+modal amplitudes η (n,) sampled at every internal step of the response (n_t samples per
+block, n ~ 16, n_sig ~ 1760 ply stress points). Counting every signal at every sample costs
+n_sig · n_t · n multiply-adds and a dense pass of the rainflow kernel per block; this module
+gives the same damage sums, up to round-off, from a small part of that work.
+
+Why the peaks alone decide the count
+------------------------------------
+With peak driving (``kernels/rainflow.py``: a cycle adds f(σ_max) = max(σ_max - σ_ref, 0)^m,
+exactly 0 below the endurance limit) every rainflow cycle has one peak -- a local maximum of
+the history -- as its maximum, and every interior peak is the maximum of exactly one closed
+cycle or of two residue half cycles. So the rainflow damage sum of a history is
+
+    D = Σ_{interior peaks p} f(p) + ½ f(σ_first)·[falls after it] + ½ f(σ_last)·[rises into it],
+
+whatever the order of the cycles, and the increment of a block of a stream (the count of the
+history up to the block's end less that up to its first row, :func:`rainflow.stream_count`'s
+definition) is Σ f over the peaks at rows 0 .. n_t - 2 (row 0 is judged with the direction
+carried into it) + ½ f(σ_last)·[rising at the end] - ½ f(σ_0)·[rising into row 0]. A
+plateau counts once, as in the kernel. The cycles counted here are the *damaging* ones, those
+with f > 0 (the same formula with f replaced by 1[f > 0]): the fatigue cycles of the law.
+``tests/test_modal_count.py`` checks both against the ASTM E1049 kernel on whole histories.
+
+Where a peak can add damage
+---------------------------
+Only peaks with p >= p_min = max(endurance, σ_ref) (and p > σ_ref) add anything, so:
+
+1. Signals: |σ_i(t)| <= |S_i| · max_t |η(t)| (the modal envelope); a signal whose envelope
+   is below p_min adds exactly 0 in the block and is not evaluated (its carried direction
+   is then stale, which can only matter at a sample below p_min, where f = 0).
+2. Intervals: the stresses of the remaining signals are computed at every ``stride``-th
+   sample (and the last). Between two such samples the modal amplitudes deviate from their
+   linear interpolation by at most dmax_j (componentwise, interval j), so σ_i stays below
+   max(σ_i(c_j), σ_i(c_j+1)) + |S_i| · dmax_j; and the differences Δη_t of consecutive
+   samples lie in the box [lo_j, hi_j], so S_i · Δη_t has the sign of S_i · mid_j wherever
+   |S_i · mid_j| > |S_i| · rad_j (interval arithmetic): σ_i is then strictly monotone over
+   the interval, which has no peak inside. Peaks at the coarse samples between two
+   proven intervals are read from the coarse stresses.
+3. Only the intervals that can reach p_min and are not proven monotone are evaluated at
+   every sample (all such intervals of all signals in one product over the rows they
+   need), and their peaks found there.
+
+The bounds carry a relative margin far above round-off (``MARGIN`` of the envelope), so a
+proof never depends on the last bits; a signal with a plateau (two equal consecutive
+samples) in an evaluated interval is counted from its whole block (exact kernel semantics).
+The answer does not depend on ``stride`` (only the cost does), which the tests check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .rainflow import power
+
+__all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "damage_threshold"]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: default stride of the coarse samples (internal steps; at the default case 1/23 of the
+#: gust period: few intervals to bound, few evaluated near each peak)
+STRIDE = 16
+#: relative margin (of each signal's envelope) added to every bound, far above the
+#: round-off of a stress sample (~n · 1e-16 of the envelope)
+MARGIN = 1e-12
+
+
+def damage_threshold(sigma_ref: float, endurance: float) -> float:
+    """p_min [Pa]: a cycle whose peak is below it adds exactly 0 (f(p) > 0 needs
+    p > σ_ref and p >= endurance)."""
+    return max(float(sigma_ref), float(endurance))
+
+
+def _f(p: FloatArray, exponent: float, sigma_ref: float, endurance: float) -> FloatArray:
+    """f(p) of every peak p: max(p - σ_ref, 0)^m, exactly 0 below the endurance limit."""
+    sb = np.maximum(p - sigma_ref, 0.0)
+    if endurance > 0.0:
+        sb[p < endurance] = 0.0
+    return power(sb, exponent)
+
+
+def _dense(sig: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float,
+           endurance: float) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The increments of whole blocks ``sig`` (n_t, k) (plateaus allowed: the direction of
+    a zero difference is the one before it), the reference semantics of
+    :func:`count_block`; -> (damage, damaging cycles, rising at the end)."""
+    n_t, k = sig.shape
+    d = np.sign(np.diff(sig, axis=0))  # (n_t - 1, k)
+    d = np.vstack([np.where(rising, 1.0, -1.0)[None], d])  # the direction carried into row 0
+    rows = np.arange(n_t)[:, None]
+    last = np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0)
+    carried = np.take_along_axis(d, last, axis=0)  # direction into each row
+    peak = np.zeros((n_t, k), dtype=bool)
+    peak[:-1] = (carried[:-1] > 0.0) & (d[1:] < 0.0)
+    fp = _f(sig, exponent, sigma_ref, endurance)
+    hit = fp > 0.0
+    rise_end = carried[-1] > 0.0
+    added = (fp * peak).sum(axis=0) + 0.5 * (fp[-1] * rise_end - fp[0] * rising)
+    cycles = (hit & peak).sum(axis=0) + 0.5 * ((hit[-1] & rise_end).astype(float)
+                                               - (hit[0] & rising))
+    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), rise_end
+
+
+@lru_cache(maxsize=64)
+def _grid(n_t: int, stride: int) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
+    """The coarse rows c (n_j + 1,) of a block of n_t >= 3 rows (every stride-th row and the
+    last; the last interval has >= 2 differences) and, per interval, as (n_j, 1) columns:
+    its length L, the deviation factor L²/8 and the slope-spread factor L (L - 1)/2."""
+    c = np.append(np.arange(0, n_t - 2, stride), n_t - 1)
+    length = np.diff(c).astype(np.float64)[:, None]
+    for a in (c, length):
+        a.setflags(write=False)
+    dev, spr = 0.125 * length**2, 0.5 * length * (length - 1.0)
+    dev.setflags(write=False)
+    spr.setflags(write=False)
+    return c, length, dev, spr
+
+
+@dataclass(frozen=True)
+class BlockBounds:
+    """Bounds of the modal amplitudes of one block (n_t, n), from its coarse rows.
+
+    c : (n_j + 1,) the coarse rows; eta_c : (n_j + 1, n) their amplitudes; curv : (n_j, n)
+    the largest |second difference| of each mode over each interval (and one beyond its
+    end); envelope : (n,) max_t |η_m(t)| <= envelope_m over the block (from the coarse rows
+    and curv: the deviation from the chord is at most curv·L²/8)."""
+
+    c: NDArray[np.intp]
+    eta_c: FloatArray
+    curv: FloatArray
+    envelope: FloatArray
+
+
+def block_bounds(eta: FloatArray, stride: int = STRIDE) -> BlockBounds:
+    """:class:`BlockBounds` of ``eta`` (n_t >= 3, n) with coarse rows every ``stride``."""
+    n_t, n = eta.shape
+    c, _, dev, _ = _grid(n_t, stride)
+    n_j = c.size - 1
+    dd = np.diff(eta, 2, axis=0)
+    np.abs(dd, out=dd)
+    curv = np.empty((n_j, n))
+    body = (n_j - 1) * stride
+    if n_j > 1:
+        curv[:-1] = dd[:body].reshape(n_j - 1, stride, n).max(axis=1)
+    curv[-1] = dd[body:].max(axis=0)
+    ec = eta.take(c, axis=0)
+    aec = np.abs(ec)
+    envelope = (np.maximum(aec[:-1], aec[1:]) + dev * curv).max(axis=0)
+    return BlockBounds(c, ec, curv, envelope)
+
+
+def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising: BoolArray,
+                exponent: float, sigma_ref: float, endurance: float, *,
+                stride: int = STRIDE, bounds: BlockBounds | None = None
+                ) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """One block of the streaming count of the signals σ = η @ sig2ᵀ (module docstring).
+
+    eta : (n_t, n) modal amplitudes, row 0 the last sample of the previous block (or the
+        first sample); sig2 : (n_sig, n) the stress operator [Pa per unit η] and abs_sig2
+        its absolute values; rising : (n_sig,) whether each signal rose into row 0 (its last
+        non-zero difference before it was > 0); exponent m, sigma_ref σ_ref [Pa], endurance
+        [Pa]: the law (``DamageLaw``); stride >= 1: coarse sample spacing (cost only);
+        bounds: :func:`block_bounds` of eta with this stride, if already computed.
+
+    Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count``), the
+    damaging cycles it adds (cycles with f > 0) and whether each signal rises into the last
+    row (carry it to the next block).
+    """
+    n_t, n = eta.shape
+    n_sig = sig2.shape[0]
+    added = np.zeros(n_sig)
+    cycles = np.zeros(n_sig)
+    rise_out = rising.copy()
+    if n_t < 2 or n_sig == 0:
+        return added, cycles, rise_out
+    law = (exponent, sigma_ref, endurance)
+    p_min = damage_threshold(sigma_ref, endurance)
+    if n_t < 3:  # one difference: no interval to bound
+        return _dense(eta @ sig2.T, rising, *law)
+    b = block_bounds(eta, stride) if bounds is None else bounds
+    c, _, dev_f, spr_f = _grid(n_t, stride)
+    env = abs_sig2 @ b.envelope  # >= |σ_i(t)| over the block
+    reach = env * (1.0 + MARGIN)
+    ci = np.flatnonzero((reach >= p_min) & (reach > sigma_ref))
+    if ci.size == 0:
+        return added, cycles, rise_out
+    s = sig2.take(ci, axis=0)
+    tol = MARGIN * env.take(ci)
+    r0 = rising.take(ci)
+    coarse = b.eta_c @ s.T  # (n_j + 1, k)
+    x = b.curv @ abs_sig2.take(ci, axis=0).T  # (n_j, k): >= |S_i Δ²η| in each interval
+    # over interval j the differences S_i Δη_t stay within spr_f·x / L of the chord's
+    # slope (increments <= x), and σ_i within dev_f·x of the chord (discrete max principle)
+    rise = coarse[1:] - coarse[:-1]
+    spread = spr_f * x + tol
+    up = rise > spread
+    down = rise < -spread
+    top = np.maximum(coarse[:-1], coarse[1:])
+    top += dev_f * x
+    top += tol
+    live = (top >= p_min) & (top > sigma_ref)
+    need = live & ~(up | down)  # (n_j, k): may hold a peak that adds damage
+    # a peak at c_j between two proven intervals (row 0: the carried direction): its
+    # interval j is evaluated too (it finds the peak at its first row)
+    need[1:] |= live[1:] & up[:-1] & down[1:]
+    need[0] |= live[0] & r0 & down[0]
+
+    k = ci.size
+    add = np.zeros(k)
+    cyc = np.zeros(k)
+    r_end = up[-1].copy()  # the direction into the last row where proven
+    flat = np.zeros(k, dtype=bool)
+    cols = np.flatnonzero(need.any(axis=0))
+    if cols.size:
+        nd = need[:, cols]
+        # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs
+        nj = np.flatnonzero(nd.any(axis=1))
+        mark = np.zeros(n_t + 1, dtype=np.int64)
+        np.add.at(mark, np.maximum(c[nj] - 1, 0), 1)
+        np.subtract.at(mark, np.minimum(c[nj + 1] + 2, n_t), 1)
+        rows = np.flatnonzero(np.cumsum(mark[:-1]))
+        fine = eta.take(rows, axis=0) @ s.take(cols, axis=0).T  # (n_r, k')
+        # the positions each signal tests: the rows of its needed intervals, and the end
+        # c_{j+1} of a needed interval j when interval j + 1 is not needed
+        jr = np.minimum(np.searchsorted(c, rows, side="right") - 1, c.size - 2)
+        inner = rows < n_t - 1
+        tested = nd[jr]
+        tested &= inner[:, None]
+        bnd = np.flatnonzero((jr > 0) & (rows == c[jr]) & inner)
+        if bnd.size:
+            tested[bnd] |= nd[jr[bnd] - 1] & ~nd[jr[bnd]]
+        # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else 0, untested)
+        d = np.zeros((rows.size + 1, cols.size))
+        np.subtract(fine[1:], fine[:-1], out=d[1:-1])
+        gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
+        if rows[0] == 0:  # row 0: the direction carried into it
+            d[0] = np.where(r0.take(cols), 1.0, -1.0)
+        else:
+            tested[0] = False
+        tested[gap] = False
+        tested[gap + 1] = False
+        tested[-1] &= rows[-1] < n_t - 1
+        d_l, d_r = d[:-1], d[1:]
+        flat_c = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
+        pk = tested & (d_l > 0.0) & (d_r < 0.0)
+        kk, ii = np.nonzero(pk)
+        if ii.size:
+            fp = _f(fine[kk, ii], *law)
+            add[cols] = np.bincount(ii, weights=fp, minlength=cols.size)
+            cyc[cols] = np.bincount(ii, weights=(fp > 0.0).astype(float),
+                                    minlength=cols.size)
+        if rows[-1] == n_t - 1:  # the last interval needed: its last difference
+            last = nd[-1]
+            flat_c |= last & (d[-2] == 0.0)
+            r_end[cols] = np.where(last, d[-2] > 0.0, r_end[cols])
+        flat[cols] = flat_c
+    # an unproven, not needed last interval has σ_last < p_min: its direction is irrelevant
+    ends = _f(coarse[[0, -1]], *law)
+    add += 0.5 * (ends[1] * r_end - ends[0] * r0)
+    hit = ends > 0.0
+    cyc += 0.5 * ((hit[1] & r_end).astype(float) - (hit[0] & r0))
+    if flat.any():  # a plateau: the whole block of those signals, exact semantics
+        fi = np.flatnonzero(flat)
+        add[fi], cyc[fi], r_end[fi] = _dense(eta @ s[fi].T, r0[fi], *law)
+    added[ci] = np.maximum(add, 0.0)
+    cycles[ci] = np.maximum(cyc, 0.0)
+    rise_out[ci] = r_end
+    return added, cycles, rise_out
