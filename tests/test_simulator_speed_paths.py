@@ -1,9 +1,8 @@
 """The Simulator's fast paths (issue 10) against the exact paths they replace.
 
-* ``rainflow.stream_count`` (reversals found in one pass, only those counted) is
-  bit-identical to ``rainflow.stream_count_dense`` (the rainflow kernel on the whole
-  block): on the Simulator's own blocks and on random blocks with plateaus, constant and
-  monotone signals.
+* ``modal_count.count_block`` (the stresses evaluated only where a peak can add damage)
+  gives the damage of ``rainflow.stream_count_dense`` (the rainflow kernel on every stress
+  of the block) on the Simulator's own blocks, at λ̄ = 18 and near flutter.
 * ``dynamics.certainly_decays`` never claims decay for a system whose eigenvalues say it
   grows or is marginal, and proves it for the decaying operating systems of the default
   case; the Simulator's growth check (the n x n eigenvalues of K first, then the
@@ -12,13 +11,16 @@
   constructor.
 * The approximations, each against the exact path (a setting of 0): the stress points
   skipped by ``count_tolerance`` miss less than ε of the largest point's damage (the stated
-  bound holds on the real blocks: the skipped points counted exactly add less); the
+  bound holds on the real blocks of a law without an endurance limit: the skipped points
+  counted exactly add less); the
   Hermite-interpolated operators of ``operator_tolerance`` are within their measured error
   of ``held_harmonic_operator`` at any λ̄, and a q∞ ramp run with both agrees with the exact
   run to far below the tests' tolerances.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,16 +34,13 @@ from aerodamage.analysis.simulator import (
     SimulatorSettings,
 )
 from aerodamage.case.loader import load_case
-from aerodamage.kernels import dynamics, rainflow
+from aerodamage.kernels import dynamics, modal_count, rainflow
+from aerodamage.kernels.damage import DamageLaw
 from aerodamage.model.plant import grows, operating_system
 
 
 def _args(sim: Simulator, seq: np.ndarray) -> tuple[np.ndarray, float, float, float]:
     return seq, sim.law.exponent, sim.law.sigma_ref, sim.law.endurance
-
-
-def _same(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 @pytest.fixture(scope="module")
@@ -52,37 +51,39 @@ def sim() -> Simulator:
     return s
 
 
-def test_stream_count_is_bit_identical_on_simulator_blocks(sim: Simulator) -> None:
-    s = sim._s
-    sig2 = sim._ops(s)[1]
-    reversal = s.reversal
-    for _ in range(3):
-        for _ in range(12):
-            sim.advance(0.002)
-        st = sim._s
-        eta = np.concatenate(st.buffer, axis=0)
-        seq = np.vstack([reversal[None], eta @ sig2.T])
-        fast = rainflow.stream_count(*_args(sim, seq))
-        dense = rainflow.stream_count_dense(*_args(sim, seq))
-        assert _same(fast, dense)
-        reversal = fast[2]
-
-
-def test_stream_count_is_bit_identical_on_random_blocks(sim: Simulator) -> None:
-    rng = np.random.default_rng(10)
-    for trial in range(400):
-        m, n_sig = int(rng.integers(3, 60)), int(rng.integers(1, 40))
-        x = rng.normal(size=(m, n_sig)) * 1e7
-        if trial % 3 == 0:
-            x = np.round(x, -7)  # plateaus and repeated values
-        if trial % 5 == 0:
-            x[:, 0] = 3.0e6  # a constant signal
-        if trial % 7 == 0:
-            x = np.cumsum(np.abs(x), axis=0)  # monotone signals
-        if trial % 11 == 0:
-            x[0] = x[1]  # carried reversal equal to the first sample
-        assert _same(rainflow.stream_count(*_args(sim, x)),
-                     rainflow.stream_count_dense(*_args(sim, x))), trial
+@pytest.mark.parametrize("lam", [18.0, 19.8])
+def test_count_equals_the_dense_count_on_simulator_blocks(lam: float) -> None:
+    """The Simulator's own blocks (the ~340 samples of 1760 signals buffered before each of
+    four damage updates, with the directions the Simulator carries into them): the damage
+    and the carried directions ``count_block`` gives equal the dense count of every stress
+    of the block (``stream_count_dense``, and ``modal_count``'s reference semantics)."""
+    case = load_case("paper-cantilever")
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(lam))
+    law = sim.law
+    hit = 0
+    for _ in range(4):
+        for _ in range(24):  # the update every 0.05 s comes with the 25th step
+            assert sim.advance(0.002)
+        s = sim._s
+        _, sig2, abs_sig2 = sim._ops(s)
+        eta = np.concatenate(s.buffer, axis=0)
+        sigma = eta @ sig2.T
+        reversal = np.where(s.rising, sigma[0] - 1.0, sigma[0] + 1.0)  # the same direction
+        dense = rainflow.stream_count_dense(np.vstack([reversal[None], sigma]),
+                                            law.exponent, law.sigma_ref, law.endurance)[0]
+        added, _, rising = modal_count.count_block(eta, sig2, abs_sig2, s.rising,
+                                                   law.exponent, law.sigma_ref,
+                                                   law.endurance)
+        np.testing.assert_allclose(added, dense, rtol=1e-10,
+                                   atol=1e-12 * max(dense.max(), 1e-300))
+        live = np.abs(sig2) @ np.abs(eta).max(axis=0) >= law.endurance
+        rise_end = sigma[-1] > sigma[-2]
+        assert np.array_equal(rising[live & (sigma[-1] >= law.endurance)],
+                              rise_end[live & (sigma[-1] >= law.endurance)])
+        hit += int((dense > 0.0).sum())
+        assert sim.advance(0.002)
+    assert hit > 100  # peaks above the endurance limit were counted
 
 
 def test_certainly_decays_never_contradicts_the_eigenvalues() -> None:
@@ -131,7 +132,7 @@ def test_operating_system_equals_the_checked_constructor(sim: Simulator) -> None
 
 
 # ------------------------------------------------------------------ the approximations
-def _settings(**kw: float) -> SimulatorSettings:
+def _settings(**kw: Any) -> SimulatorSettings:
     return SimulatorSettings(**kw)  # type: ignore[arg-type]
 
 
@@ -150,56 +151,67 @@ def test_eigenvalues_uniform_damping_are_those_of_a() -> None:
         assert dist.min(axis=0).max() < tol and dist.min(axis=1).max() < tol
 
 
+_NO_ENDURANCE = DamageLaw(endurance=0.0)  # every tensile peak adds: the screen matters
+
+
 def test_skipped_points_miss_less_than_the_stated_bound() -> None:
-    """On the Simulator's own blocks (λ̄ = 18 and 19.5, built-in gust): the points that
-    ``_screen`` skips, counted exactly, add less than ε times the largest increment of the
-    block -- the docstring's bound -- and their stress never exceeds the ellipsoid bound."""
+    """On the Simulator's own blocks (λ̄ = 18 and 19.5, built-in gust, a law without an
+    endurance limit): the points that ``count_tolerance`` skips, counted exactly, add less
+    than ε times the largest increment of the block -- the docstring's bound -- and no point
+    adds more than its damage bound."""
     case = load_case("paper-cantilever")
     eps = 1e-4
     checked = 0
     for lam in (18.0, 19.5):
-        sim = Simulator(case, _settings(count_tolerance=eps))
+        sim = Simulator(case, _settings(count_tolerance=eps, damage=_NO_ENDURANCE))
         sim.set_inputs(q_pa=case.q_of_lambda(lam))
         for _ in range(4):
             for _ in range(24):
                 assert sim.advance(0.002)
             s = sim._s
             eta = np.concatenate(s.buffer, axis=0)
-            sig2 = sim._ops(s)[1]
-            screen = sim._screen(s, eta, sig2)
-            assert screen is not None
-            keep, bound = screen
-            sigma = eta @ sig2.T
-            full = rainflow.stream_count(np.vstack([s.reversal[None], sigma]),
-                                         sim.law.exponent, sim.law.sigma_ref,
-                                         sim.law.endurance)[0]
-            skipped = ~keep & (bound < eps * full[keep].max())
-            assert skipped.sum() > 100  # the screen does skip
-            assert np.all(full[skipped] < eps * full.max())
+            _, sig2, abs_sig2 = sim._ops(s)
+            env = abs_sig2 @ modal_count.block_bounds(eta).envelope
+            subset = sim._counted(s, eta.shape[0], env)
+            assert subset is not None
+            law = sim.law
+            full = modal_count.count_block(eta, sig2, abs_sig2, s.rising, law.exponent,
+                                           law.sigma_ref, law.endurance)[0]
+            bound = sim._damage_bound(eta.shape[0], env)
             assert np.all(full <= bound * (1 + 1e-9))  # the bound holds for every point
+            late = sim._late(s, eta.shape[0], env, subset, float(full[subset].max()))
+            skipped = np.setdiff1d(np.arange(full.size), np.concatenate([subset, late]))
+            assert skipped.size > 100  # the screen does skip
+            assert np.all(full[skipped] < eps * full.max())
             assert sim.advance(0.002)  # the update: counted with the screen
             checked += 1
     assert checked == 8
 
 
 def test_screened_count_agrees_with_the_exact_count() -> None:
-    """ξ after 0.6 s (12 updates) with count_tolerance 1e-4 against 0 (every point): the
-    cycles equal, every ξ within 1e-4 of the largest growth, the largest ξ within 1e-6."""
+    """ξ after 0.6 s (12 updates) with count_tolerance 1e-4 against 0 (every point), a law
+    without an endurance limit: the cycles equal, every ξ within 1e-4 of the largest growth,
+    the largest ξ within 1e-6; with the case's law (endurance 7 MPa) the screen skips no
+    point that can add damage and the runs are identical."""
     case = load_case("paper-cantilever")
-    runs = []
-    for eps in (0.0, 1e-4):
-        sim = Simulator(case, _settings(count_tolerance=eps, time_scale=1e3))
-        sim.set_inputs(q_pa=case.q_of_lambda(19.0))
-        assert sim.advance(0.6)
-        runs.append(sim)
-    exact, fast = runs
-    growth = exact.xi - exact._xi0
-    assert growth.max() > 1e-3
-    assert fast.outputs["cycles"] == exact.outputs["cycles"]
-    # the largest point is counted exactly; it differs only through the stiffness of the
-    # skipped points (their damage below 1e-4 of its own)
-    assert fast.outputs["xi_max"] == pytest.approx(exact.outputs["xi_max"], rel=1e-6)
-    assert np.abs(fast.xi - exact.xi).max() <= 1e-4 * growth.max()
+    for law, same in ((_NO_ENDURANCE, False), (None, True)):
+        runs = []
+        for eps in (0.0, 1e-4):
+            sim = Simulator(case, _settings(count_tolerance=eps, time_scale=1e3, damage=law))
+            sim.set_inputs(q_pa=case.q_of_lambda(19.0))
+            assert sim.advance(0.6)
+            runs.append(sim)
+        exact, fast = runs
+        growth = exact.xi - exact._xi0
+        assert growth.max() > 1e-3
+        assert fast.outputs["cycles"] == exact.outputs["cycles"]
+        if same:
+            assert fast.outputs == exact.outputs and np.array_equal(fast.xi, exact.xi)
+            continue
+        # the largest point is counted exactly; it differs only through the stiffness of the
+        # skipped points (their damage below 1e-4 of its own)
+        assert fast.outputs["xi_max"] == pytest.approx(exact.outputs["xi_max"], rel=1e-6)
+        assert np.abs(fast.xi - exact.xi).max() <= 1e-4 * growth.max()
 
 
 @pytest.mark.parametrize("lam", [0.7, 3.3, 12.25, 18.0, 18.37, 19.6, 20.1])

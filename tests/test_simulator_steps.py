@@ -38,8 +38,6 @@ from aerodamage.analysis.simulator import Simulator, SimulatorSettings, Simulato
 from aerodamage.case import schema
 from aerodamage.case.loader import load_case
 from aerodamage.checks import InvalidValueError
-from aerodamage.kernels import rainflow
-from aerodamage.kernels.damage import DamageLaw
 from aerodamage.model.plant import build_plant
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -91,7 +89,7 @@ _INJECT = [
     # (module attribute, call that fails): inside the second damage update's rainflow count,
     # the third flutter re-evaluation, the growth of the second update, a new step operator
     # after a refresh
-    ("rainflow.stream_count", 2),
+    ("modal_count.count_block", 2),
     ("flutter_estimate", 3),
     ("damage.grow", 2),
     ("dynamics.held_harmonic_operator", 2),
@@ -132,7 +130,7 @@ def test_a_failure_mid_step_leaves_the_state_bit_identical(
     assert sim.outputs == ref.outputs
     a, b = sim.get_state()["state"], ref.get_state()["state"]  # (plants: equal, not the same)
     assert np.array_equal(a.x, b.x) and np.array_equal(a.xi, b.xi)
-    assert np.array_equal(a.reversal, b.reversal) and a.cycles == b.cycles
+    assert np.array_equal(a.rising, b.rising) and a.cycles == b.cycles
     assert a.damage_version == b.damage_version >= 4
 
 
@@ -315,54 +313,6 @@ def test_damage_that_lowers_the_flutter_boundary_fails_inside_a_long_step() -> N
 
 
 # ----------------------------------------------------------------- streaming rainflow
-def _stream(hist: np.ndarray, cuts: np.ndarray, law: DamageLaw
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """Count ``hist`` (n_t, S) block by block as the Simulator does (blocks overlap by one
-    sample, the last reversal carried): total damage and cycles of every signal (S,)."""
-    reversal = hist[0].copy()
-    damage = np.zeros(hist.shape[1])
-    cycles = np.zeros(hist.shape[1])
-    edges = [0, *sorted(set(int(c) for c in cuts)), hist.shape[0] - 1]
-    for i, j in zip(edges[:-1], edges[1:], strict=True):
-        if j <= i:
-            continue
-        seq = np.concatenate([reversal[None], hist[i:j + 1]])
-        added, counted, reversal = rainflow.stream_count(seq, law.exponent, law.sigma_ref,
-                                                         law.endurance)
-        damage += added
-        cycles += counted
-    return damage, cycles
-
-
-@pytest.mark.parametrize("seed", range(6))
-def test_streaming_rainflow_equals_the_count_of_the_whole_history(seed: int) -> None:
-    """However the history is cut into blocks, the increments add up to the rainflow count of
-    the whole history (damage and cycles of every signal, ``kernels/rainflow.py``): nothing
-    straddling a cut is lost or counted twice. Histories with integer values (ties and
-    plateaus), constant signals, and smooth sums of sines; cuts anywhere, also every
-    sample."""
-    rng = np.random.default_rng(seed)
-    n_t, n_sig = 400, 12
-    t = np.arange(n_t)[:, None] * 0.01
-    smooth = (np.sin(7.0 * t + rng.uniform(0, 6, n_sig)) * rng.uniform(0.5, 2.0, n_sig)
-              + 0.2 * np.sin(41.0 * t + rng.uniform(0, 6, n_sig)))
-    ties = rng.integers(-3, 4, size=(n_t, n_sig)).astype(float)
-    ties[:, 0] = 2.0  # constant
-    ties[100:180, 1] = ties[100, 1]  # a long plateau
-    ties[:50, 2] = 0.0  # a plateau at the start
-    # seeds 3-5 with an endurance cut-off (issue 11) inside the stress range
-    law = DamageLaw(sigma_ref=0.5 if seed % 2 else 0.0, endurance=0.0 if seed < 3 else 1.0)
-    for hist in (smooth, ties):
-        whole = rainflow.rainflow_damage_sum(hist, law.exponent, threshold=law.sigma_ref,
-                                             endurance=law.endurance)
-        counts = [float(rainflow.rainflow_cycles(hist[:, j])[2].sum()) for j in range(n_sig)]
-        for cuts in (rng.integers(1, n_t - 1, 30), np.arange(1, n_t - 1),
-                     np.array([n_t // 2])):
-            total, cycles = _stream(hist, cuts, law)
-            np.testing.assert_allclose(total, whole, rtol=1e-11, atol=1e-12 * whole.max())
-            assert cycles.tolist() == counts
-
-
 def test_cycles_are_counted_once_whatever_the_update_interval() -> None:
     """A steady gust response counts one cycle per gust period at the most damaging point
     (19 in 1 s at 120 rad/s from the periodic state), for update intervals shorter and

@@ -113,31 +113,43 @@ class PeriodResponse:
     strength_index: float | None = None
 
 
+def material_stress_operators(plant: Plant, ops: StressOperators) -> FloatArray:
+    """(n_elem, n_gp, n_ply, 3, n) material-axis ply stress operators (σ1, σ2, τ12) [Pa per
+    unit η]: the plate-axis ``ops.ply_xy`` turned by T(θ) of each ply."""
+    t = stress_transform(plant.case.layup.theta)  # (n_ply, 3, 3): plate -> material axes
+    return np.asarray(np.einsum("kij,egkjm->egkim", t, ops.ply_xy, optimize=True))
+
+
 def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: FloatArray, *,
-                   at_least: float | None = None) -> float:
+                   at_least: float | None = None, ops12: FloatArray | None = None,
+                   abs_ops12: FloatArray | None = None,
+                   envelope: FloatArray | None = None) -> float:
     """The largest Hashin (1980) index of the damaged plies (``failure.ply_strength_index``:
     residual Y_T(ξ), S(ξ)) over the modal amplitudes ``eta`` (n_t, n) [m], at every element,
-    Gauss point and ply, from the plate-axis stress operators ``ops.ply_xy`` turned into
-    material axes (σ1, σ2, τ12) [Pa] with T(θ) of each ply. Failure at >= 1.
+    Gauss point and ply, from the material-axis stress operators
+    (:func:`material_stress_operators`, or ``ops12`` if given). Failure at >= 1.
 
     ``at_least``: first two upper bounds (``failure.hashin_upper_bound``), from the modal
-    envelope (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed) and then from the
-    extreme values of each stress component over the samples; if one is below ``at_least``,
-    it is returned instead of the exact index (the Simulator's screen: it only asks whether
-    the index reached 1)."""
+    envelope (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed; ``envelope`` (n,) may
+    give a bound of max_t |η_m| and ``abs_ops12`` (n_elem·n_gp·n_ply·3, n) the operators'
+    absolute values) and then from the extreme values of each stress component over the
+    samples; if one is below ``at_least``, it is returned instead of the exact index (the
+    Simulator's screen: it only asks whether the index reached 1)."""
     case = plant.case
     strengths = case.failure.strengths
     if strengths is None:
         fail("failure.strengths", "the ply strengths (for a strength index)", None)
-    t = stress_transform(case.layup.theta)  # (n_ply, 3, 3): plate -> material axes
-    ops12 = np.einsum("kij,egkjm->egkim", t, ops.ply_xy, optimize=True)
+    if ops12 is None:
+        ops12 = material_stress_operators(plant, ops)
     xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
+    shape = ops12.shape[:-1]
     if at_least is not None:
-        env = np.abs(ops12) @ np.abs(eta).max(axis=0)  # (n_elem, n_gp, n_ply, 3)
+        amp = np.abs(eta).max(axis=0) if envelope is None else envelope
+        flat = np.abs(ops12).reshape(-1, ops12.shape[-1]) if abs_ops12 is None else abs_ops12
+        env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)
         bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
         if bound < at_least:
             return bound
-    shape = ops12.shape[:-1]
     s12 = (eta @ ops12.reshape(-1, ops12.shape[-1]).T).reshape((eta.shape[0], *shape))
     if at_least is not None:
         bound = failure.hashin_upper_bound(strengths, case.material, s12.max(axis=0),

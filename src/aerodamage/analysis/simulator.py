@@ -104,13 +104,12 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import InvalidValueError, check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics, failure, flutter, rainflow
+from ..kernels import aero, damage, dynamics, failure, flutter, modal_count, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
@@ -126,7 +125,7 @@ from ..model.plant import (
     stress_operators,
     transfer,
 )
-from .evolution import gust_pressure_per_unit, strength_index
+from .evolution import gust_pressure_per_unit, material_stress_operators, strength_index
 from .stability import FlutterEstimate, flutter_estimate
 
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "DECAY_MARGIN",
@@ -262,9 +261,11 @@ class SimulatorState:
     n_updates : damage updates done (the next at (n_updates + 1) · flutter_update_interval);
     buffer : modal amplitudes (blocks of rows (n_t, n)) not counted yet, the first row the
     last sample counted; n_buffered : their number of rows;
-    reversal : (n_sig,) σ2 [Pa] of every signal at its last reversal before that sample;
-    damage_total, signal_cycles : (n_sig,) rainflow damage sum and cycles of every signal
-    since the start (``cycles`` is time_scale x those of the signal with the most damage);
+    rising : (n_sig,) whether each signal rose into that sample (its last non-zero
+    difference was > 0; ``kernels/modal_count.py``);
+    damage_total, signal_cycles : (n_sig,) rainflow damage sum and damaging cycles (those
+    whose peak adds damage) of every signal since the start (``cycles`` is time_scale x
+    those of the signal with the most damage);
     dsum : (n_elem, n_gp, n_ply) rainflow damage sum counted since the last update;
     max_sigma2 : largest transverse ply stress at the end of the last step [Pa];
     damage_version : counter of operator refreshes; token : key of the operators in the
@@ -292,7 +293,7 @@ class SimulatorState:
     n_updates: int = 0
     buffer: tuple[FloatArray, ...] = ()
     n_buffered: int = 0
-    reversal: FloatArray = field(default_factory=lambda: np.zeros(0))
+    rising: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     damage_total: FloatArray = field(default_factory=lambda: np.zeros(0))
     signal_cycles: FloatArray = field(default_factory=lambda: np.zeros(0))
     dsum: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -411,7 +412,6 @@ class Simulator:
         self._xi0 = damage_field(self._plant0.model, case.xi_uniform)
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache = _Cache(CACHE_BYTES)
-        self._work = np.empty(0)
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
         self._sigma_end: tuple[FloatArray | None, int, float, FloatArray] = \
             (None, -1, 0.0, np.zeros(0))
@@ -735,14 +735,26 @@ class Simulator:
                 self.case.gust.omega / self.case.omega0, rows))
         return hit
 
-    def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray]:
-        """Stress operators of the operators' damage state and σ2 as an (n_sig, n) matrix."""
+    def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray, FloatArray]:
+        """Stress operators of the operators' damage state, σ2 as an (n_sig, n) matrix and its
+        absolute values (for the count's bounds)."""
         key = ("ops", s.token)
         hit = self._cache.get(key)
         if hit is None:
             ops = stress_operators(s.plant, s.xi_ops)
-            hit = self._cache.put(key, (ops, np.ascontiguousarray(
-                ops.sigma2.reshape(-1, s.plant.n))))
+            sig2 = np.ascontiguousarray(ops.sigma2.reshape(-1, s.plant.n))
+            hit = self._cache.put(key, (ops, sig2, np.abs(sig2)))
+        return hit
+
+    def _material_ops(self, s: SimulatorState) -> tuple[FloatArray, FloatArray]:
+        """The material-axis stress operators of the operators' damage state
+        (``evolution.material_stress_operators``) and their absolute values, flattened to
+        (n_sig * 3, n) (for the envelope bound of the ply-strength index)."""
+        key = ("ops12", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
+            ops12 = material_stress_operators(s.plant, self._ops(s)[0])
+            hit = self._cache.put(key, (ops12, np.abs(ops12).reshape(-1, s.plant.n)))
         return hit
 
     # ------------------------------------------------- steady responses, initial state
@@ -782,25 +794,23 @@ class Simulator:
         return x
 
     def _initial_condition(self, s: SimulatorState) -> None:
-        """Set x, the buffer, the carried reversals and max_sigma2 of ``s`` (at time 0) to
+        """Set x, the buffer, the carried directions and max_sigma2 of ``s`` (at time 0) to
         rest or to the periodic state of the built-in gust at s.q."""
         n = s.plant.n
         sig2 = self._ops(s)[1]
         x = np.zeros(2 * n)
-        reversal = np.zeros(sig2.shape[0])
+        rising = np.zeros(sig2.shape[0], dtype=bool)
         if (self.settings.initial_state == "periodic" and self._gust_amplitude(s.q) != 0.0
                 and s.q * self._lam_per_q < s.flutter.lam_fl):  # beyond flutter: no such state
             x = self._steady(s, 0.0, held=False)
-            # σ(t) = Re(σ̂ e^{i Ω t}); its last reversal before t = 0 is the trough -|σ̂| if
-            # it rises at 0, the peak +|σ̂| if it falls (-σ(0) at a reversal)
+            # σ(t) = Re(σ̂ e^{i Ω t}) rises into t = 0 where dσ/dt = -Ω Im σ̂ > 0 (its last
+            # reversal was the trough of that periodic past)
             sh = sig2 @ (self._gust_amplitude(s.q) * self._unit_responses(s)[0])
-            slope = -sh.imag
-            reversal = np.where(slope > 0.0, -np.abs(sh),
-                                np.where(slope < 0.0, np.abs(sh), -sh.real))
+            rising = -sh.imag > 0.0
         s.x = x
         s.buffer = (x[None, :n].copy(),)
         s.n_buffered = 1
-        s.reversal = reversal
+        s.rising = rising
         s.max_sigma2 = float((sig2 @ x[:n]).max())
 
     # --------------------------------------------------------------------- stepping
@@ -922,134 +932,98 @@ class Simulator:
         s.failure = message
         return False
 
-    def _count(self, s: SimulatorState) -> None:
-        """Rainflow-count the buffered response into ``s.dsum``, the lifetime damage and
+    def _count(self, s: SimulatorState) -> FloatArray | None:
+        """Count the buffered response into ``s.dsum``, the lifetime damage and damaging
         cycles of every signal, and ``s.cycles`` (time_scale x the cycles of the signal with
-        the most damage); streaming: the result does not depend on how the history is cut.
-        Only the signals :meth:`_screen` keeps are counted (all with count_tolerance 0).
-        The buffer keeps its last sample."""
-        eta = np.concatenate(s.buffer, axis=0)
-        if eta.shape[0] < 2:
-            return
-        sig2 = self._ops(s)[1]
-        screen = self._screen(s, eta, sig2)
-        if screen is None:
-            added, counted, reversal = self._count_signals(s, eta, sig2, None)
-            s.dsum = s.dsum + added.reshape(s.dsum.shape)
-            s.reversal = reversal
-            s.damage_total = s.damage_total + added
-            s.signal_cycles = s.signal_cycles + counted
-        else:
-            keep, bound = screen
-            idx = np.flatnonzero(keep)
-            added, counted, reversal = self._count_signals(s, eta, sig2, idx)
-            # a-posteriori: the skipped signals' bounds against the largest increment
-            late = np.flatnonzero(~keep & (bound >= self.settings.count_tolerance *
-                                           float(added.max(initial=0.0))))
-            if late.size:
-                more = self._count_signals(s, eta, sig2, late)
-                idx = np.concatenate([idx, late])
-                added, counted, reversal = (np.concatenate([a, b]) for a, b in
-                                            zip((added, counted, reversal), more, strict=True))
-            dsum = s.dsum.reshape(-1).copy()  # never in place: states share arrays
-            dsum[idx] += added
-            s.dsum = dsum.reshape(s.dsum.shape)
-            rev, total, cyc = s.reversal.copy(), s.damage_total.copy(), s.signal_cycles.copy()
-            rev[idx] = reversal
-            total[idx] += added
-            cyc[idx] += counted
-            s.reversal, s.damage_total, s.signal_cycles = rev, total, cyc
+        the most damage); streaming (``kernels/modal_count.py``, exact up to round-off): the
+        result does not depend on how the history is cut. With count_tolerance ε > 0 a
+        signal is skipped where its damage bound is below ε times the largest increment
+        (:meth:`_counted`). The buffer keeps its last sample. Returns the modal envelope
+        (n,) of the counted samples (max_t |η_m| <= it), None if there were none."""
+        eta = np.concatenate(s.buffer, axis=0) if len(s.buffer) > 1 else s.buffer[0]
+        n_t = eta.shape[0]
+        if n_t < 2:
+            return None
+        sig2, abs_sig2 = self._ops(s)[1:]
+        law = self.law
+        rows = max(16, COUNT_BYTES // (8 * sig2.shape[0]))
+        added = np.zeros(sig2.shape[0])
+        counted = np.zeros(sig2.shape[0])
+        rising = s.rising
+        envelope = np.zeros(eta.shape[1])
+        i = 0
+        while i < n_t - 1:  # pieces sharing their boundary row
+            j = min(n_t - 1, i + rows)
+            piece = eta[i:j + 1]
+            bounds = modal_count.block_bounds(piece) if piece.shape[0] >= 3 else None
+            env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
+            np.maximum(envelope, env_mode, out=envelope)
+            subset = self._counted(s, piece.shape[0], abs_sig2 @ env_mode)
+            a, c, rising = modal_count.count_block(
+                piece, sig2, abs_sig2, rising, law.exponent, law.sigma_ref, law.endurance,
+                bounds=bounds, subset=subset)
+            if subset is not None:  # a posteriori: skipped signals against the increment
+                late = self._late(s, piece.shape[0], abs_sig2 @ env_mode, subset,
+                                  float(a.max(initial=0.0)))
+                if late.size:
+                    a2, c2, r2 = modal_count.count_block(
+                        piece, sig2, abs_sig2, s.rising if i == 0 else rising,
+                        law.exponent, law.sigma_ref, law.endurance, bounds=bounds,
+                        subset=late)
+                    a, c = a + a2, c + c2
+                    rising = rising.copy()
+                    rising[late] = r2[late]
+            added += a
+            counted += c
+            i = j
+        s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share arrays
+        s.rising = rising
+        s.damage_total = s.damage_total + added
+        s.signal_cycles = s.signal_cycles + counted
         total = s.damage_total
         if total.max() > 0.0:
             s.cycles = self.settings.time_scale * float(s.signal_cycles[int(np.argmax(total))])
         s.buffer = (eta[-1:].copy(),)
         s.n_buffered = 1
+        return envelope
 
-    def _count_signals(self, s: SimulatorState, eta: FloatArray, sig2: FloatArray,
-                       idx: NDArray[np.intp] | None) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The streaming count of the block ``eta`` (n_t, n) for the signals ``idx`` (None:
-        all), in pieces of at most COUNT_BYTES: (damage added, cycles added, last reversal)."""
-        rev = s.reversal if idx is None else s.reversal[idx]
-        sig = sig2 if idx is None else sig2[idx]
-        n_t, n_s = eta.shape[0], sig.shape[0]
-        rows = min(_COUNT_ROWS_MAX, max(2, COUNT_BYTES // (8 * n_s)))
+    def _damage_bound(self, n_t: int, env: FloatArray) -> FloatArray:
+        """(n_sig,) a bound of the damage each signal can add over a block of n_t samples
+        whose stresses stay below ``env`` (n_sig,) [Pa]: at most n_t / 2 + 1 peaks, each
+        adding at most f(env) (the law's σ̄^m, 0 below the endurance limit)."""
         law = self.law
-        added = np.zeros(n_s)
-        counted = np.zeros(n_s)
-        i = 0
-        while i < n_t - 1:
-            j = min(n_t - 1, i + rows)
-            seq = self._scratch(j - i + 2, n_s)
-            seq[0] = rev
-            np.matmul(eta[i:j + 1], sig.T, out=seq[1:])
-            a, c, rev = rainflow.stream_count(seq, law.exponent, law.sigma_ref,
-                                              law.endurance)
-            added = added + a
-            counted = counted + c
-            i = j
-        return added, counted, rev
+        sb = np.maximum(env - law.sigma_ref, 0.0)
+        if law.endurance > 0.0:
+            sb[env < law.endurance] = 0.0
+        return (0.5 * n_t + 1.0) * rainflow.power(sb, law.exponent)
 
-    def _screen(self, s: SimulatorState, eta: FloatArray,
-                sig2: FloatArray) -> tuple[NDArray[np.bool_], FloatArray] | None:
-        """Which signals to count in the block ``eta`` (n_t, n): (keep (n_sig,), bound
-        (n_sig,)), or None to count all (``count_tolerance`` 0, or nothing to skip).
-
-        Error bound. The stresses are computed at every SCREEN_STRIDE-th sample (and the
-        last); every other sample η_t differs from its nearest such sample by d_t, and all
-        d_t lie in the ellipsoid dᵀ G⁻¹ d <= c (G = Σ d_t d_tᵀ + a tiny ridge, c the largest
-        dᵀ G⁻¹ d), so (Cauchy-Schwarz) every stress of signal i in the block is at most
-        u_i = max of its coarse samples + sqrt(c · S_i G S_iᵀ), S_i its row of σ2. With its
-        carried reversal r_i, the block can add at most
-        B_i = ½ n_t max(max(u_i, r_i) - σ_ref, 0)^m to its damage sum (at most n_t ranges
-        in the block, each at most a half cycle weighing its peak's σ̄^m; peak driving).
-        :meth:`_count` counts the signals kept here -- those with B_i >= ε · (half a cycle
-        at the largest coarse stress of the signal with the largest u), ε =
-        ``count_tolerance``, and the one with the most damage so far (whose cycles are
-        ``cycles``) -- and then, a posteriori, every skipped one whose B_i >= ε · A, A the
-        largest increment counted. So a skipped signal misses less than ε times the largest
-        point's damage of the block. It keeps its carried reversal (r_i <= u_i: its later
-        count misses only the block's small cycles, within the same bound). Cost: the
-        stresses of 1/SCREEN_STRIDE of the samples and a (n_sig, n) x (n, n) product."""
+    def _counted(self, s: SimulatorState, n_t: int,
+                 env: FloatArray) -> NDArray[np.intp] | None:
+        """The signals to count in a block of n_t samples (None: all of them): with
+        count_tolerance ε > 0, those whose damage bound (:meth:`_damage_bound`) is at least
+        ε times a quarter of the largest bound's (a provisional scale: the a-posteriori
+        check of :meth:`_count` compares with the largest increment counted), and the one
+        with the most damage so far (whose cycles are ``cycles``)."""
         eps = self.settings.count_tolerance
-        n_sig, n = sig2.shape
-        n_t = eta.shape[0]
-        if eps == 0.0 or n_sig < 64:
+        if eps == 0.0:
             return None
-        coarse = np.arange(0, n_t + SCREEN_STRIDE - 1, SCREEN_STRIDE)
-        coarse[-1] = n_t - 1  # the last sample is always one
-        near = coarse[np.minimum(np.searchsorted(coarse, np.arange(n_t) - SCREEN_STRIDE // 2),
-                                 coarse.size - 1)]
-        d = eta - eta[near]
-        g = d.T @ d
-        g[np.diag_indices(n)] += 1e-12 * max(float(np.trace(g)), 1e-300) / n + 1e-300
-        try:
-            chol = np.linalg.cholesky(g)
-        except np.linalg.LinAlgError:
+        bound = self._damage_bound(n_t, env)
+        top = float(bound.max(initial=0.0))
+        if top == 0.0:
             return None
-        w = sla.solve_triangular(chol, d.T, lower=True, check_finite=False)  # L⁻¹ d_t
-        c = float(np.max(np.einsum("ij,ij->j", w, w)))
-        sl = sig2 @ chol  # S_i d_t <= ||S_i L|| sqrt(c)
-        spread = np.sqrt(c * np.einsum("ij,ij->i", sl, sl))
-        peak_c = (eta[coarse] @ sig2.T).max(axis=0)
-        upper = (peak_c + spread) + 1e-9 * (np.abs(peak_c) + spread)  # round-off margin
-        law = self.law
-        peak = np.maximum(np.maximum(upper, s.reversal) - law.sigma_ref, 0.0)
-        bound = 0.5 * n_t * rainflow.power(peak, law.exponent)
-        top = int(np.argmax(upper))
-        est = 0.5 * max(float(peak_c[top]) - law.sigma_ref, 0.0) ** law.exponent
-        keep = bound >= eps * est
-        keep[top] = True
+        keep = bound >= eps * 0.25 * top / (0.5 * n_t + 1.0)
         keep[int(np.argmax(s.damage_total))] = True
-        if keep.all():
-            return None
-        return keep, bound
+        return None if keep.all() else np.flatnonzero(keep)
 
-    def _scratch(self, rows: int, cols: int) -> FloatArray:
-        """A (rows, cols) work array, reused from count to count (not state: no page faults
-        of a new allocation every count)."""
-        if self._work.size < rows * cols:
-            self._work = np.empty(max(rows * cols, 2 * self._work.size))
-        return self._work[: rows * cols].reshape(rows, cols)
+    def _late(self, s: SimulatorState, n_t: int, env: FloatArray, subset: NDArray[np.intp],
+              largest: float) -> NDArray[np.intp]:
+        """The signals :meth:`_counted` skipped whose damage bound reaches count_tolerance
+        times the largest increment counted (they are counted after all): every signal
+        skipped in the end misses less than ε times the largest point's damage."""
+        bound = self._damage_bound(n_t, env)
+        skipped = np.ones(bound.size, dtype=bool)
+        skipped[subset] = False
+        return np.flatnonzero(skipped & (bound >= self.settings.count_tolerance * largest))
 
     def _update(self, s: SimulatorState) -> bool:
         """A damage update at s.time: count, grow ξ by the damage counted since the last
@@ -1060,11 +1034,14 @@ class Simulator:
         strength by the largest Hashin index over the samples buffered since the last count
         (the whole interval unless more than MAX_BUFFER samples were counted early)."""
         crit = self.case.failure
+        eta = np.concatenate(s.buffer, axis=0) if len(s.buffer) > 1 else s.buffer[0]
+        s.buffer = (eta,)
+        envelope = self._count(s)
         sidx = None
-        if crit.ply_strength and s.n_buffered > 0:
-            eta = np.concatenate(s.buffer, axis=0)
-            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0)
-        self._count(s)
+        if crit.ply_strength and envelope is not None:
+            ops12, abs_ops12 = self._material_ops(s)
+            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0,
+                                  ops12=ops12, abs_ops12=abs_ops12, envelope=envelope)
         dsum = s.dsum.mean(axis=1)
         s.dsum = np.zeros_like(s.dsum)
         if np.any(dsum > 0.0):

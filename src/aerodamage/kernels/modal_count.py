@@ -158,7 +158,8 @@ def block_bounds(eta: FloatArray, stride: int = STRIDE) -> BlockBounds:
 
 def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising: BoolArray,
                 exponent: float, sigma_ref: float, endurance: float, *,
-                stride: int = STRIDE, bounds: BlockBounds | None = None
+                stride: int = STRIDE, bounds: BlockBounds | None = None,
+                subset: NDArray[np.intp] | None = None
                 ) -> tuple[FloatArray, FloatArray, BoolArray]:
     """One block of the streaming count of the signals σ = η @ sig2ᵀ (module docstring).
 
@@ -167,7 +168,8 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
         its absolute values; rising : (n_sig,) whether each signal rose into row 0 (its last
         non-zero difference before it was > 0); exponent m, sigma_ref σ_ref [Pa], endurance
         [Pa]: the law (``DamageLaw``); stride >= 1: coarse sample spacing (cost only);
-        bounds: :func:`block_bounds` of eta with this stride, if already computed.
+        bounds: :func:`block_bounds` of eta with this stride, if already computed;
+        subset: the signals to count (None: all); the others add 0 and keep ``rising``.
 
     Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count``), the
     damaging cycles it adds (cycles with f > 0) and whether each signal rises into the last
@@ -182,17 +184,21 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
         return added, cycles, rise_out
     law = (exponent, sigma_ref, endurance)
     p_min = damage_threshold(sigma_ref, endurance)
+    pool = np.arange(n_sig) if subset is None else np.asarray(subset, dtype=np.intp)
     if n_t < 3:  # one difference: no interval to bound
-        return _dense(eta @ sig2.T, rising, *law)
+        added[pool], cycles[pool], rise_out[pool] = _dense(eta @ sig2[pool].T, rising[pool],
+                                                           *law)
+        return added, cycles, rise_out
     b = block_bounds(eta, stride) if bounds is None else bounds
     c, _, dev_f, spr_f = _grid(n_t, stride)
-    env = abs_sig2 @ b.envelope  # >= |σ_i(t)| over the block
+    env = (abs_sig2 if subset is None else abs_sig2[pool]) @ b.envelope  # >= |σ_i(t)|
     reach = env * (1.0 + MARGIN)
-    ci = np.flatnonzero((reach >= p_min) & (reach > sigma_ref))
-    if ci.size == 0:
+    sel = np.flatnonzero((reach >= p_min) & (reach > sigma_ref))
+    if sel.size == 0:
         return added, cycles, rise_out
+    ci = pool[sel]
     s = sig2.take(ci, axis=0)
-    tol = MARGIN * env.take(ci)
+    tol = MARGIN * env.take(sel)
     r0 = rising.take(ci)
     coarse = b.eta_c @ s.T  # (n_j + 1, k)
     x = b.curv @ abs_sig2.take(ci, axis=0).T  # (n_j, k): >= |S_i Δ²η| in each interval

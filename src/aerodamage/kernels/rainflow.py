@@ -36,13 +36,12 @@ exactly nothing, one at or above it its full sigma_bar^m.
 
 Streaming counts of many signals
 ---------------------------------
-:func:`stream_count` counts a long history block by block (the time-domain Simulator's
-counting): each block carries every signal's last reversal from the previous one, and the
-increments add up to the count (full cycles + half the residue) of the whole history, however
-it is cut. With peak driving a closed cycle and its two residue halves weigh the same, so the
-count of the history up to its last reversal changes only by what the new samples add.
-:func:`stream_count_dense` is its reference (the kernel on the whole block), and
-``tests/test_simulator_speed_paths.py`` checks that the two agree bit for bit.
+:func:`stream_count_dense` counts one block of a long history: each block carries every
+signal's last reversal from the previous one, and the increments add up to the count (full
+cycles + half the residue) of the whole history, however it is cut. With peak driving a
+closed cycle and its two residue halves weigh the same, so the count of the history up to its
+last reversal changes only by what the new samples add. It is the reference of the
+time-domain Simulator's count (``kernels/modal_count.py``, which needs only the peaks).
 
 ``periodic=True`` treats the history as one period of a repeating load (the case for a
 block that a cycle jump repeats). Each signal is rotated to start and end at its highest
@@ -64,7 +63,6 @@ __all__ = [
     "power",
     "rainflow_cycles",
     "rainflow_damage_sum",
-    "stream_count",
     "stream_count_dense",
 ]
 
@@ -407,64 +405,15 @@ def rainflow_cycles(
 # --------------------------------------------------------------------------------------
 
 
-def stream_count(
+def stream_count_dense(
     seq: NDArray[np.float64], exponent: float, threshold: float = 0.0, endurance: float = 0.0
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """One block of a streaming rainflow count of S signals (peak driving): what
-    :func:`stream_count_dense` returns, bit for bit, at about half its cost.
+    """One block of a streaming rainflow count of S signals (peak driving).
 
     ``seq`` (m, S), m >= 3: row 0 the last reversal of every signal before row 1, row 1 the
     last sample of the previous block (or the first sample), then the block [Pa].
     ``exponent`` m = 2n + 1, ``threshold`` σ_ref [Pa], ``endurance`` the cut-off [Pa]
-    (``DamageLaw``; see :func:`rainflow_damage_sum`). Returns (S,) the
-    damage sum the block adds, (S,) the cycles it adds, (S,) the last reversal before the
-    last row (to carry to the next block).
-
-    One pass over the block finds every signal's reversals, and the kernel counts only
-    those (the block's first and last rows and the samples where the differences change
-    sign: what the kernel would reduce the block to itself), packed into a short dense
-    array padded with each signal's last value (a trailing plateau, which the kernel
-    drops). Signals with a plateau in the block (zero differences) are counted from the
-    block itself.
-    """
-    m, n_sig = seq.shape
-    up = seq[1:] > seq[:-1]
-    zero = seq[1:] == seq[:-1]
-    flat = np.flatnonzero(zero.any(axis=0)) if np.count_nonzero(zero) else \
-        np.zeros(0, dtype=np.intp)
-    row, col = np.divmod(np.flatnonzero(up[:-1] != up[1:]), n_sig)  # reversal at row + 1
-    order = np.argsort(col, kind="stable")  # by signal, in time order
-    row, col = row[order], col[order]
-    n_rev = np.bincount(col, minlength=n_sig)  # inner reversals of every signal
-    end = np.cumsum(n_rev)
-    pos = np.arange(col.size) - (end - n_rev)[col]
-    # one kernel call: the packed block, then the history up to row 1 (padded likewise)
-    packed = np.empty((int(n_rev.max(initial=0)) + 2, 2 * n_sig))
-    packed[0, :n_sig] = seq[0]
-    packed[1:, :n_sig] = seq[m - 1]
-    packed[1 + pos, col] = seq[row + 1, col]
-    packed[0, n_sig:] = seq[0]
-    packed[1:, n_sig:] = seq[1]
-    both = rainflow_damage_sum(packed, exponent, threshold=threshold, endurance=endurance)
-    damage_sum, before = both[:n_sig], both[n_sig:]
-    last = np.zeros(n_sig, dtype=np.intp)
-    has = n_rev > 0
-    last[has] = row[end[has] - 1] + 1
-    ranges = n_rev + 1.0
-    if flat.size:
-        damage_sum[flat] = rainflow_damage_sum(seq[:, flat], exponent, threshold=threshold,
-                                               endurance=endurance)
-        last[flat], ranges[flat] = _reversals_exact(seq[:, flat])
-    added = damage_sum - before
-    cycles = 0.5 * (ranges - (seq[0] != seq[1]))
-    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), seq[last, np.arange(n_sig)]
-
-
-def stream_count_dense(
-    seq: NDArray[np.float64], exponent: float, threshold: float = 0.0, endurance: float = 0.0
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """One block of a streaming rainflow count of many signals (the reference of
-    :func:`stream_count`; same arguments and returns).
+    (``DamageLaw``; see :func:`rainflow_damage_sum`).
 
     What the block adds to the rainflow damage sum (S,) and to the cycles (S,) of the
     history so far -- the count (full cycles + half the residue) of the history up to the
