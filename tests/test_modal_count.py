@@ -16,40 +16,35 @@ from aerodamage.kernels import modal_count, rainflow
 from aerodamage.kernels.damage import DamageLaw
 
 
-def _f(peak: np.ndarray, law: DamageLaw) -> np.ndarray:
-    sb = np.maximum(peak - law.sigma_ref, 0.0)
-    sb[peak < law.endurance] = 0.0
-    return sb**law.exponent
-
-
 def _reference(hist: np.ndarray, law: DamageLaw) -> tuple[np.ndarray, np.ndarray]:
-    """Damage sum and damaging cycles (cycles whose peak adds damage) of every signal of the
-    whole history (n_t, S), by the ASTM kernels."""
+    """Damage sum and rainflow cycles of every signal of the whole history (n_t, S), by the
+    ASTM kernels (the cycles by the literal three-point procedure)."""
     damage = rainflow.rainflow_damage_sum(hist, law.exponent, threshold=law.sigma_ref,
                                           endurance=law.endurance)
-    cycles = np.zeros(hist.shape[1])
-    for j in range(hist.shape[1]):
-        ranges, means, counts = rainflow.rainflow_cycles(hist[:, j])
-        cycles[j] = counts[_f(means + ranges / 2, law) > 0.0].sum()
+    cycles = np.array([rainflow.rainflow_cycles(hist[:, j])[2].sum()
+                       for j in range(hist.shape[1])])
     return damage, cycles
 
 
 def _stream(eta: np.ndarray, sig2: np.ndarray, cuts: np.ndarray, law: DamageLaw,
             stride: int) -> tuple[np.ndarray, np.ndarray]:
     """Count σ = η sig2ᵀ block by block as the Simulator does (blocks share one row, the
-    directions carried); the history starts falling into its first row."""
+    directions carried): the damage by ``count_block``, the cycles as half the reversals of
+    ``count_reversals``; the history starts falling into its first row."""
     rising = np.zeros(sig2.shape[0], dtype=bool)
+    rev_dir = rising.copy()
     damage = np.zeros(sig2.shape[0])
     cycles = np.zeros(sig2.shape[0])
     edges = [0, *sorted({int(c) for c in cuts}), eta.shape[0] - 1]
     for i, j in zip(edges[:-1], edges[1:], strict=True):
         if j <= i:
             continue
-        a, c, rising = modal_count.count_block(eta[i:j + 1], sig2, np.abs(sig2), rising,
-                                               law.exponent, law.sigma_ref, law.endurance,
-                                               stride=stride)
+        a, rising = modal_count.count_block(eta[i:j + 1], sig2, np.abs(sig2), rising,
+                                            law.exponent, law.sigma_ref, law.endurance,
+                                            stride=stride)
+        turns, rev_dir = modal_count.count_reversals(eta[i:j + 1] @ sig2.T, rev_dir)
         damage += a
-        cycles += c
+        cycles += 0.5 * turns
     return damage, cycles
 
 
@@ -76,8 +71,10 @@ def _histories(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
 @pytest.mark.parametrize("seed", range(6))
 def test_streamed_count_equals_the_count_of_the_whole_history(seed: int) -> None:
     """However the history is cut into blocks and whatever the coarse stride, the increments
-    add up to the rainflow damage of the whole history and to its damaging cycles: nothing
-    straddling a cut is lost or counted twice, no peak between coarse rows is missed."""
+    add up to the rainflow damage of the whole history, and half the reversals to its
+    rainflow cycles: nothing straddling a cut is lost or counted twice, no peak between
+    coarse rows is missed. (The history starts at a trough entered falling: its first range
+    counts as the first reversal's.)"""
     rng = np.random.default_rng(seed)
     law = DamageLaw(sigma_ref=0.5 if seed % 2 else 0.0, endurance=0.0 if seed < 3 else 1.0)
     for eta, sig2 in _histories(rng):
@@ -110,7 +107,7 @@ def test_one_block_equals_the_dense_streaming_reference() -> None:
         dense = rainflow.stream_count_dense(np.vstack([carried[None], sigma]), law.exponent,
                                             law.sigma_ref, law.endurance)[0]
         for stride in (1, 3, 16, 64):
-            added, _, _ = modal_count.count_block(eta, sig2, np.abs(sig2), rising,
+            added, _ = modal_count.count_block(eta, sig2, np.abs(sig2), rising,
                                                   law.exponent, law.sigma_ref,
                                                   law.endurance, stride=stride)
             np.testing.assert_allclose(added, dense, rtol=1e-11,
@@ -145,12 +142,12 @@ def test_a_subset_counts_only_its_signals_and_signals_below_the_threshold_add_no
     rising = np.zeros(30, dtype=bool)
     full = modal_count.count_block(eta, sig2, np.abs(sig2), rising, law.exponent,
                                    law.sigma_ref, law.endurance)
-    assert np.all(full[0][:5] == 0.0) and np.all(full[1][:5] == 0.0)
+    assert np.all(full[0][:5] == 0.0)
     assert full[0][5:].max() > 0.0
     subset = np.arange(10, 20)
     part = modal_count.count_block(eta, sig2, np.abs(sig2), rising, law.exponent,
                                    law.sigma_ref, law.endurance, subset=subset)
     np.testing.assert_array_equal(part[0][subset], full[0][subset])
-    np.testing.assert_array_equal(part[2][subset], full[2][subset])
+    np.testing.assert_array_equal(part[1][subset], full[1][subset])
     others = np.setdiff1d(np.arange(30), subset)
-    assert np.all(part[0][others] == 0.0) and np.all(part[2][others] == rising[others])
+    assert np.all(part[0][others] == 0.0) and np.all(part[1][others] == rising[others])

@@ -55,8 +55,8 @@ def sim() -> Simulator:
 def test_count_equals_the_dense_count_on_simulator_blocks(lam: float) -> None:
     """The Simulator's own blocks (the ~340 samples of 1760 signals buffered before each of
     four damage updates, with the directions the Simulator carries into them): the damage
-    and the carried directions ``count_block`` gives equal the dense count of every stress
-    of the block (``stream_count_dense``, and ``modal_count``'s reference semantics)."""
+    ``count_block`` gives equals the dense count of every stress of the block
+    (``stream_count_dense``), and the directions it carries are those of the stresses."""
     case = load_case("paper-cantilever")
     sim = Simulator(case)
     sim.set_inputs(q_pa=case.q_of_lambda(lam))
@@ -72,15 +72,12 @@ def test_count_equals_the_dense_count_on_simulator_blocks(lam: float) -> None:
         reversal = np.where(s.rising, sigma[0] - 1.0, sigma[0] + 1.0)  # the same direction
         dense = rainflow.stream_count_dense(np.vstack([reversal[None], sigma]),
                                             law.exponent, law.sigma_ref, law.endurance)[0]
-        added, _, rising = modal_count.count_block(eta, sig2, abs_sig2, s.rising,
+        added, rising = modal_count.count_block(eta, sig2, abs_sig2, s.rising,
                                                    law.exponent, law.sigma_ref,
                                                    law.endurance)
         np.testing.assert_allclose(added, dense, rtol=1e-10,
                                    atol=1e-12 * max(dense.max(), 1e-300))
-        live = np.abs(sig2) @ np.abs(eta).max(axis=0) >= law.endurance
-        rise_end = sigma[-1] > sigma[-2]
-        assert np.array_equal(rising[live & (sigma[-1] >= law.endurance)],
-                              rise_end[live & (sigma[-1] >= law.endurance)])
+        assert np.array_equal(rising, sigma[-1] > sigma[-2])
         hit += int((dense > 0.0).sum())
         assert sim.advance(0.002)
     assert hit > 100  # peaks above the endurance limit were counted
@@ -172,14 +169,14 @@ def test_skipped_points_miss_less_than_the_stated_bound() -> None:
             eta = np.concatenate(s.buffer, axis=0)
             _, sig2, abs_sig2 = sim._ops(s)
             env = abs_sig2 @ modal_count.block_bounds(eta).envelope
-            subset = sim._counted(s, eta.shape[0], env)
+            subset = sim._counted(s, eta.shape[0], env, s.damage_total)
             assert subset is not None
             law = sim.law
             full = modal_count.count_block(eta, sig2, abs_sig2, s.rising, law.exponent,
                                            law.sigma_ref, law.endurance)[0]
             bound = sim._damage_bound(eta.shape[0], env)
             assert np.all(full <= bound * (1 + 1e-9))  # the bound holds for every point
-            late = sim._late(s, eta.shape[0], env, subset, float(full[subset].max()))
+            late = sim._late(eta.shape[0], env, subset, float(full[subset].max()))
             skipped = np.setdiff1d(np.arange(full.size), np.concatenate([subset, late]))
             assert skipped.size > 100  # the screen does skip
             assert np.all(full[skipped] < eps * full.max())

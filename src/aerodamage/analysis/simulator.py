@@ -30,14 +30,20 @@ Steps
   sub-steps by cached operators (one matrix product per chunk), so the memory of a step does
   not grow with its length; the operator cache is an LRU bounded in bytes
   (``CACHE_BYTES``), the modal samples waiting to be counted are counted early beyond
-  ``MAX_BUFFER`` and stresses are counted in blocks of at most ``COUNT_BYTES``.
-* Streaming rainflow: the stresses are counted block by block with the last reversal of
-  every signal carried from one block to the next, so that the total equals the rainflow
-  count (ASTM E1049, full cycles plus half the residue) of the whole history, however it is
-  cut into blocks: cycles straddling blocks are neither lost nor counted twice. (With the
-  peak-driven damage of ``kernels/rainflow.py`` a closed cycle and its two residue halves
-  weigh the same, so the count of the history up to its last reversal changes only by what
-  the new samples add.)
+  ``MAX_BUFFER`` and stresses are counted in pieces of at most ``COUNT_BYTES`` (per
+  signal row).
+* Streaming rainflow, only where it matters (``kernels/modal_count.py``): the stresses are
+  counted block by block with the direction of every signal carried from one block to the
+  next, so that the total equals the rainflow count (ASTM E1049, full cycles plus half the
+  residue) of the whole history, however it is cut into blocks. With the peak-driven damage
+  of ``kernels/rainflow.py`` that count is a sum over the history's peaks, so only the
+  peaks that can add damage (above the endurance limit) are looked for: a signal whose
+  modal envelope stays below the limit adds exactly 0, and of the others only the
+  intervals between coarse samples that can reach the limit and are not proven monotone
+  are evaluated at every sample (~280 signals over ~54 of ~375 samples per update at the
+  default case instead of 1760 over all; the same damage to round-off, tested against the
+  dense count). ``cycles`` add the rainflow cycles of the signal with the most damage in
+  each block (from its own stresses at every sample).
 
 Fast paths (controlled approximations)
 --------------------------------------
@@ -45,11 +51,12 @@ Two settings trade an error far below the tests' tolerances for speed; 0 selects
 path for each (``tests/test_simulator_speed_paths.py`` compares both):
 
 * ``count_tolerance`` ε (default ``COUNT_TOLERANCE`` = 1e-4): a stress point whose damage in
-  an update interval is bounded (its stresses at every SCREEN_STRIDE-th sample plus an
-  ellipsoid bound of the modal samples' differences to those, Cauchy-Schwarz) below ε
-  times the largest point's increment is not counted there (:meth:`Simulator._screen`,
-  checked a posteriori against the increment counted): it misses less than ε of the largest
-  point's damage of the interval. ~820 of the default case's 1760 points are counted.
+  an update interval is bounded (at most n_t/2 + 1 peaks at its modal envelope) below ε
+  times the largest point's increment is not counted there (:meth:`Simulator._counted`,
+  checked a posteriori against the increment counted, :meth:`Simulator._late`): it misses
+  less than ε of the largest point's damage of the interval. With an endurance limit (the
+  case's 7 MPa) every point that can add damage is counted anyway (the count is exact); the
+  screen matters for a law without one, where every tensile peak adds.
 * ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ that changes
   from step to step (KNOT_AFTER_MOVES times since the last operator refresh) at
   λ̄ >= KNOT_SPACING the step
@@ -90,8 +97,8 @@ Measured against cycle-jump ``evolve`` (``tests/test_simulator_steps.py`` assert
 time_scale 20 / 50 / 100 / 200: +1.1 / -2.6 / -2.6 / +2.0 %. The failure is found at an update,
 so its cycles are resolved to one ``flutter_update_interval``, time_scale × its cycles (96 of
 2900 at λ̄ = 19.6 with time_scale 100): choose time_scale so that the life spans many
-updates. ``cycles`` are those of the most damaged point (the signal with the largest damage
-sum since the start).
+updates. ``cycles`` are counted at the most damaged point (in each counted block, the
+signal with the largest damage sum since the start).
 """
 
 from __future__ import annotations
@@ -131,7 +138,7 @@ from .stability import FlutterEstimate, flutter_estimate
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "DECAY_MARGIN",
            "INTERP_ROWS_MAX", "KNOT_AFTER_MOVES", "KNOT_SPACING", "MAX_BUFFER",
            "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI", "OPERATOR_TOLERANCE",
-           "SCREEN_STRIDE", "SIGMA_LIMIT", "Simulator", "SimulatorSettings",
+           "SIGMA_LIMIT", "Simulator", "SimulatorSettings", "TOP_SWITCH", "TOP_TIE",
            "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
@@ -157,8 +164,8 @@ MAX_SUBSTEPS = 2 * 10**6
 #: default ε of ``SimulatorSettings.count_tolerance``: a point whose damage in an update
 #: interval is bounded below 1e-4 of the largest point's is not counted there. The ξ it
 #: misses per update is then < 1e-4 of the largest growth (the points that matter for the
-#: stiffness and λ̄_FL are counted exactly); measured at the default case (λ̄ = 18, 1.2 s):
-#: ~820 of the 1760 points counted, ξ within 3e-7 of the largest ξ of the exact count
+#: stiffness and λ̄_FL are counted exactly). At the default case (endurance 7 MPa) no point
+#: that can add damage is skipped
 COUNT_TOLERANCE = 1.0e-4
 #: default of ``SimulatorSettings.operator_tolerance``: the interpolated step operators
 #: differ from the exact ones by at most 1e-10 of their largest entry (measured at the
@@ -184,14 +191,15 @@ DECAY_MARGIN = 1.0e-6
 #: fourth power of the chunk's length (1e-6 of max|Φ| at the coarsest spacing for 256
 #: sub-steps), and long communication steps have few values of q∞ to share knots over
 INTERP_ROWS_MAX = 64
-#: every SCREEN_STRIDE-th sample's stresses bound the others' in ``Simulator._screen``
-#: (with an ellipsoid of the differences to them). At the default case 8 (a quarter of the
-#: 6th mode's period) skips as many points as 4 (816 of 1760 counted, q held; 860 with q∞
-#: changing every step, where the ellipsoid of the samples themselves kept 1150) for half
-#: the cost of the coarse stresses
-SCREEN_STRIDE = 8
-#: most rows of one counted block (the rainflow kernel's cost grows faster than its length)
-_COUNT_ROWS_MAX = 4096
+#: the point whose cycles ``cycles`` counts keeps counting until another point's damage sum
+#: exceeds its own by this (relative): the per-block counts of two points differ by the
+#: small, sampling-dependent reversals near their extremes, so a count hopping between
+#: points of nearly equal damage would depend on the communication step (half a cycle per
+#: hop); a point that has become clearly the most damaged takes over
+TOP_SWITCH = 0.1
+#: damage sums within this (relative) of the largest tie (the plate's mirror points, to
+#: round-off): the first of them is taken
+TOP_TIE = 1e-9
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
 _TIME_RTOL = 1e-9
 #: an update time this close (relative to the interval) to a step's end is done at its end
@@ -217,8 +225,8 @@ class SimulatorSettings:
         q∞ of the first step) or "rest".
     count_tolerance : ε in [0, 0.01]: a stress point is not counted over an update
         interval when a bound of the damage it could add there is below ε times the
-        damage of the largest point (``Simulator._screen``); 0 counts every point (the
-        exact path). Default ``COUNT_TOLERANCE``.
+        damage of the largest point (``Simulator._counted``); 0 counts every point that
+        can add damage (exact). Default ``COUNT_TOLERANCE``.
     operator_tolerance : in [0, 1e-6]: for a q∞ that changes from step to step (at
         λ̄ >= KNOT_SPACING) the step operators are interpolated in λ̄ between cached knots
         where the interpolant's measured error is at most this (relative to the operator's
@@ -263,9 +271,9 @@ class SimulatorState:
     last sample counted; n_buffered : their number of rows;
     rising : (n_sig,) whether each signal rose into that sample (its last non-zero
     difference was > 0; ``kernels/modal_count.py``);
-    damage_total, signal_cycles : (n_sig,) rainflow damage sum and damaging cycles (those
-    whose peak adds damage) of every signal since the start (``cycles`` is time_scale x
-    those of the signal with the most damage);
+    damage_total : (n_sig,) rainflow damage sum of every signal since the start;
+    top : the signal whose cycles ``cycles`` counts (the one with the most damage; another
+    takes over when its damage exceeds it by TOP_SWITCH; -1 before any damage);
     dsum : (n_elem, n_gp, n_ply) rainflow damage sum counted since the last update;
     max_sigma2 : largest transverse ply stress at the end of the last step [Pa];
     damage_version : counter of operator refreshes; token : key of the operators in the
@@ -295,7 +303,7 @@ class SimulatorState:
     n_buffered: int = 0
     rising: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     damage_total: FloatArray = field(default_factory=lambda: np.zeros(0))
-    signal_cycles: FloatArray = field(default_factory=lambda: np.zeros(0))
+    top: int = -1
     dsum: FloatArray = field(default_factory=lambda: np.zeros(0))
     max_sigma2: float = 0.0
     damage_version: int = 0
@@ -458,7 +466,7 @@ class Simulator:
         s = SimulatorState(plant=p, flutter=self._flutter0, x=np.zeros(2 * p.n), xi=xi0,
                            xi_ops=xi0.copy(), token=0,
                            dsum=np.zeros((pm.n_elem, p.n_gp, pm.n_ply)),
-                           damage_total=np.zeros(n_sig), signal_cycles=np.zeros(n_sig))
+                           damage_total=np.zeros(n_sig))
         self._initial_condition(s)
         self._s = s
 
@@ -933,13 +941,14 @@ class Simulator:
         return False
 
     def _count(self, s: SimulatorState) -> FloatArray | None:
-        """Count the buffered response into ``s.dsum``, the lifetime damage and damaging
-        cycles of every signal, and ``s.cycles`` (time_scale x the cycles of the signal with
-        the most damage); streaming (``kernels/modal_count.py``, exact up to round-off): the
-        result does not depend on how the history is cut. With count_tolerance ε > 0 a
-        signal is skipped where its damage bound is below ε times the largest increment
-        (:meth:`_counted`). The buffer keeps its last sample. Returns the modal envelope
-        (n,) of the counted samples (max_t |η_m| <= it), None if there were none."""
+        """Count the buffered response into ``s.dsum`` and the lifetime damage of every signal
+        (streaming, ``kernels/modal_count.py``, exact up to round-off: the result does not
+        depend on how the history is cut), and add to ``s.cycles`` time_scale x the rainflow
+        cycles of the signal with the most damage (half its reversals in the block; once
+        some damage exists). With count_tolerance ε > 0 a signal is skipped where its
+        damage bound is below ε times the largest increment (:meth:`_counted`). The buffer
+        keeps its last sample. Returns the modal envelope (n,) of the counted samples
+        (max_t |η_m| <= it), None if there were none."""
         eta = np.concatenate(s.buffer, axis=0) if len(s.buffer) > 1 else s.buffer[0]
         n_t = eta.shape[0]
         if n_t < 2:
@@ -947,9 +956,10 @@ class Simulator:
         sig2, abs_sig2 = self._ops(s)[1:]
         law = self.law
         rows = max(16, COUNT_BYTES // (8 * sig2.shape[0]))
-        added = np.zeros(sig2.shape[0])
-        counted = np.zeros(sig2.shape[0])
+        total = s.damage_total
         rising = s.rising
+        cycles = s.cycles
+        top = s.top
         envelope = np.zeros(eta.shape[1])
         i = 0
         while i < n_t - 1:  # pieces sharing their boundary row
@@ -958,31 +968,36 @@ class Simulator:
             bounds = modal_count.block_bounds(piece) if piece.shape[0] >= 3 else None
             env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
             np.maximum(envelope, env_mode, out=envelope)
-            subset = self._counted(s, piece.shape[0], abs_sig2 @ env_mode)
-            a, c, rising = modal_count.count_block(
-                piece, sig2, abs_sig2, rising, law.exponent, law.sigma_ref, law.endurance,
+            env = abs_sig2 @ env_mode
+            subset = self._counted(s, piece.shape[0], env, total)
+            carried = rising
+            added, rising = modal_count.count_block(
+                piece, sig2, abs_sig2, carried, law.exponent, law.sigma_ref, law.endurance,
                 bounds=bounds, subset=subset)
             if subset is not None:  # a posteriori: skipped signals against the increment
-                late = self._late(s, piece.shape[0], abs_sig2 @ env_mode, subset,
-                                  float(a.max(initial=0.0)))
+                late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
                 if late.size:
-                    a2, c2, r2 = modal_count.count_block(
-                        piece, sig2, abs_sig2, s.rising if i == 0 else rising,
-                        law.exponent, law.sigma_ref, law.endurance, bounds=bounds,
-                        subset=late)
-                    a, c = a + a2, c + c2
-                    rising = rising.copy()
+                    more, r2 = modal_count.count_block(
+                        piece, sig2, abs_sig2, carried, law.exponent, law.sigma_ref,
+                        law.endurance, bounds=bounds, subset=late)
+                    added = added + more
                     rising[late] = r2[late]
-            added += a
-            counted += c
+            total = total + added
+            peak = float(total.max())
+            if peak > 0.0:  # the cycles of the most damaged signal, from its stresses
+                if top < 0 or peak > (1.0 + TOP_SWITCH) * total[top]:
+                    # the first of those within TOP_TIE of the most (ties: mirror points)
+                    top = int(np.argmax(total >= (1.0 - TOP_TIE) * peak))
+                turns, rise_top = modal_count.count_reversals(
+                    (piece @ sig2[top])[:, None], carried[top:top + 1])
+                cycles += self.settings.time_scale * 0.5 * float(turns[0])
+                rising[top] = rise_top[0]
+            s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share
             i = j
-        s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share arrays
+        s.damage_total = total
         s.rising = rising
-        s.damage_total = s.damage_total + added
-        s.signal_cycles = s.signal_cycles + counted
-        total = s.damage_total
-        if total.max() > 0.0:
-            s.cycles = self.settings.time_scale * float(s.signal_cycles[int(np.argmax(total))])
+        s.cycles = cycles
+        s.top = top
         s.buffer = (eta[-1:].copy(),)
         s.n_buffered = 1
         return envelope
@@ -997,13 +1012,15 @@ class Simulator:
             sb[env < law.endurance] = 0.0
         return (0.5 * n_t + 1.0) * rainflow.power(sb, law.exponent)
 
-    def _counted(self, s: SimulatorState, n_t: int,
-                 env: FloatArray) -> NDArray[np.intp] | None:
+    def _counted(self, s: SimulatorState, n_t: int, env: FloatArray,
+                 total: FloatArray) -> NDArray[np.intp] | None:
         """The signals to count in a block of n_t samples (None: all of them): with
         count_tolerance ε > 0, those whose damage bound (:meth:`_damage_bound`) is at least
         ε times a quarter of the largest bound's (a provisional scale: the a-posteriori
         check of :meth:`_count` compares with the largest increment counted), and the one
-        with the most damage so far (whose cycles are ``cycles``)."""
+        with the most damage so far (``total``: its cycles are counted); None also when it
+        would skip only signals that cannot add damage (the count skips those itself,
+        exactly)."""
         eps = self.settings.count_tolerance
         if eps == 0.0:
             return None
@@ -1012,10 +1029,12 @@ class Simulator:
         if top == 0.0:
             return None
         keep = bound >= eps * 0.25 * top / (0.5 * n_t + 1.0)
-        keep[int(np.argmax(s.damage_total))] = True
-        return None if keep.all() else np.flatnonzero(keep)
+        keep[int(np.argmax(total))] = True
+        if not (bound > 0.0)[~keep].any():  # only signals that add nothing are skipped
+            return None
+        return np.flatnonzero(keep)
 
-    def _late(self, s: SimulatorState, n_t: int, env: FloatArray, subset: NDArray[np.intp],
+    def _late(self, n_t: int, env: FloatArray, subset: NDArray[np.intp],
               largest: float) -> NDArray[np.intp]:
         """The signals :meth:`_counted` skipped whose damage bound reaches count_tolerance
         times the largest increment counted (they are counted after all): every signal

@@ -17,11 +17,12 @@ cycle or of two residue half cycles. So the rainflow damage sum of a history is
     D = Σ_{interior peaks p} f(p) + ½ f(σ_first)·[falls after it] + ½ f(σ_last)·[rises into it],
 
 whatever the order of the cycles, and the increment of a block of a stream (the count of the
-history up to the block's end less that up to its first row, :func:`rainflow.stream_count`'s
+history up to the block's end less that up to its first row, :func:`rainflow.stream_count_dense`'s
 definition) is Σ f over the peaks at rows 0 .. n_t - 2 (row 0 is judged with the direction
 carried into it) + ½ f(σ_last)·[rising at the end] - ½ f(σ_0)·[rising into row 0]. A
-plateau counts once, as in the kernel. The cycles counted here are the *damaging* ones, those
-with f > 0 (the same formula with f replaced by 1[f > 0]): the fatigue cycles of the law.
+plateau counts once, as in the kernel. (The cycles of a block are half its reversals,
+:func:`count_reversals`: the Simulator counts them on the one signal whose cycles it
+reports.)
 ``tests/test_modal_count.py`` checks both against the ASTM E1049 kernel on whole histories.
 
 Where a peak can add damage
@@ -29,8 +30,8 @@ Where a peak can add damage
 Only peaks with p >= p_min = max(endurance, σ_ref) (and p > σ_ref) add anything, so:
 
 1. Signals: |σ_i(t)| <= |S_i| · max_t |η(t)| (the modal envelope); a signal whose envelope
-   is below p_min adds exactly 0 in the block and is not evaluated (its carried direction
-   is then stale, which can only matter at a sample below p_min, where f = 0).
+   is below p_min adds exactly 0 in the block and is not evaluated (only the direction of
+   its last difference, carried to the next block).
 2. Intervals: the stresses of the remaining signals are computed at every ``stride``-th
    sample (and the last). Between two such samples the modal amplitudes deviate from their
    linear interpolation by at most dmax_j (componentwise, interval j), so σ_i stays below
@@ -59,7 +60,8 @@ from numpy.typing import NDArray
 
 from .rainflow import power
 
-__all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "damage_threshold"]
+__all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "count_reversals",
+           "damage_threshold"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -86,26 +88,40 @@ def _f(p: FloatArray, exponent: float, sigma_ref: float, endurance: float) -> Fl
     return power(sb, exponent)
 
 
-def _dense(sig: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float,
-           endurance: float) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """The increments of whole blocks ``sig`` (n_t, k) (plateaus allowed: the direction of
-    a zero difference is the one before it), the reference semantics of
-    :func:`count_block`; -> (damage, damaging cycles, rising at the end)."""
-    n_t, k = sig.shape
-    d = np.sign(np.diff(sig, axis=0))  # (n_t - 1, k)
-    d = np.vstack([np.where(rising, 1.0, -1.0)[None], d])  # the direction carried into row 0
+def _directions(sig: FloatArray, rising: BoolArray) -> tuple[FloatArray, FloatArray]:
+    """(d, carried), each (n_t, k): d[t] the sign of σ_t - σ_{t-1} (d[0] the direction
+    carried into row 0: +1 rising, -1 not), carried[t] the last non-zero d up to t (a
+    plateau keeps the direction before it)."""
+    n_t = sig.shape[0]
+    d = np.empty(sig.shape)
+    d[0] = np.where(rising, 1.0, -1.0)
+    np.sign(np.diff(sig, axis=0), out=d[1:])
     rows = np.arange(n_t)[:, None]
     last = np.maximum.accumulate(np.where(d != 0.0, rows, 0), axis=0)
-    carried = np.take_along_axis(d, last, axis=0)  # direction into each row
-    peak = np.zeros((n_t, k), dtype=bool)
+    return d, np.take_along_axis(d, last, axis=0)
+
+
+def count_reversals(sig: FloatArray, rising: BoolArray) -> tuple[FloatArray, BoolArray]:
+    """The reversals of a block ``sig`` (n_t, k) of a stream (rows 0 .. n_t - 2: where the
+    direction changes, a plateau counting once) and whether each signal rises into the
+    last row; ``rising`` (k,) the directions carried into row 0. Half the reversals are the
+    rainflow cycles the block adds (every reversal closes a range, a cycle is two ranges)."""
+    d, carried = _directions(sig, rising)
+    turns = (carried[:-1] * d[1:] < 0.0).sum(axis=0).astype(np.float64)
+    return turns, carried[-1] > 0.0
+
+
+def _dense(sig: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float,
+           endurance: float) -> tuple[FloatArray, BoolArray]:
+    """The damage increments of whole blocks ``sig`` (n_t, k) (plateaus allowed), the
+    reference semantics of :func:`count_block`; -> (damage, rising at the end)."""
+    d, carried = _directions(sig, rising)
+    peak = np.zeros(sig.shape, dtype=bool)
     peak[:-1] = (carried[:-1] > 0.0) & (d[1:] < 0.0)
     fp = _f(sig, exponent, sigma_ref, endurance)
-    hit = fp > 0.0
     rise_end = carried[-1] > 0.0
     added = (fp * peak).sum(axis=0) + 0.5 * (fp[-1] * rise_end - fp[0] * rising)
-    cycles = (hit & peak).sum(axis=0) + 0.5 * ((hit[-1] & rise_end).astype(float)
-                                               - (hit[0] & rising))
-    return np.maximum(added, 0.0), np.maximum(cycles, 0.0), rise_end
+    return np.maximum(added, 0.0), rise_end
 
 
 @lru_cache(maxsize=64)
@@ -160,7 +176,7 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
                 exponent: float, sigma_ref: float, endurance: float, *,
                 stride: int = STRIDE, bounds: BlockBounds | None = None,
                 subset: NDArray[np.intp] | None = None
-                ) -> tuple[FloatArray, FloatArray, BoolArray]:
+                ) -> tuple[FloatArray, BoolArray]:
     """One block of the streaming count of the signals σ = η @ sig2ᵀ (module docstring).
 
     eta : (n_t, n) modal amplitudes, row 0 the last sample of the previous block (or the
@@ -171,31 +187,32 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
         bounds: :func:`block_bounds` of eta with this stride, if already computed;
         subset: the signals to count (None: all); the others add 0 and keep ``rising``.
 
-    Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count``), the
-    damaging cycles it adds (cycles with f > 0) and whether each signal rises into the last
-    row (carry it to the next block).
+    Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count_dense``)
+    and whether each signal rises into the last row (carry it to the next block).
     """
     n_t, n = eta.shape
     n_sig = sig2.shape[0]
     added = np.zeros(n_sig)
-    cycles = np.zeros(n_sig)
     rise_out = rising.copy()
     if n_t < 2 or n_sig == 0:
-        return added, cycles, rise_out
+        return added, rise_out
     law = (exponent, sigma_ref, endurance)
     p_min = damage_threshold(sigma_ref, endurance)
     pool = np.arange(n_sig) if subset is None else np.asarray(subset, dtype=np.intp)
     if n_t < 3:  # one difference: no interval to bound
-        added[pool], cycles[pool], rise_out[pool] = _dense(eta @ sig2[pool].T, rising[pool],
-                                                           *law)
-        return added, cycles, rise_out
+        added[pool], rise_out[pool] = _dense(eta @ sig2[pool].T, rising[pool], *law)
+        return added, rise_out
     b = block_bounds(eta, stride) if bounds is None else bounds
     c, _, dev_f, spr_f = _grid(n_t, stride)
     env = (abs_sig2 if subset is None else abs_sig2[pool]) @ b.envelope  # >= |σ_i(t)|
+    # the direction into the last row of every signal (a zero difference keeps the one
+    # carried); the counted signals' own below, from the same samples as their peaks
+    last = (sig2 if subset is None else sig2[pool]) @ (eta[-1] - eta[-2])
+    rise_out[pool] = np.where(last == 0.0, rising[pool], last > 0.0)
     reach = env * (1.0 + MARGIN)
     sel = np.flatnonzero((reach >= p_min) & (reach > sigma_ref))
     if sel.size == 0:
-        return added, cycles, rise_out
+        return added, rise_out
     ci = pool[sel]
     s = sig2.take(ci, axis=0)
     tol = MARGIN * env.take(sel)
@@ -220,7 +237,6 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
 
     k = ci.size
     add = np.zeros(k)
-    cyc = np.zeros(k)
     r_end = up[-1].copy()  # the direction into the last row where proven
     flat = np.zeros(k, dtype=bool)
     cols = np.flatnonzero(need.any(axis=0))
@@ -260,8 +276,6 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
         if ii.size:
             fp = _f(fine[kk, ii], *law)
             add[cols] = np.bincount(ii, weights=fp, minlength=cols.size)
-            cyc[cols] = np.bincount(ii, weights=(fp > 0.0).astype(float),
-                                    minlength=cols.size)
         if rows[-1] == n_t - 1:  # the last interval needed: its last difference
             last = nd[-1]
             flat_c |= last & (d[-2] == 0.0)
@@ -270,12 +284,9 @@ def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising:
     # an unproven, not needed last interval has σ_last < p_min: its direction is irrelevant
     ends = _f(coarse[[0, -1]], *law)
     add += 0.5 * (ends[1] * r_end - ends[0] * r0)
-    hit = ends > 0.0
-    cyc += 0.5 * ((hit[1] & r_end).astype(float) - (hit[0] & r0))
     if flat.any():  # a plateau: the whole block of those signals, exact semantics
         fi = np.flatnonzero(flat)
-        add[fi], cyc[fi], r_end[fi] = _dense(eta @ s[fi].T, r0[fi], *law)
+        add[fi], r_end[fi] = _dense(eta @ s[fi].T, r0[fi], *law)
     added[ci] = np.maximum(add, 0.0)
-    cycles[ci] = np.maximum(cyc, 0.0)
     rise_out[ci] = r_end
-    return added, cycles, rise_out
+    return added, rise_out
