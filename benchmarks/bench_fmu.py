@@ -358,11 +358,16 @@ PARTS = (
     ("        dynamics.held_harmonic_operator (expm, powers)", "dynamics",
      "held_harmonic_operator"),
     ("    Simulator._update (every 0.05 s)", "sim", "_update"),
-    ("      Simulator._count (streaming rainflow of the points that matter)", "sim", "_count"),
-    ("        Simulator._screen (ellipsoid bound of every point's damage)", "sim", "_screen"),
-    ("        Simulator._count_signals (stress product + streaming rainflow)", "sim",
-     "_count_signals"),
-    ("          rainflow.stream_count (rainflow kernel)", "rainflow", "stream_count"),
+    ("      Simulator._count (streaming rainflow where a peak can add damage)", "sim",
+     "_count"),
+    ("        modal_count.block_bounds (coarse rows, curvature, modal envelope)", "modal_count",
+     "block_bounds"),
+    ("        modal_count.count_block (bounds, proofs, peaks of the intervals that matter)",
+     "modal_count", "count_block"),
+    ("        modal_count.count_reversals (cycles of the most damaged point)", "modal_count",
+     "count_reversals"),
+    ("      evolution.strength_index (ply strength: envelope bounds of the Hashin index)",
+     "simulator", "strength_index"),
     ("      Simulator._refresh_operators (after a damage change)", "sim",
      "_refresh_operators"),
     ("        stability.flutter_estimate (lambda_FL)", "simulator", "flutter_estimate"),
@@ -421,7 +426,8 @@ def breakdown(f: Fmu, u: Inputs) -> dict[str, float]:
         owners = {"slave": type(slave), "sim": type(sim), "simulator": mod,
                   "dynamics": mod.dynamics, "damage": mod.damage, "aero": mod.aero,
                   "core": None if core is None else type(core),
-                  "rainflow": getattr(mod, "rainflow", None)}
+                  "rainflow": getattr(mod, "rainflow", None),
+                  "modal_count": getattr(mod, "modal_count", None)}
         for label, where, names in PARTS:
             owner = owners[where]
             for name in names.split():

@@ -92,6 +92,8 @@ def test_grow_equals_closed_form():
     c, s = law.rate_coefficient, law.xi_sat
     expected = s - (s - xi) * np.exp(-c * d * n / s)
     np.testing.assert_allclose(grow(law, xi, d, n), expected, rtol=1e-13, atol=1e-16)
+    # without the checks (valid input): the same numbers
+    np.testing.assert_array_equal(grow(law, xi, d, n, checked=False), grow(law, xi, d, n))
     # and it is the solution of the ODE dxi/dN = c D (1 - xi/xi_sat)
     x0, d0, n0 = 0.05, 30e6**7, 4e4
     sol = solve_ivp(

@@ -42,9 +42,11 @@ def _stream(eta: np.ndarray, sig2: np.ndarray, cuts: np.ndarray, law: DamageLaw,
         a, rising = modal_count.count_block(eta[i:j + 1], sig2, np.abs(sig2), rising,
                                             law.exponent, law.sigma_ref, law.endurance,
                                             stride=stride)
-        turns, rev_dir = modal_count.count_reversals(eta[i:j + 1] @ sig2.T, rev_dir)
+        sigma = eta[i:j + 1] @ sig2.T
+        for k in range(sig2.shape[0]):
+            turns, rev_dir[k] = modal_count.count_reversals(sigma[:, k], bool(rev_dir[k]))
+            cycles[k] += 0.5 * turns
         damage += a
-        cycles += 0.5 * turns
     return damage, cycles
 
 

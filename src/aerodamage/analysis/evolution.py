@@ -129,8 +129,9 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
     Gauss point and ply, from the material-axis stress operators
     (:func:`material_stress_operators`, or ``ops12`` if given). Failure at >= 1.
 
-    ``at_least``: first two upper bounds (``failure.hashin_upper_bound``), from the modal
-    envelope (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed; ``envelope`` (n,) may
+    ``at_least``: first three upper bounds (``failure.hashin_upper_bound``): the largest
+    modal envelope of each component against the weakest ply, the envelope point by point
+    (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed; ``envelope`` (n,) may
     give a bound of max_t |η_m| and ``abs_ops12`` (n_elem·n_gp·n_ply·3, n) the operators'
     absolute values) and then from the extreme values of each stress component over the
     samples; if one is below ``at_least``, it is returned instead of the exact index (the
@@ -147,6 +148,13 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
         flat = np.abs(ops12).reshape(-1, ops12.shape[-1]) if abs_ops12 is None else abs_ops12
         env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)
+        # the largest envelope against the weakest ply (the residual strengths are linear
+        # in ξ: weakest at its least or largest value): a bound of the bound below
+        top = np.broadcast_to(env.reshape(-1, 3).max(axis=0), (2, 3))
+        bound = failure.hashin_upper_bound(strengths, case.material, top, -top,
+                                           np.array([xi.min(), xi.max()]))
+        if bound < at_least:
+            return bound
         bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
         if bound < at_least:
             return bound

@@ -988,10 +988,9 @@ class Simulator:
                 if top < 0 or peak > (1.0 + TOP_SWITCH) * total[top]:
                     # the first of those within TOP_TIE of the most (ties: mirror points)
                     top = int(np.argmax(total >= (1.0 - TOP_TIE) * peak))
-                turns, rise_top = modal_count.count_reversals(
-                    (piece @ sig2[top])[:, None], carried[top:top + 1])
-                cycles += self.settings.time_scale * 0.5 * float(turns[0])
-                rising[top] = rise_top[0]
+                turns, rising[top] = modal_count.count_reversals(piece @ sig2[top],
+                                                                 bool(carried[top]))
+                cycles += self.settings.time_scale * 0.5 * turns
             s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share
             i = j
         s.damage_total = total
@@ -1064,7 +1063,7 @@ class Simulator:
         dsum = s.dsum.mean(axis=1)
         s.dsum = np.zeros_like(s.dsum)
         if np.any(dsum > 0.0):
-            s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale)
+            s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale, checked=False)
             if float(np.max(np.abs(s.xi - s.xi_ops))) > OPERATOR_DXI:
                 self._refresh_operators(s)
         lam = s.q * self._lam_per_q

@@ -324,7 +324,8 @@ def rate(law: DamageLaw, xi: ArrayLike, damage_sum: ArrayLike) -> NDArray[np.flo
 
 
 def grow(
-    law: DamageLaw, xi: ArrayLike, damage_sum: ArrayLike, cycles: ArrayLike = 1.0
+    law: DamageLaw, xi: ArrayLike, damage_sum: ArrayLike, cycles: ArrayLike = 1.0, *,
+    checked: bool = True
 ) -> NDArray[np.float64]:
     """Damage after ``cycles`` repetitions of a block with rainflow damage sum ``damage_sum``.
 
@@ -335,10 +336,15 @@ def grow(
     vectorised, with broadcasting. Returns a new array and never changes the input. For
     xi in [0, xi_sat] the result stays in [xi, xi_sat] for any cycles >= 0 (inf allowed).
     An input xi > xi_sat (set from outside) is returned unchanged: no growth, no healing.
+    ``checked=False`` skips the checks that xi is finite and every argument >= 0 (for
+    arrays the caller built itself, e.g. the Simulator's damage update).
     """
-    x = _nonneg("xi", xi, finite=True)
-    d = _nonneg("damage_sum", damage_sum)
-    n = _nonneg("cycles", cycles)
+    if checked:
+        x = _nonneg("xi", xi, finite=True)
+        d = _nonneg("damage_sum", damage_sum)
+        n = _nonneg("cycles", cycles)
+    else:
+        x, d, n = (np.asarray(v, dtype=np.float64) for v in (xi, damage_sum, cycles))
     with np.errstate(invalid="ignore", over="ignore"):
         expo = (law.rate_coefficient / law.xi_sat) * d * n
     expo = np.where((d == 0.0) | (n == 0.0), 0.0, expo)  # 0 * inf -> no growth

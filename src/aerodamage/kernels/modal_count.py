@@ -101,14 +101,17 @@ def _directions(sig: FloatArray, rising: BoolArray) -> tuple[FloatArray, FloatAr
     return d, np.take_along_axis(d, last, axis=0)
 
 
-def count_reversals(sig: FloatArray, rising: BoolArray) -> tuple[FloatArray, BoolArray]:
-    """The reversals of a block ``sig`` (n_t, k) of a stream (rows 0 .. n_t - 2: where the
-    direction changes, a plateau counting once) and whether each signal rises into the
-    last row; ``rising`` (k,) the directions carried into row 0. Half the reversals are the
+def count_reversals(sig: FloatArray, rising: bool) -> tuple[int, bool]:
+    """The reversals of a block ``sig`` (n_t,) of one signal's stream (rows 0 .. n_t - 2:
+    where the direction changes, a plateau counting once) and whether it rises into the
+    last row; ``rising``: the direction carried into row 0. Half the reversals are the
     rainflow cycles the block adds (every reversal closes a range, a cycle is two ranges)."""
-    d, carried = _directions(sig, rising)
-    turns = (carried[:-1] * d[1:] < 0.0).sum(axis=0).astype(np.float64)
-    return turns, carried[-1] > 0.0
+    d = np.diff(sig)
+    up = d[d != 0.0] > 0.0  # plateaus keep the direction before them
+    if up.size == 0:
+        return 0, bool(rising)
+    turns = int(np.count_nonzero(up[1:] != up[:-1])) + int(bool(up[0]) != bool(rising))
+    return turns, bool(up[-1])
 
 
 def _dense(sig: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float,
