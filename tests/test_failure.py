@@ -120,6 +120,7 @@ def test_saturated_extent_single_elements_by_hand() -> None:
     # saturated at xi >= 0.9 * 0.4 = 0.36: ply 0 elements 0 and 2, ply 1 element 2
     ext = failure.saturated_extent(xi, 0.4, 0.9)
     np.testing.assert_array_equal(ext, [2 / 4, 1 / 4])
+    np.testing.assert_array_equal(failure.saturated_extent(xi, 0.4, 0.9, checked=False), ext)
     ext = failure.saturated_extent(xi, 0.4, 0.9, weights=[1.0, 1.0, 2.0, 0.0])
     np.testing.assert_array_equal(ext, [3 / 4, 2 / 4])
     crit = failure.FailureCriteria(saturation_extent=0.5)

@@ -35,13 +35,13 @@ def _stream(eta: np.ndarray, sig2: np.ndarray, cuts: np.ndarray, law: DamageLaw,
     rev_dir = rising.copy()
     damage = np.zeros(sig2.shape[0])
     cycles = np.zeros(sig2.shape[0])
+    joint = modal_count.joint_operator(sig2)
     edges = [0, *sorted({int(c) for c in cuts}), eta.shape[0] - 1]
     for i, j in zip(edges[:-1], edges[1:], strict=True):
         if j <= i:
             continue
-        a, rising = modal_count.count_block(eta[i:j + 1], sig2, np.abs(sig2), rising,
-                                            law.exponent, law.sigma_ref, law.endurance,
-                                            stride=stride)
+        a, rising = modal_count.count_block(eta[i:j + 1], joint, rising, law.exponent,
+                                            law.sigma_ref, law.endurance, stride=stride)
         sigma = eta[i:j + 1] @ sig2.T
         for k in range(sig2.shape[0]):
             turns, rev_dir[k] = modal_count.count_reversals(sigma[:, k], bool(rev_dir[k]))
@@ -109,9 +109,9 @@ def test_one_block_equals_the_dense_streaming_reference() -> None:
         dense = rainflow.stream_count_dense(np.vstack([carried[None], sigma]), law.exponent,
                                             law.sigma_ref, law.endurance)[0]
         for stride in (1, 3, 16, 64):
-            added, _ = modal_count.count_block(eta, sig2, np.abs(sig2), rising,
-                                                  law.exponent, law.sigma_ref,
-                                                  law.endurance, stride=stride)
+            added, _ = modal_count.count_block(eta, modal_count.joint_operator(sig2), rising,
+                                               law.exponent, law.sigma_ref, law.endurance,
+                                               stride=stride)
             np.testing.assert_allclose(added, dense, rtol=1e-11,
                                        atol=1e-12 * max(dense.max(), 1e-300), err_msg=trial)
 
@@ -142,13 +142,14 @@ def test_a_subset_counts_only_its_signals_and_signals_below_the_threshold_add_no
     sig2[:5] *= 1e-3  # far below the endurance limit: exactly nothing
     law = DamageLaw(endurance=0.5)
     rising = np.zeros(30, dtype=bool)
-    full = modal_count.count_block(eta, sig2, np.abs(sig2), rising, law.exponent,
-                                   law.sigma_ref, law.endurance)
+    joint = modal_count.joint_operator(sig2)
+    full = modal_count.count_block(eta, joint, rising, law.exponent, law.sigma_ref,
+                                   law.endurance)
     assert np.all(full[0][:5] == 0.0)
     assert full[0][5:].max() > 0.0
     subset = np.arange(10, 20)
-    part = modal_count.count_block(eta, sig2, np.abs(sig2), rising, law.exponent,
-                                   law.sigma_ref, law.endurance, subset=subset)
+    part = modal_count.count_block(eta, joint, rising, law.exponent, law.sigma_ref,
+                                   law.endurance, subset=subset)
     np.testing.assert_array_equal(part[0][subset], full[0][subset])
     np.testing.assert_array_equal(part[1][subset], full[1][subset])
     others = np.setdiff1d(np.arange(30), subset)

@@ -66,15 +66,14 @@ def test_count_equals_the_dense_count_on_simulator_blocks(lam: float) -> None:
         for _ in range(24):  # the update every 0.05 s comes with the 25th step
             assert sim.advance(0.002)
         s = sim._s
-        _, sig2, abs_sig2 = sim._ops(s)
+        _, sig2, joint = sim._ops(s)
         eta = np.concatenate(s.buffer, axis=0)
         sigma = eta @ sig2.T
         reversal = np.where(s.rising, sigma[0] - 1.0, sigma[0] + 1.0)  # the same direction
         dense = rainflow.stream_count_dense(np.vstack([reversal[None], sigma]),
                                             law.exponent, law.sigma_ref, law.endurance)[0]
-        added, rising = modal_count.count_block(eta, sig2, abs_sig2, s.rising,
-                                                   law.exponent, law.sigma_ref,
-                                                   law.endurance)
+        added, rising = modal_count.count_block(eta, joint, s.rising, law.exponent,
+                                                law.sigma_ref, law.endurance)
         np.testing.assert_allclose(added, dense, rtol=1e-10,
                                    atol=1e-12 * max(dense.max(), 1e-300))
         assert np.array_equal(rising, sigma[-1] > sigma[-2])
@@ -167,12 +166,12 @@ def test_skipped_points_miss_less_than_the_stated_bound() -> None:
                 assert sim.advance(0.002)
             s = sim._s
             eta = np.concatenate(s.buffer, axis=0)
-            _, sig2, abs_sig2 = sim._ops(s)
-            env = abs_sig2 @ modal_count.block_bounds(eta).envelope
+            _, sig2, joint = sim._ops(s)
+            env = joint[:, sig2.shape[1]:] @ modal_count.block_bounds(eta).envelope
             subset = sim._counted(s, eta.shape[0], env, s.damage_total)
             assert subset is not None
             law = sim.law
-            full = modal_count.count_block(eta, sig2, abs_sig2, s.rising, law.exponent,
+            full = modal_count.count_block(eta, joint, s.rising, law.exponent,
                                            law.sigma_ref, law.endurance)[0]
             bound = sim._damage_bound(eta.shape[0], env)
             assert np.all(full <= bound * (1 + 1e-9))  # the bound holds for every point

@@ -147,14 +147,15 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
     if at_least is not None:
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
         flat = np.abs(ops12).reshape(-1, ops12.shape[-1]) if abs_ops12 is None else abs_ops12
-        env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)
+        env_flat = flat @ amp  # (n_elem * n_gp * n_ply * 3,): σ1, σ2, τ12 point by point
         # the largest envelope against the weakest ply (the residual strengths are linear
         # in ξ: weakest at its least or largest value): a bound of the bound below
-        top = np.broadcast_to(env.reshape(-1, 3).max(axis=0), (2, 3))
+        top = np.broadcast_to([env_flat[i::3].max() for i in range(3)], (2, 3))
         bound = failure.hashin_upper_bound(strengths, case.material, top, -top,
                                            np.array([xi.min(), xi.max()]))
         if bound < at_least:
             return bound
+        env = env_flat.reshape(shape)  # (n_elem, n_gp, n_ply, 3)
         bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
         if bound < at_least:
             return bound

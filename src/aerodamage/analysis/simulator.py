@@ -744,14 +744,14 @@ class Simulator:
         return hit
 
     def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray, FloatArray]:
-        """Stress operators of the operators' damage state, σ2 as an (n_sig, n) matrix and its
-        absolute values (for the count's bounds)."""
+        """Stress operators of the operators' damage state, σ2 as an (n_sig, n) matrix and
+        [σ2 | |σ2|] (n_sig, 2n), the count's operator (``modal_count.joint_operator``)."""
         key = ("ops", s.token)
         hit = self._cache.get(key)
         if hit is None:
             ops = stress_operators(s.plant, s.xi_ops)
             sig2 = np.ascontiguousarray(ops.sigma2.reshape(-1, s.plant.n))
-            hit = self._cache.put(key, (ops, sig2, np.abs(sig2)))
+            hit = self._cache.put(key, (ops, sig2, modal_count.joint_operator(sig2)))
         return hit
 
     def _material_ops(self, s: SimulatorState) -> tuple[FloatArray, FloatArray]:
@@ -953,7 +953,8 @@ class Simulator:
         n_t = eta.shape[0]
         if n_t < 2:
             return None
-        sig2, abs_sig2 = self._ops(s)[1:]
+        sig2, joint = self._ops(s)[1:]
+        abs_sig2 = joint[:, sig2.shape[1]:]
         law = self.law
         rows = max(16, COUNT_BYTES // (8 * sig2.shape[0]))
         total = s.damage_total
@@ -972,14 +973,14 @@ class Simulator:
             subset = self._counted(s, piece.shape[0], env, total)
             carried = rising
             added, rising = modal_count.count_block(
-                piece, sig2, abs_sig2, carried, law.exponent, law.sigma_ref, law.endurance,
+                piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
                 bounds=bounds, subset=subset)
             if subset is not None:  # a posteriori: skipped signals against the increment
                 late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
                 if late.size:
                     more, r2 = modal_count.count_block(
-                        piece, sig2, abs_sig2, carried, law.exponent, law.sigma_ref,
-                        law.endurance, bounds=bounds, subset=late)
+                        piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
+                        bounds=bounds, subset=late)
                     added = added + more
                     rising[late] = r2[late]
             total = total + added
@@ -1023,6 +1024,14 @@ class Simulator:
         eps = self.settings.count_tolerance
         if eps == 0.0:
             return None
+        law = self.law
+        hi = float(env.max()) - law.sigma_ref
+        if hi <= 0.0:
+            return None
+        lo = max(modal_count.damage_threshold(law.sigma_ref, law.endurance) - law.sigma_ref,
+                 0.0)
+        if (lo / hi) ** law.exponent >= 0.25 * eps:  # every signal that can add damage stays
+            return None
         bound = self._damage_bound(n_t, env)
         top = float(bound.max(initial=0.0))
         if top == 0.0:
@@ -1060,7 +1069,7 @@ class Simulator:
             ops12, abs_ops12 = self._material_ops(s)
             sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0,
                                   ops12=ops12, abs_ops12=abs_ops12, envelope=envelope)
-        dsum = s.dsum.mean(axis=1)
+        dsum = np.add.reduce(s.dsum, axis=1) * (1.0 / s.dsum.shape[1])  # mean over the points
         s.dsum = np.zeros_like(s.dsum)
         if np.any(dsum > 0.0):
             s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale, checked=False)
@@ -1073,7 +1082,8 @@ class Simulator:
                               f"(lambda_fl = {s.flutter.lam_fl:.6g}), at or below q_inf = "
                               f"{s.q:.6g} Pa (lambda_bar = {lam:.6g}): the plate has failed "
                               "(flutter)")
-        ext = failure.saturated_extent(s.xi, self.law.xi_sat, crit.saturation_fraction)
+        ext = failure.saturated_extent(s.xi, self.law.xi_sat, crit.saturation_fraction,
+                                       checked=False)
         if crit.saturation and ext.max() >= crit.saturation_extent:
             return self._fail(s, f"the damage grown by t = {s.time:.6g} s saturated "
                               f"{ext.max():.4g} of ply {int(ext.argmax()) + 1}'s area (xi >= "

@@ -139,12 +139,16 @@ class FailureCriteria:
 
 
 def saturated_extent(xi: ArrayLike, xi_sat: float, fraction: float,
-                     weights: ArrayLike | None = None) -> FloatArray:
+                     weights: ArrayLike | None = None, *, checked: bool = True) -> FloatArray:
     """(n_ply,) the saturated fraction of each ply's planform area: the weight of the
     elements whose ξ >= fraction · xi_sat, over the total weight.
 
     xi : (n_elem, n_ply) damage; weights : (n_elem,) element areas (None: equal, as on the
-    uniform rectangular meshes of ``kernels/plate.py`` and ``kernels/beam.py``)."""
+    uniform rectangular meshes of ``kernels/plate.py`` and ``kernels/beam.py``).
+    ``checked=False`` (equal weights only) skips the checks of arguments the caller built
+    and checked itself (the Simulator's damage update)."""
+    if not checked and weights is None:
+        return np.asarray((np.asarray(xi) >= fraction * xi_sat).mean(axis=0), dtype=np.float64)
     x = check_array("xi", xi)
     if x.ndim != 2:
         fail("xi", "an array of shape (n_elem, n_ply)", x)

@@ -61,7 +61,7 @@ from numpy.typing import NDArray
 from .rainflow import power
 
 __all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "count_reversals",
-           "damage_threshold"]
+           "damage_threshold", "joint_operator"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -82,9 +82,10 @@ def damage_threshold(sigma_ref: float, endurance: float) -> float:
 
 def _f(p: FloatArray, exponent: float, sigma_ref: float, endurance: float) -> FloatArray:
     """f(p) of every peak p: max(p - σ_ref, 0)^m, exactly 0 below the endurance limit."""
-    sb = np.maximum(p - sigma_ref, 0.0)
-    if endurance > 0.0:
-        sb[p < endurance] = 0.0
+    if endurance <= sigma_ref:
+        sb = np.maximum(p - sigma_ref, 0.0)
+    else:  # p >= endurance > σ_ref: p - σ_ref > 0
+        sb = np.where(p >= endurance, p - sigma_ref, 0.0)
     return power(sb, exponent)
 
 
@@ -149,147 +150,173 @@ class BlockBounds:
     c : (n_j + 1,) the coarse rows; eta_c : (n_j + 1, n) their amplitudes; curv : (n_j, n)
     the largest |second difference| of each mode over each interval (and one beyond its
     end); envelope : (n,) max_t |η_m(t)| <= envelope_m over the block (from the coarse rows
-    and curv: the deviation from the chord is at most curv·L²/8)."""
+    and curv: the deviation from the chord is at most curv·L²/8); left : (3 n_j + 1, 2n)
+    the rows that, times [S | |S|]ᵀ of a signal, give its coarse stresses, the spread of
+    its differences about each chord's slope (curv·L(L - 1)/2) and its largest deviation
+    from each chord (curv·L²/8), each bound with the margin MARGIN · |S|·envelope."""
 
     c: NDArray[np.intp]
     eta_c: FloatArray
     curv: FloatArray
     envelope: FloatArray
+    left: FloatArray
 
 
 def block_bounds(eta: FloatArray, stride: int = STRIDE) -> BlockBounds:
     """:class:`BlockBounds` of ``eta`` (n_t >= 3, n) with coarse rows every ``stride``."""
     n_t, n = eta.shape
-    c, _, dev, _ = _grid(n_t, stride)
+    c, _, dev, spr = _grid(n_t, stride)
     n_j = c.size - 1
     dd = np.diff(eta, 2, axis=0)
     np.abs(dd, out=dd)
     curv = np.empty((n_j, n))
     body = (n_j - 1) * stride
     if n_j > 1:
-        curv[:-1] = dd[:body].reshape(n_j - 1, stride, n).max(axis=1)
-    curv[-1] = dd[body:].max(axis=0)
+        np.maximum.reduce(dd[:body].reshape(n_j - 1, stride, n), axis=1, out=curv[:-1])
+    np.maximum.reduce(dd[body:], axis=0, out=curv[-1])
     ec = eta.take(c, axis=0)
     aec = np.abs(ec)
-    envelope = (np.maximum(aec[:-1], aec[1:]) + dev * curv).max(axis=0)
-    return BlockBounds(c, ec, curv, envelope)
+    dev_c = dev * curv
+    envelope = np.maximum.reduce(np.maximum(aec[:-1], aec[1:]) + dev_c, axis=0)
+    left = np.zeros((3 * n_j + 1, 2 * n))
+    left[: n_j + 1, :n] = ec
+    margin = MARGIN * envelope
+    np.add(spr * curv, margin, out=left[n_j + 1: 2 * n_j + 1, n:])
+    np.add(dev_c, margin, out=left[2 * n_j + 1:, n:])
+    return BlockBounds(c, ec, curv, envelope, left)
 
 
-def count_block(eta: FloatArray, sig2: FloatArray, abs_sig2: FloatArray, rising: BoolArray,
-                exponent: float, sigma_ref: float, endurance: float, *,
-                stride: int = STRIDE, bounds: BlockBounds | None = None,
-                subset: NDArray[np.intp] | None = None
+def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent: float,
+                sigma_ref: float, endurance: float, *, stride: int = STRIDE,
+                bounds: BlockBounds | None = None, subset: NDArray[np.intp] | None = None
                 ) -> tuple[FloatArray, BoolArray]:
-    """One block of the streaming count of the signals σ = η @ sig2ᵀ (module docstring).
+    """One block of the streaming count of the signals σ = η @ Sᵀ (module docstring).
 
     eta : (n_t, n) modal amplitudes, row 0 the last sample of the previous block (or the
-        first sample); sig2 : (n_sig, n) the stress operator [Pa per unit η] and abs_sig2
-        its absolute values; rising : (n_sig,) whether each signal rose into row 0 (its last
-        non-zero difference before it was > 0); exponent m, sigma_ref σ_ref [Pa], endurance
-        [Pa]: the law (``DamageLaw``); stride >= 1: coarse sample spacing (cost only);
-        bounds: :func:`block_bounds` of eta with this stride, if already computed;
-        subset: the signals to count (None: all); the others add 0 and keep ``rising``.
+        first sample); joint : (n_sig, 2n) the stress operator S [Pa per unit η] and its
+        absolute values side by side, [S | |S|] (:func:`joint_operator`); rising : (n_sig,)
+        whether each signal rose into row 0 (its last non-zero difference before it was
+        > 0); exponent m, sigma_ref σ_ref [Pa], endurance [Pa]: the law (``DamageLaw``);
+        stride >= 1: coarse sample spacing (cost only); bounds: :func:`block_bounds` of
+        eta with this stride, if already computed; subset: the signals to count (None:
+        all); the others add 0 and keep ``rising``.
 
     Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count_dense``)
     and whether each signal rises into the last row (carry it to the next block).
     """
     n_t, n = eta.shape
-    n_sig = sig2.shape[0]
+    n_sig = joint.shape[0]
     added = np.zeros(n_sig)
-    rise_out = rising.copy()
     if n_t < 2 or n_sig == 0:
-        return added, rise_out
+        return added, rising.copy()
     law = (exponent, sigma_ref, endurance)
     p_min = damage_threshold(sigma_ref, endurance)
-    pool = np.arange(n_sig) if subset is None else np.asarray(subset, dtype=np.intp)
+    strict = endurance <= sigma_ref  # f(p) > 0 iff p > σ_ref, else iff p >= endurance
+    pool = None if subset is None else np.asarray(subset, dtype=np.intp)
+    ops = joint if pool is None else joint.take(pool, axis=0)
     if n_t < 3:  # one difference: no interval to bound
-        added[pool], rise_out[pool] = _dense(eta @ sig2[pool].T, rising[pool], *law)
+        rise_out = rising.copy()
+        r_pool = rising if pool is None else rising[pool]
+        a, r = _dense(eta @ ops[:, :n].T, r_pool, *law)
+        if pool is None:
+            return a, r
+        added[pool], rise_out[pool] = a, r
         return added, rise_out
     b = block_bounds(eta, stride) if bounds is None else bounds
-    c, _, dev_f, spr_f = _grid(n_t, stride)
-    env = (abs_sig2 if subset is None else abs_sig2[pool]) @ b.envelope  # >= |σ_i(t)|
-    # the direction into the last row of every signal (a zero difference keeps the one
-    # carried); the counted signals' own below, from the same samples as their peaks
-    last = (sig2 if subset is None else sig2[pool]) @ (eta[-1] - eta[-2])
-    rise_out[pool] = np.where(last == 0.0, rising[pool], last > 0.0)
+    c = b.c
+    n_j = c.size - 1
+    # one product: the direction of every signal's last difference and its envelope
+    probe = np.zeros((2 * n, 2))
+    np.subtract(eta[-1], eta[-2], out=probe[:n, 0])
+    probe[n:, 1] = b.envelope
+    last_env = ops @ probe
+    last, env = last_env[:, 0], last_env[:, 1]
+    r_pool = rising if pool is None else rising[pool]
+    r_new = np.where(last == 0.0, r_pool, last > 0.0)  # a zero difference keeps the carried
     reach = env * (1.0 + MARGIN)
-    sel = np.flatnonzero((reach >= p_min) & (reach > sigma_ref))
+    sel = np.flatnonzero(reach > p_min if strict else reach >= p_min)
+    if pool is None:
+        rise_out = r_new
+    else:
+        rise_out = rising.copy()
+        rise_out[pool] = r_new
     if sel.size == 0:
         return added, rise_out
-    ci = pool[sel]
-    s = sig2.take(ci, axis=0)
-    tol = MARGIN * env.take(sel)
-    r0 = rising.take(ci)
-    coarse = b.eta_c @ s.T  # (n_j + 1, k)
-    x = b.curv @ abs_sig2.take(ci, axis=0).T  # (n_j, k): >= |S_i Δ²η| in each interval
-    # over interval j the differences S_i Δη_t stay within spr_f·x / L of the chord's
-    # slope (increments <= x), and σ_i within dev_f·x of the chord (discrete max principle)
+    ci = sel if pool is None else pool[sel]
+    k = ci.size
+    js = ops.take(sel, axis=0)
+    r0 = r_pool.take(sel)
+    # coarse stresses, the spread of the differences about each chord's slope and the
+    # deviation from each chord (margins included): one product
+    prod = b.left @ js.T  # (3 n_j + 1, k)
+    coarse, spread, dev = prod[: n_j + 1], prod[n_j + 1: 2 * n_j + 1], prod[2 * n_j + 1:]
     rise = coarse[1:] - coarse[:-1]
-    spread = spr_f * x + tol
     up = rise > spread
     down = rise < -spread
     top = np.maximum(coarse[:-1], coarse[1:])
-    top += dev_f * x
-    top += tol
-    live = (top >= p_min) & (top > sigma_ref)
+    top += dev
+    live = top > p_min if strict else top >= p_min
     need = live & ~(up | down)  # (n_j, k): may hold a peak that adds damage
     # a peak at c_j between two proven intervals (row 0: the carried direction): its
     # interval j is evaluated too (it finds the peak at its first row)
     need[1:] |= live[1:] & up[:-1] & down[1:]
     need[0] |= live[0] & r0 & down[0]
 
-    k = ci.size
     add = np.zeros(k)
     r_end = up[-1].copy()  # the direction into the last row where proven
-    flat = np.zeros(k, dtype=bool)
-    cols = np.flatnonzero(need.any(axis=0))
-    if cols.size:
-        nd = need[:, cols]
+    flat = None
+    nj = np.flatnonzero(need.any(axis=1))
+    if nj.size:
         # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs
-        nj = np.flatnonzero(nd.any(axis=1))
         mark = np.zeros(n_t + 1, dtype=np.int64)
         np.add.at(mark, np.maximum(c[nj] - 1, 0), 1)
         np.subtract.at(mark, np.minimum(c[nj + 1] + 2, n_t), 1)
         rows = np.flatnonzero(np.cumsum(mark[:-1]))
-        fine = eta.take(rows, axis=0) @ s.take(cols, axis=0).T  # (n_r, k')
+        fine = eta.take(rows, axis=0) @ js[:, :n].T  # (n_r, k)
         # the positions each signal tests: the rows of its needed intervals, and the end
         # c_{j+1} of a needed interval j when interval j + 1 is not needed
-        jr = np.minimum(np.searchsorted(c, rows, side="right") - 1, c.size - 2)
+        jr = np.minimum(np.searchsorted(c, rows, side="right") - 1, n_j - 1)
         inner = rows < n_t - 1
-        tested = nd[jr]
+        tested = need[jr]
         tested &= inner[:, None]
         bnd = np.flatnonzero((jr > 0) & (rows == c[jr]) & inner)
         if bnd.size:
-            tested[bnd] |= nd[jr[bnd] - 1] & ~nd[jr[bnd]]
-        # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else 0, untested)
-        d = np.zeros((rows.size + 1, cols.size))
+            tested[bnd] |= need[jr[bnd] - 1] & ~need[jr[bnd]]
+        # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else untested)
+        d = np.empty((rows.size + 1, k))
         np.subtract(fine[1:], fine[:-1], out=d[1:-1])
-        gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
+        d[-1] = 0.0
         if rows[0] == 0:  # row 0: the direction carried into it
-            d[0] = np.where(r0.take(cols), 1.0, -1.0)
+            d[0] = np.where(r0, 1.0, -1.0)
         else:
+            d[0] = 0.0
             tested[0] = False
+        gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
         tested[gap] = False
         tested[gap + 1] = False
-        tested[-1] &= rows[-1] < n_t - 1
         d_l, d_r = d[:-1], d[1:]
-        flat_c = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
-        pk = tested & (d_l > 0.0) & (d_r < 0.0)
-        kk, ii = np.nonzero(pk)
-        if ii.size:
-            fp = _f(fine[kk, ii], *law)
-            add[cols] = np.bincount(ii, weights=fp, minlength=cols.size)
+        flat = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
+        hit = np.flatnonzero(tested & (d_l > 0.0) & (d_r < 0.0))
+        if hit.size:
+            add = np.bincount(hit % k, weights=_f(fine.ravel()[hit], *law),
+                              minlength=k).astype(np.float64)
         if rows[-1] == n_t - 1:  # the last interval needed: its last difference
-            last = nd[-1]
-            flat_c |= last & (d[-2] == 0.0)
-            r_end[cols] = np.where(last, d[-2] > 0.0, r_end[cols])
-        flat[cols] = flat_c
+            last_n = need[-1]
+            flat |= last_n & (d[-2] == 0.0)
+            r_end = np.where(last_n, d[-2] > 0.0, r_end)
     # an unproven, not needed last interval has σ_last < p_min: its direction is irrelevant
-    ends = _f(coarse[[0, -1]], *law)
+    ends = _f(coarse[::n_j], *law)  # rows 0 and n_j
     add += 0.5 * (ends[1] * r_end - ends[0] * r0)
-    if flat.any():  # a plateau: the whole block of those signals, exact semantics
+    if flat is not None and flat.any():  # a plateau: those signals' whole block, exactly
         fi = np.flatnonzero(flat)
-        add[fi], r_end[fi] = _dense(eta @ s[fi].T, r0[fi], *law)
-    added[ci] = np.maximum(add, 0.0)
+        add[fi], r_end[fi] = _dense(eta @ js[fi, :n].T, r0[fi], *law)
+    np.maximum(add, 0.0, out=add)
+    added[ci] = add
     rise_out[ci] = r_end
     return added, rise_out
+
+
+def joint_operator(sig2: FloatArray) -> FloatArray:
+    """[S | |S|] (n_sig, 2n): a stress operator and its absolute values side by side, the
+    operator argument of :func:`count_block` (cache it with the operator)."""
+    return np.ascontiguousarray(np.hstack([sig2, np.abs(sig2)]))
