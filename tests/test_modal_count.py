@@ -116,6 +116,32 @@ def test_one_block_equals_the_dense_streaming_reference() -> None:
                                        atol=1e-12 * max(dense.max(), 1e-300), err_msg=trial)
 
 
+def test_the_carried_direction_is_that_of_the_last_non_zero_difference() -> None:
+    """Integer-valued signals (plateaus everywhere, also at the end and whole-block): the
+    direction ``count_block`` carries is that of each signal's last non-zero difference
+    (the carried one if the block never moves), and its damage that of the dense count."""
+    rng = np.random.default_rng(12)
+    law = DamageLaw(endurance=1.0)
+    for trial in range(300):
+        n_t, k = int(rng.integers(2, 30)), 6
+        sigma = rng.integers(-2, 3, size=(n_t, k)).astype(float)
+        sigma[:, 0] = 1.5  # never moves
+        rising = rng.random(k) < 0.5
+        added, out = modal_count.count_block(sigma, modal_count.joint_operator(np.eye(k)),
+                                             rising, law.exponent, law.sigma_ref,
+                                             law.endurance, stride=int(rng.integers(1, 9)))
+        expected = rising.copy()
+        for j in range(k):
+            moves = np.flatnonzero(np.diff(sigma[:, j]))
+            if moves.size:
+                expected[j] = sigma[moves[-1] + 1, j] > sigma[moves[-1], j]
+        assert np.array_equal(out, expected), trial
+        carried = np.where(rising, sigma[0] - 1.0, sigma[0] + 1.0)
+        dense = rainflow.stream_count_dense(np.vstack([carried[None], sigma]), law.exponent,
+                                            law.sigma_ref, law.endurance)[0]
+        np.testing.assert_allclose(added, dense, rtol=1e-12, atol=1e-12, err_msg=trial)
+
+
 def test_the_envelope_and_the_chord_bounds_hold() -> None:
     """``block_bounds``: every |η_m(t)| is below the envelope, and every sample deviates from
     the chord of its interval by at most curv·L²/8 (the bounds the count's proofs rest on)."""

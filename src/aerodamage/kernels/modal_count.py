@@ -186,6 +186,61 @@ def block_bounds(eta: FloatArray, stride: int = STRIDE) -> BlockBounds:
     return BlockBounds(c, ec, curv, envelope, left)
 
 
+def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
+           r_end: BoolArray, r0: BoolArray, law: tuple[float, float, float]
+           ) -> tuple[FloatArray, BoolArray, BoolArray | None]:
+    """The peaks of the needed intervals (:func:`count_block`): the stresses η @ sᵀ at every
+    row of the intervals some signal needs (and one beyond each end), the peaks at the rows
+    each signal tests, -> (Σ f of each signal's peaks (k,), the direction into the last row
+    (``r_end`` where the last interval is not evaluated), the signals with a plateau in what
+    they test (None: none))."""
+    n_t = eta.shape[0]
+    n_j = c.size - 1
+    k = need.shape[1]
+    add = np.zeros(k)
+    flat = None
+    nj = np.flatnonzero(need.any(axis=1))
+    if nj.size == 0:
+        return add, r_end, flat
+    # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs
+    mark = np.zeros(n_t + 1, dtype=np.int64)
+    np.add.at(mark, np.maximum(c[nj] - 1, 0), 1)
+    np.subtract.at(mark, np.minimum(c[nj + 1] + 2, n_t), 1)
+    rows = np.flatnonzero(np.cumsum(mark[:-1]))  # (the ends add a row each side)
+    fine = eta.take(rows, axis=0) @ s.T  # (n_r, k)
+    # the positions each signal tests: the rows of its needed intervals (the last row
+    # is the next block's first)
+    tested = need[np.minimum(np.searchsorted(c, rows, side="right") - 1, n_j - 1)]
+    if rows[-1] == n_t - 1:
+        tested[-1] = False
+    # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else untested)
+    d = np.empty((rows.size + 1, k))
+    np.subtract(fine[1:], fine[:-1], out=d[1:-1])
+    d[-1] = 0.0
+    if rows[0] == 0:  # row 0: the direction carried into it
+        d[0] = np.where(r0, 1.0, -1.0)
+    else:
+        d[0] = 0.0
+        tested[0] = False
+    gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
+    if gap.size:
+        tested[gap] = False
+        tested[gap + 1] = False
+    d_l, d_r = d[:-1], d[1:]
+    if (d[1:-1] == 0.0).any():  # plateaus (rare): those signals are counted densely
+        flat = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
+    hit = np.flatnonzero(tested & (d_l > 0.0) & (d_r < 0.0))
+    if hit.size:
+        add = np.bincount(hit % k, weights=_f(fine.ravel()[hit], *law),
+                          minlength=k).astype(np.float64)
+    if rows[-1] == n_t - 1:  # the last interval needed: its last difference
+        last_n = need[-1]
+        if flat is not None:
+            flat |= last_n & (d[-2] == 0.0)
+        r_end = np.where(last_n, d[-2] > 0.0, r_end)
+    return add, r_end, flat
+
+
 def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent: float,
                 sigma_ref: float, endurance: float, *, stride: int = STRIDE,
                 bounds: BlockBounds | None = None, subset: NDArray[np.intp] | None = None
@@ -232,7 +287,10 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
     last_env = ops @ probe
     last, env = last_env[:, 0], last_env[:, 1]
     r_pool = rising if pool is None else rising[pool]
-    r_new = np.where(last == 0.0, r_pool, last > 0.0)  # a zero difference keeps the carried
+    r_new = last > 0.0
+    zero = np.flatnonzero(last == 0.0)
+    if zero.size:  # a plateau at the end (rare): the last non-zero difference's direction
+        r_new[zero] = _directions(eta @ ops[zero, :n].T, r_pool[zero])[1][-1] > 0.0
     reach = env * (1.0 + MARGIN)
     sel = np.flatnonzero(reach > p_min if strict else reach >= p_min)
     if pool is None:
@@ -243,7 +301,6 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
     if sel.size == 0:
         return added, rise_out
     ci = sel if pool is None else pool[sel]
-    k = ci.size
     js = ops.take(sel, axis=0)
     r0 = r_pool.take(sel)
     # coarse stresses, the spread of the differences about each chord's slope and the
@@ -256,54 +313,17 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
     top = np.maximum(coarse[:-1], coarse[1:])
     top += dev
     live = top > p_min if strict else top >= p_min
-    need = live & ~(up | down)  # (n_j, k): may hold a peak that adds damage
-    # a peak at c_j between two proven intervals (row 0: the carried direction): its
-    # interval j is evaluated too (it finds the peak at its first row)
-    need[1:] |= live[1:] & up[:-1] & down[1:]
+    unproven = live & ~(up | down)  # (n_j, k): may hold a peak that adds damage
+    # a peak may sit at c_j where interval j is proven falling and interval j - 1 rises or
+    # is unproven (row 0: the carried direction): interval j is evaluated too, and finds
+    # it at its first row; every position is then tested by its own interval only
+    need = unproven.copy()
+    need[1:] |= live[1:] & down[1:] & (up[:-1] | unproven[:-1])
     need[0] |= live[0] & r0 & down[0]
 
-    add = np.zeros(k)
-    r_end = up[-1].copy()  # the direction into the last row where proven
-    flat = None
-    nj = np.flatnonzero(need.any(axis=1))
-    if nj.size:
-        # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs
-        mark = np.zeros(n_t + 1, dtype=np.int64)
-        np.add.at(mark, np.maximum(c[nj] - 1, 0), 1)
-        np.subtract.at(mark, np.minimum(c[nj + 1] + 2, n_t), 1)
-        rows = np.flatnonzero(np.cumsum(mark[:-1]))
-        fine = eta.take(rows, axis=0) @ js[:, :n].T  # (n_r, k)
-        # the positions each signal tests: the rows of its needed intervals, and the end
-        # c_{j+1} of a needed interval j when interval j + 1 is not needed
-        jr = np.minimum(np.searchsorted(c, rows, side="right") - 1, n_j - 1)
-        inner = rows < n_t - 1
-        tested = need[jr]
-        tested &= inner[:, None]
-        bnd = np.flatnonzero((jr > 0) & (rows == c[jr]) & inner)
-        if bnd.size:
-            tested[bnd] |= need[jr[bnd] - 1] & ~need[jr[bnd]]
-        # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else untested)
-        d = np.empty((rows.size + 1, k))
-        np.subtract(fine[1:], fine[:-1], out=d[1:-1])
-        d[-1] = 0.0
-        if rows[0] == 0:  # row 0: the direction carried into it
-            d[0] = np.where(r0, 1.0, -1.0)
-        else:
-            d[0] = 0.0
-            tested[0] = False
-        gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
-        tested[gap] = False
-        tested[gap + 1] = False
-        d_l, d_r = d[:-1], d[1:]
-        flat = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
-        hit = np.flatnonzero(tested & (d_l > 0.0) & (d_r < 0.0))
-        if hit.size:
-            add = np.bincount(hit % k, weights=_f(fine.ravel()[hit], *law),
-                              minlength=k).astype(np.float64)
-        if rows[-1] == n_t - 1:  # the last interval needed: its last difference
-            last_n = need[-1]
-            flat |= last_n & (d[-2] == 0.0)
-            r_end = np.where(last_n, d[-2] > 0.0, r_end)
+    # the direction into the last row: the one of the last difference, from the needed
+    # last interval's own samples where it is evaluated (consistent with its peaks)
+    add, r_end, flat = _peaks(eta, js[:, :n], c, need, r_new.take(sel), r0, law)
     # an unproven, not needed last interval has σ_last < p_min: its direction is irrelevant
     ends = _f(coarse[::n_j], *law)  # rows 0 and n_j
     add += 0.5 * (ends[1] * r_end - ends[0] * r0)
