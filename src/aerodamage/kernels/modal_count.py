@@ -167,7 +167,8 @@ def block_bounds(eta: FloatArray, stride: int = STRIDE) -> BlockBounds:
     n_t, n = eta.shape
     c, _, dev, spr = _grid(n_t, stride)
     n_j = c.size - 1
-    dd = np.diff(eta, 2, axis=0)
+    d1 = eta[1:] - eta[:-1]
+    dd = d1[1:] - d1[:-1]
     np.abs(dd, out=dd)
     curv = np.empty((n_j, n))
     body = (n_j - 1) * stride
@@ -202,15 +203,15 @@ def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
     nj = np.flatnonzero(need.any(axis=1))
     if nj.size == 0:
         return add, r_end, flat
-    # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs
-    mark = np.zeros(n_t + 1, dtype=np.int64)
-    np.add.at(mark, np.maximum(c[nj] - 1, 0), 1)
-    np.subtract.at(mark, np.minimum(c[nj + 1] + 2, n_t), 1)
-    rows = np.flatnonzero(np.cumsum(mark[:-1]))  # (the ends add a row each side)
+    # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs (few)
+    mark = np.zeros(n_t, dtype=bool)
+    for j in nj.tolist():
+        mark[max(int(c[j]) - 1, 0): int(c[j + 1]) + 2] = True
+    rows = np.flatnonzero(mark)
     fine = eta.take(rows, axis=0) @ s.T  # (n_r, k)
     # the positions each signal tests: the rows of its needed intervals (the last row
-    # is the next block's first)
-    tested = need[np.minimum(np.searchsorted(c, rows, side="right") - 1, n_j - 1)]
+    # is the next block's first); c_j = j * stride but for the last
+    tested = need[np.minimum(rows // int(c[1]), n_j - 1)]
     if rows[-1] == n_t - 1:
         tested[-1] = False
     # d[r] = fine[r] - fine[r-1] where rows r-1, r are consecutive (else untested)
