@@ -83,6 +83,28 @@ def test_residual_strength_follows_the_residual_stiffness_of_table1() -> None:
     assert float(idx) == pytest.approx(0.25, rel=1e-4)
 
 
+def test_the_screens_bounds_are_above_the_exact_index() -> None:
+    """``evolution.strength_index`` with ``at_least``: each of its three bounds (weakest ply,
+    envelope per point, extremes per point) is >= the exact index over a response of the
+    default plate with a damaged field, and it returns the exact index when the bounds reach
+    at_least (the screen never hides a failure)."""
+    case = load_case("paper-cantilever")
+    plant = build_plant(case, case.mesh.n_modes_dynamics)
+    rng = np.random.default_rng(3)
+    xi = rng.uniform(0.0, 0.3, size=(plant.model.n_elem, plant.model.n_ply))
+    ops = evolution.stress_operators(plant, xi)
+    t = np.linspace(0.0, 0.05, 200)[:, None]
+    eta = (np.sin(120.0 * t + rng.uniform(0, 6, plant.n)) * 1e-3
+           * rng.uniform(0.1, 1.0, plant.n) / np.arange(1, plant.n + 1))
+    exact = evolution.strength_index(plant, xi, ops, eta)
+    assert exact > 0.0
+    for at_least in (1e-9, exact * 1.01, 2.0 * exact, 1e9):
+        got = evolution.strength_index(plant, xi, ops, eta, at_least=at_least)
+        assert got >= exact * (1 - 1e-12)
+        if got >= at_least:  # no bound below at_least: the exact index
+            assert got == pytest.approx(exact, rel=1e-12)
+
+
 def test_upper_bound_of_the_index_over_a_history() -> None:
     """The Simulator's screen: the bound from each component's extremes is >= the largest
     index of every sample, and equal to it for a one-sample history."""

@@ -122,20 +122,22 @@ def material_stress_operators(plant: Plant, ops: StressOperators) -> FloatArray:
 
 def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: FloatArray, *,
                    at_least: float | None = None, ops12: FloatArray | None = None,
-                   abs_ops12: FloatArray | None = None,
+                   abs_ops12: FloatArray | None = None, col_max: FloatArray | None = None,
                    envelope: FloatArray | None = None) -> float:
     """The largest Hashin (1980) index of the damaged plies (``failure.ply_strength_index``:
     residual Y_T(ξ), S(ξ)) over the modal amplitudes ``eta`` (n_t, n) [m], at every element,
     Gauss point and ply, from the material-axis stress operators
     (:func:`material_stress_operators`, or ``ops12`` if given). Failure at >= 1.
 
-    ``at_least``: first three upper bounds (``failure.hashin_upper_bound``): the largest
-    modal envelope of each component against the weakest ply, the envelope point by point
-    (|σ| <= Σ_m |op_m| max_t |η_m|, no stress history needed; ``envelope`` (n,) may
-    give a bound of max_t |η_m| and ``abs_ops12`` (n_elem·n_gp·n_ply·3, n) the operators'
-    absolute values) and then from the extreme values of each stress component over the
-    samples; if one is below ``at_least``, it is returned instead of the exact index (the
-    Simulator's screen: it only asks whether the index reached 1)."""
+    ``at_least``: first three upper bounds (``failure.hashin_upper_bound``), each returned
+    instead of the exact index if below ``at_least`` (the Simulator's screen: it only asks
+    whether the index reached 1), all from the modal envelope max_t |η_m| (``envelope``
+    (n,) may give a bound of it): (1) every component's largest |σ| <= Σ_m max_points
+    |op_m| · envelope_m against the weakest ply (the residual strengths are linear in ξ:
+    weakest at ξ's least or largest value; ``col_max`` (3, n) may give the operators'
+    largest absolute values per component); (2) the envelope point by point (|σ| <=
+    Σ_m |op_m| envelope_m; ``abs_ops12`` (n_elem·n_gp·n_ply·3, n) may give the operators'
+    absolute values); (3) the extreme values of each stress component over the samples."""
     case = plant.case
     strengths = case.failure.strengths
     if strengths is None:
@@ -144,18 +146,17 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
         ops12 = material_stress_operators(plant, ops)
     xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
     shape = ops12.shape[:-1]
+    n = ops12.shape[-1]
     if at_least is not None:
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
-        flat = np.abs(ops12).reshape(-1, ops12.shape[-1]) if abs_ops12 is None else abs_ops12
-        env_flat = flat @ amp  # (n_elem * n_gp * n_ply * 3,): σ1, σ2, τ12 point by point
-        # the largest envelope against the weakest ply (the residual strengths are linear
-        # in ξ: weakest at its least or largest value): a bound of the bound below
-        top = np.broadcast_to([env_flat[i::3].max() for i in range(3)], (2, 3))
+        flat = np.abs(ops12).reshape(-1, n) if abs_ops12 is None else abs_ops12
+        cols = flat.reshape(-1, 3, n).max(axis=0) if col_max is None else col_max
+        top = np.broadcast_to(cols @ amp, (2, 3))
         bound = failure.hashin_upper_bound(strengths, case.material, top, -top,
                                            np.array([xi.min(), xi.max()]))
         if bound < at_least:
             return bound
-        env = env_flat.reshape(shape)  # (n_elem, n_gp, n_ply, 3)
+        env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)
         bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
         if bound < at_least:
             return bound

@@ -754,15 +754,18 @@ class Simulator:
             hit = self._cache.put(key, (ops, sig2, modal_count.joint_operator(sig2)))
         return hit
 
-    def _material_ops(self, s: SimulatorState) -> tuple[FloatArray, FloatArray]:
+    def _material_ops(self, s: SimulatorState) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The material-axis stress operators of the operators' damage state
-        (``evolution.material_stress_operators``) and their absolute values, flattened to
-        (n_sig * 3, n) (for the envelope bound of the ply-strength index)."""
+        (``evolution.material_stress_operators``), their absolute values flattened to
+        (n_sig * 3, n) and the largest of those per component (3, n) (for the envelope
+        bounds of the ply-strength index)."""
         key = ("ops12", s.token)
         hit = self._cache.get(key)
         if hit is None:
             ops12 = material_stress_operators(s.plant, self._ops(s)[0])
-            hit = self._cache.put(key, (ops12, np.abs(ops12).reshape(-1, s.plant.n)))
+            flat = np.abs(ops12).reshape(-1, s.plant.n)
+            hit = self._cache.put(key, (ops12, flat, flat.reshape(-1, 3, s.plant.n)
+                                        .max(axis=0)))
         return hit
 
     # ------------------------------------------------- steady responses, initial state
@@ -1066,9 +1069,10 @@ class Simulator:
         envelope = self._count(s)
         sidx = None
         if crit.ply_strength and envelope is not None:
-            ops12, abs_ops12 = self._material_ops(s)
+            ops12, abs_ops12, col_max = self._material_ops(s)
             sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0,
-                                  ops12=ops12, abs_ops12=abs_ops12, envelope=envelope)
+                                  ops12=ops12, abs_ops12=abs_ops12, col_max=col_max,
+                                  envelope=envelope)
         dsum = np.add.reduce(s.dsum, axis=1) * (1.0 / s.dsum.shape[1])  # mean over the points
         s.dsum = np.zeros_like(s.dsum)
         if np.any(dsum > 0.0):
