@@ -167,9 +167,10 @@ def test_skipped_points_miss_less_than_the_stated_bound() -> None:
             s = sim._s
             eta = np.concatenate(s.buffer, axis=0)
             _, sig2, joint = sim._ops(s)
-            env = joint[:, sig2.shape[1]:] @ modal_count.block_bounds(eta).envelope
-            subset = sim._counted(s, eta.shape[0], env, s.damage_total)
-            assert subset is not None
+            env_mode = modal_count.block_bounds(eta).envelope
+            subset, env = sim._counted(s, eta.shape[0], env_mode, s.damage_total)
+            assert subset is not None and env is not None
+            np.testing.assert_array_equal(env, joint[:, sig2.shape[1]:] @ env_mode)
             law = sim.law
             full = modal_count.count_block(eta, joint, s.rising, law.exponent,
                                            law.sigma_ref, law.endurance)[0]

@@ -957,7 +957,6 @@ class Simulator:
         if n_t < 2:
             return None
         sig2, joint = self._ops(s)[1:]
-        abs_sig2 = joint[:, sig2.shape[1]:]
         law = self.law
         rows = max(16, COUNT_BYTES // (8 * sig2.shape[0]))
         total = s.damage_total
@@ -972,13 +971,12 @@ class Simulator:
             bounds = modal_count.block_bounds(piece) if piece.shape[0] >= 3 else None
             env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
             np.maximum(envelope, env_mode, out=envelope)
-            env = abs_sig2 @ env_mode
-            subset = self._counted(s, piece.shape[0], env, total)
+            subset, env = self._counted(s, piece.shape[0], env_mode, total)
             carried = rising
             added, rising = modal_count.count_block(
                 piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
                 bounds=bounds, subset=subset)
-            if subset is not None:  # a posteriori: skipped signals against the increment
+            if subset is not None and env is not None:  # a posteriori: the skipped signals
                 late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
                 if late.size:
                     more, r2 = modal_count.count_block(
@@ -1015,35 +1013,47 @@ class Simulator:
             sb[env < law.endurance] = 0.0
         return (0.5 * n_t + 1.0) * rainflow.power(sb, law.exponent)
 
-    def _counted(self, s: SimulatorState, n_t: int, env: FloatArray,
-                 total: FloatArray) -> NDArray[np.intp] | None:
-        """The signals to count in a block of n_t samples (None: all of them): with
-        count_tolerance ε > 0, those whose damage bound (:meth:`_damage_bound`) is at least
-        ε times a quarter of the largest bound's (a provisional scale: the a-posteriori
-        check of :meth:`_count` compares with the largest increment counted), and the one
-        with the most damage so far (``total``: its cycles are counted); None also when it
-        would skip only signals that cannot add damage (the count skips those itself,
-        exactly)."""
+    def _counted(self, s: SimulatorState, n_t: int, env_mode: FloatArray, total: FloatArray
+                 ) -> tuple[NDArray[np.intp] | None, FloatArray | None]:
+        """The signals to count in a block of n_t samples whose modal envelope is
+        ``env_mode`` (n,) (None: all of them) and their stress envelopes (n_sig,) [Pa] (None
+        when not needed): with count_tolerance ε > 0, those whose damage bound
+        (:meth:`_damage_bound`) is at least ε times a quarter of the largest bound's (a
+        provisional scale: the a-posteriori check of :meth:`_count` compares with the
+        largest increment counted), and the one with the most damage so far (``total``: its
+        cycles are counted). None also when it would skip only signals that cannot add
+        damage (the count skips those itself, exactly): decided first from an upper bound
+        of the largest envelope (the operator's largest |entry| per mode, cached)."""
         eps = self.settings.count_tolerance
         if eps == 0.0:
-            return None
+            return None, None
         law = self.law
-        hi = float(env.max()) - law.sigma_ref
-        if hi <= 0.0:
-            return None
         lo = max(modal_count.damage_threshold(law.sigma_ref, law.endurance) - law.sigma_ref,
                  0.0)
-        if (lo / hi) ** law.exponent >= 0.25 * eps:  # every signal that can add damage stays
-            return None
+        hi = float(self._abs_col_max(s) @ env_mode) - law.sigma_ref  # >= the largest - σ_ref
+        if hi <= 0.0 or (lo / hi) ** law.exponent >= 0.25 * eps:
+            return None, None  # every signal that can add damage stays
+        sig2, joint = self._ops(s)[1:]
+        env = joint[:, sig2.shape[1]:] @ env_mode
         bound = self._damage_bound(n_t, env)
         top = float(bound.max(initial=0.0))
         if top == 0.0:
-            return None
+            return None, None
         keep = bound >= eps * 0.25 * top / (0.5 * n_t + 1.0)
         keep[int(np.argmax(total))] = True
         if not (bound > 0.0)[~keep].any():  # only signals that add nothing are skipped
-            return None
-        return np.flatnonzero(keep)
+            return None, None
+        return np.flatnonzero(keep), env
+
+    def _abs_col_max(self, s: SimulatorState) -> FloatArray:
+        """(n,) the largest |σ2| per unit of each modal amplitude over all signals (an upper
+        bound of every signal's envelope: Σ_m this_m · max_t |η_m|)."""
+        key = ("abs-col-max", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
+            sig2, joint = self._ops(s)[1:]
+            hit = self._cache.put(key, joint[:, sig2.shape[1]:].max(axis=0))
+        return hit
 
     def _late(self, n_t: int, env: FloatArray, subset: NDArray[np.intp],
               largest: float) -> NDArray[np.intp]:
