@@ -75,7 +75,14 @@ from xml.etree.ElementTree import Element, SubElement, parse
 from pythonfmu3 import Fmi3Slave, Fmi3Status, Fmi3StepResult
 from pythonfmu3 import __version__ as PYTHONFMU3_VERSION
 
-from fmu_common import BLAS, DISPLAY_UNITS, UNITS, InputError, release_binary_at_exit
+from fmu_common import (
+    BLAS,
+    DISPLAY_UNITS,
+    UNITS,
+    InputError,
+    release_binary_at_exit,
+    release_freed_heap,
+)
 
 __all__ = [
     "ERROR",
@@ -178,6 +185,7 @@ class GuardedSlave(Fmi3Slave):
         self.current_time = 0.0
         self.declare("time", 0.0, causality="independent", variability="continuous",
                      unit="s", description="simulation time")
+        release_freed_heap(collect=True)  # what instances freed before this one left
         if self.resources:
             release_binary_at_exit(os.path.join(
                 os.path.dirname(os.path.abspath(self.resources)), "binaries", "x86_64-linux",
@@ -505,6 +513,7 @@ class GuardedSlave(Fmi3Slave):
             if self.state not in (STEP_MODE, ERROR):
                 return self.illegal("fmi3Terminate", (STEP_MODE, ERROR))
             self.state = TERMINATED
+            release_freed_heap()
         except BaseException as exc:
             self._log_exception("fmi3Terminate", exc)
             return Fmi3Status.error

@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import copy
 import ctypes
-import gc
 import math
 import os
 import pickle
@@ -90,6 +89,7 @@ from fmu_common import (
     check_finite,
     check_range,
     release_binary_at_exit,
+    release_freed_heap,
     split_step,
 )
 
@@ -281,46 +281,6 @@ class _HostLogger:
         self._logger(self._env, self._name, int(status), category.encode("utf-8"),
                      message.encode("utf-8", "replace"))
 
-
-# ================================================================= the freed heap
-#: glibc's malloc_trim, loaded on first use (False: not glibc, the release is a no-op)
-_MALLOC_TRIM: Any = None
-
-
-def release_freed_heap(collect: bool = False) -> bool:
-    """Give the memory that freed FMU instances left in the C heap back to the system:
-    glibc's ``malloc_trim(0)``, after a full garbage collection with ``collect`` (at an
-    instantiation: a freed instance that a subclass keeps in a reference cycle -- e.g. a
-    model object holding one of the slave's bound methods -- is collected there at the
-    latest, ~15 ms); True if the trim ran (a no-op where the C library is not glibc).
-
-    Why: glibc raises its mmap threshold to the size of every large block freed, so the
-    numpy arrays of the next instance are carved out of the heap, and when they are freed
-    glibc keeps those pages (RSS +84 MB over 1000 instantiate/free cycles of the plate
-    FMU, +2.4 MB once trimmed). Called when an instance is created (``fmi2Instantiate``,
-    and ``fmi2Reset``, which pythonfmu 0.7.0 implements by creating the instance anew) and
-    at ``fmi2Terminate``, so the heap freed by earlier instances never accumulates. Cost:
-    well below a millisecond per call; never raises.
-    """
-    global _MALLOC_TRIM
-    try:
-        if collect:
-            gc.collect()
-        if _MALLOC_TRIM is None:
-            _MALLOC_TRIM = False
-            if sys.platform.startswith("linux"):
-                libc = ctypes.CDLL(None)
-                trim = getattr(libc, "malloc_trim", None)  # glibc only (not musl)
-                if trim is not None and getattr(libc, "gnu_get_libc_version", None):
-                    trim.argtypes = [ctypes.c_size_t]
-                    trim.restype = ctypes.c_int
-                    _MALLOC_TRIM = trim
-        if _MALLOC_TRIM:
-            _MALLOC_TRIM(0)
-            return True
-    except BaseException:
-        _MALLOC_TRIM = False
-    return False
 
 #: states of the FMI 2.0 co-simulation state machine (FMI 2.0.4 section 4.2.4)
 INSTANTIATED = "instantiated"

@@ -13,7 +13,7 @@ RLIMIT_AS and a timeout:
 * fmi2Reset reuse of one instance stays flat;
 * a freed instance is released by the next instantiation at the latest, also with the
   host's garbage collector off, and the heap it freed is returned to the system there
-  (``fmi_support.release_freed_heap``).
+  (``fmu_common.release_freed_heap``, used by both FMI versions).
 
 The same child is the benchmark of 1000 cycles:
 ``python tests/test_fmu_memory.py models/DamagedCompositePlate.fmu 1000``.
@@ -152,9 +152,48 @@ def test_reset_reuse_is_flat(cycles: dict[str, Any]) -> None:
     assert second <= max(first, 0.0) + 2.0, (rss[9], rss[n // 2], rss[-1])
 
 
+_FMI3_CYCLES = """
+import gc, os, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi3 import FMU3Slave
+md = read_model_description(sys.argv[1])
+unzip = extract(sys.argv[1])
+def rss():
+    with open("/proc/self/status", encoding="ascii") as f:
+        return int(next(x for x in f if x.startswith("VmRSS:")).split()[1]) / 1024
+def cycle():
+    f = FMU3Slave(guid=md.guid, unzipDirectory=unzip,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+    f.instantiate(); f.enterInitializationMode(); f.exitInitializationMode()
+    f.doStep(0.0, 0.002); f.terminate(); f.freeInstance()
+for _ in range(5):
+    cycle()
+gc.collect()
+r0 = rss()
+for _ in range(int(sys.argv[2])):
+    cycle()
+gc.collect()
+print(rss() - r0)
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_fmi3_cycles_stay_flat(plate_fmu3: Path) -> None:
+    """The FMI 3.0 FMU returns the heap its freed instances left too (``release_freed_heap``
+    at instantiation and fmi3Terminate): 100 instantiate/initialise/step/free cycles grow
+    RSS by < 5 MB (+51 MB without it)."""
+    res = subprocess.run([sys.executable, "-c", _FMI3_CYCLES, str(plate_fmu3), "100"],
+                         capture_output=True, text=True, timeout=CHILD_TIMEOUT,
+                         preexec_fn=_cap, check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert float(res.stdout.split()[-1]) < 5.0, res.stdout
+
+
 def test_release_freed_heap_runs_malloc_trim_where_glibc_is() -> None:
-    """fmi_support.release_freed_heap: True on glibc Linux (malloc_trim ran), False (a
-    no-op, never an error) elsewhere, in a child so the FMU's module stays unloaded here."""
+    """fmu_common.release_freed_heap (fmi_support re-exports it): True on glibc Linux
+    (malloc_trim ran), False (a no-op, never an error) elsewhere, in a child so the FMU's
+    module stays unloaded here."""
     code = ("import sys, platform; sys.path.insert(0, sys.argv[1]); import fmi_support as f; "
             "print(f.release_freed_heap(), f.release_freed_heap(), platform.libc_ver()[0])")
     res = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent.parent /
