@@ -231,8 +231,11 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     assert err < 3 * OPERATOR_TOLERANCE, err
     # the chunk response without forming the operator: the same, to round-off
     z = np.random.default_rng(1).normal(size=approx.shape[2])
+    n = s.plant.n
     for k in (16, 11, 1):
-        eta, x_end = fresh._interpolated_chunk(s, h, 16, k, z)
+        y = fresh._interpolated_chunk(s, h, 16, k, z)  # [η_1 .. η_k, η'_k]
+        assert y is not None and y.shape == (k * n + n,)
+        eta, x_end = y[: k * n].reshape(k, n), y[(k - 1) * n:]
         xs = approx[:k] @ z
         np.testing.assert_allclose(eta, xs[:, : s.plant.n], rtol=1e-12,
                                    atol=1e-13 * np.abs(xs).max())

@@ -112,6 +112,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.blas import ddot as _ddot
 
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
@@ -204,6 +205,11 @@ TOP_TIE = 1e-9
 _TIME_RTOL = 1e-9
 #: an update time this close (relative to the interval) to a step's end is done at its end
 _UPDATE_RTOL = 1e-6
+#: most step spans memoised (-> sub-steps, sub-step) before the memo starts again
+_SPANS_MAX = 1024
+#: (SIGMA_LIMIT / 2)²: a state whose ||x||² max_i ||S_i||² is below it has every ply
+#: stress within the limit (the factor 2: far beyond the round-off of the stresses)
+_SIGMA_BOUND2 = 0.25 * SIGMA_LIMIT**2
 
 
 @dataclass(frozen=True)
@@ -324,7 +330,7 @@ def _shallow_copy(st: SimulatorState) -> SimulatorState:
     """A shallow copy of ``st`` (its arrays are never modified in place: a snapshot), at
     a fraction of the cost of copy.copy of a dataclass."""
     new = object.__new__(SimulatorState)
-    new.__dict__.update(st.__dict__)
+    new.__dict__ = st.__dict__.copy()
     return new
 
 
@@ -340,12 +346,39 @@ def _nbytes(value: Any) -> int:
 
 
 class _Cache:
-    """Least-recently-used cache bounded in bytes (derived operators only: never state)."""
+    """Least-recently-used cache bounded in bytes (derived operators only: never state).
+
+    In front of it, ``last``: one-entry memos of the per-step lookups (name -> a tuple
+    whose first item is its key), so that a step whose operators did not change finds
+    them by one tuple comparison instead of building and hashing keys and reordering the
+    LRU; they hold values of deterministic functions of their keys, like the LRU, and are
+    cleared with it (:meth:`Simulator.set_state` clears the cache: tokens may come from
+    another simulator). A memo may keep a value the LRU has evicted alive: one entry per
+    name. ``spans``: the sub-steps of a step's span (:meth:`remember_span`)."""
 
     def __init__(self, budget: int) -> None:
         self.budget = budget
         self._items: OrderedDict[tuple[Any, ...], tuple[Any, int]] = OrderedDict()
         self.nbytes = 0
+        self.last: dict[str, Any] = {}
+        self.spans: dict[float, tuple[int, float]] = {}
+        self._z = np.empty(0)
+
+    def remember_span(self, span: float, n_sub: int, h: float) -> tuple[int, float]:
+        """Memo of a step's span [s] -> (sub-steps, sub-step [s]) (a function of the span
+        and the simulator's max_substep; spans repeat: a time summed from equal steps
+        takes few distinct values), bounded to _SPANS_MAX entries."""
+        if len(self.spans) >= _SPANS_MAX:
+            self.spans.clear()
+        self.spans[span] = (n_sub, h)
+        return n_sub, h
+
+    def scratch(self, size: int) -> FloatArray:
+        """A (size,) work vector reused from step to step (the input [x; u; c; s] of a
+        chunk operator: read by one product, never kept)."""
+        if self._z.size != size:
+            self._z = np.empty(size)
+        return self._z
 
     def get(self, key: tuple[Any, ...]) -> Any:
         hit = self._items.get(key)
@@ -369,6 +402,8 @@ class _Cache:
     def clear(self) -> None:
         self._items.clear()
         self.nbytes = 0
+        self.last.clear()
+        self.spans.clear()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -519,7 +554,8 @@ class Simulator:
 
     def _held_pressure(self, s: SimulatorState) -> float:
         """Uniform pressure [Pa] of the held gust inputs."""
-        return s.gust_pressure + self._velocity_pressure(s)
+        return s.gust_pressure + (self._velocity_pressure(s) if s.gust_velocity != 0.0
+                                  else 0.0)
 
     def _velocity_pressure(self, s: SimulatorState) -> float:
         """Piston-theory pressure [Pa] of the held gust velocity (0 without air: U∞ = inf)."""
@@ -529,11 +565,16 @@ class Simulator:
         return 0.0
 
     def _gust_amplitude(self, q: float) -> float:
-        """Pressure amplitude [Pa] of the built-in gust at q∞ = q."""
+        """Pressure amplitude [Pa] of the built-in gust at q∞ = q (the last one memoised:
+        a function of q and the case only)."""
+        m = self._cache.last.get("amp")
+        if m is not None and m[0] == q:
+            return float(m[1])
         g = self.case.gust
-        if g.amplitude == 0.0:
-            return 0.0
-        return g.amplitude * gust_pressure_per_unit(self.case, q * self._lam_per_q, g.kind)
+        amp = 0.0 if g.amplitude == 0.0 else \
+            g.amplitude * gust_pressure_per_unit(self.case, q * self._lam_per_q, g.kind)
+        self._cache.last["amp"] = (q, amp)
+        return amp
 
     def _kr(self, s: SimulatorState) -> FloatArray:
         key = ("kr", s.token)
@@ -561,8 +602,18 @@ class Simulator:
         few GEMMs; only what neither can prove (growing, marginal, barely decaying) takes
         the eigenvalues. The answer is the eigenvalues' (a proof of decay is one; for
         a changing q∞ below the time-response λ̄_FL, the flutter solver's), so it does not
-        depend on the cache or on h."""
+        depend on the cache or on h.
+
+        A changing q∞ below that boundary (the first test of :meth:`_certainly_decays`)
+        is answered without a cache entry per value of q∞; the other answers are cached
+        per (token, q∞), the last one memoised (one comparison per step)."""
+        if self._interpolating(s) and \
+                s.q * self._lam_per_q < self._lam_fl_dyn(s) * (1.0 - DECAY_MARGIN):
+            return False
         key = ("grows", s.token, s.q)
+        m = self._cache.last.get("grows")
+        if m is not None and m[0] == key:
+            return bool(m[1])
         hit = self._cache.get(key)
         if hit is None:
             decays = self._certainly_decays(s)
@@ -575,6 +626,7 @@ class Simulator:
                 decays = op is not None and dynamics.certainly_decays(op[-1][:, :n2])
             hit = self._cache.put(key, False if decays else
                                   grows(dynamics.eigenvalues(self._system(s))))
+        self._cache.last["grows"] = (key, hit)
         return bool(hit)
 
     def _interpolating(self, s: SimulatorState) -> bool:
@@ -590,6 +642,9 @@ class Simulator:
         """λ̄_FL of the n-mode time-response system itself (its operators' damage state; all
         n modes searched, ``flutter.flutter_lambda`` as for λ̄_FL), once per operator state;
         0 where the search finds none (then no shortcut)."""
+        m = self._cache.last.get("lam-fl-dyn")
+        if m is not None and m[0] == s.token:
+            return float(m[1])
         key = ("lam-fl-dyn", s.token)
         hit = self._cache.get(key)
         if hit is None:
@@ -600,6 +655,7 @@ class Simulator:
             except (flutter.NoInstabilityError, ValueError, np.linalg.LinAlgError):
                 hit = 0.0
             self._cache.put(key, hit)
+        self._cache.last["lam-fl-dyn"] = (s.token, hit)
         return float(hit)
 
     def _certainly_decays(self, s: SimulatorState) -> bool:
@@ -664,41 +720,67 @@ class Simulator:
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
-        st_eta, st_vel, u, w = knot
+        _, w, u, (st_eta, st_vel, _) = knot
         return dynamics.hermite_operator(np.concatenate([st_eta, st_vel], axis=2), u, w)
 
-    def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int
-                               ) -> tuple[FloatArray, FloatArray, float, float] | None:
-        """The knot data (η and velocity rows) of the coarsest knot interval around s.q's λ̄
-        (down to MAX_KNOT_LEVEL) whose measured error meets operator_tolerance, with λ̄'s
-        position u in [0, 1) in it and the interval's width; None when no level meets it."""
+    def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int) -> tuple[
+            float, float, float, tuple[FloatArray, FloatArray, float]] | None:
+        """The coarsest knot interval [a, a + w) around s.q's λ̄ (down to MAX_KNOT_LEVEL)
+        whose measured error meets operator_tolerance: (a, w, λ̄'s position u in [0, 1) in
+        it, its :meth:`_knot_interval` data); None when no level meets it.
+
+        The last interval found is memoised: the intervals are dyadic (w = KNOT_SPACING /
+        2^level, a = j w, both exact in floating point), so a λ̄ in the same [a, a + w) lies
+        in the same interval at every coarser level too, whose errors (functions of the
+        interval) missed the tolerance: the search would end there again."""
         lam = s.q * self._lam_per_q
+        m = self._cache.last.get("knot")
+        if m is not None:
+            (tok, hm, rm, a, w), data = m
+            if tok == s.token and hm == h and rm == rows and a <= lam < a + w:
+                return a, w, (lam - a) / w, data
         for level in range(MAX_KNOT_LEVEL + 1):
             w = KNOT_SPACING / 2**level
-            j = math.floor(lam / w)
-            st_eta, st_vel, err = self._knot_interval(s, h, rows, j * w, w)
-            if err <= self.settings.operator_tolerance:
-                return st_eta, st_vel, (lam - j * w) / w, w
+            a = math.floor(lam / w) * w
+            data = self._knot_interval(s, h, rows, a, w)
+            if data[2] <= self.settings.operator_tolerance:
+                self._cache.last["knot"] = ((s.token, h, rows, a, w), data)
+                return a, w, (lam - a) / w, data
         return None
 
     def _interpolated_chunk(self, s: SimulatorState, h: float, rows: int, k: int,
-                            z: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+                            z: FloatArray) -> FloatArray | None:
         """The response of one chunk of k <= rows sub-steps from z = [x_0; u; c_0; s_0]
         with the interpolated operator of :meth:`_interpolated_operator`, without forming
-        it: (k, n) η of the sub-steps and the (2n,) state at the end -- the Hermite
-        combination of the knot data applied to z (the η rows of all k sub-steps, the
-        velocities of the last only: about a third of the knot data is read). None when no
-        knot interval meets operator_tolerance."""
+        it: the (k n + n,) vector [η_1 .. η_k, η'_k] (the η of the sub-steps, then the
+        velocities of the last; :meth:`_propagate`), or None when no knot interval meets
+        operator_tolerance.
+
+        The knot data of the interval, cut to the chunk -- for each of Φ(a), dΦ/dλ̄(a),
+        Φ(b), dΦ/dλ̄(b) the η rows of the k sub-steps and the velocity rows of the last:
+        about a third of the knot data -- is stacked into one (4 (k n + n), 2n + 3) matrix
+        per interval and k (cached), so the chunk is one GEMV and the (4,) Hermite weights
+        applied to its four parts: no operator-size array per step."""
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
-        st_eta, st_vel, u, w = knot
-        coef = dynamics.hermite_coefficients(u, w)
-        n, m3 = st_eta.shape[2], st_eta.shape[3]
-        ye = np.matmul(st_eta.reshape(4, rows * n, m3)[:, : k * n], z)  # (4, k n)
-        eta = (coef @ ye).reshape(k, n)
-        vel = coef @ (st_vel[:, k - 1] @ z)
-        return eta, np.concatenate([eta[-1], vel])
+        a, w, u, data = knot
+        key = (s.token, h, rows, a, w, k)
+        m = self._cache.last.get("knot-chunk")
+        if m is not None and m[0] == key:
+            stack = m[1]
+        else:
+            ck = ("knot-chunk", *key)
+            stack = self._cache.get(ck)
+            if stack is None:
+                st_eta, st_vel = data[0], data[1]
+                n, m3 = st_eta.shape[2], st_eta.shape[3]
+                stack = self._cache.put(ck, np.concatenate(
+                    [st_eta[:, :k].reshape(4, k * n, m3), st_vel[:, k - 1]],
+                    axis=1).reshape(4 * (k * n + n), m3))
+            self._cache.last["knot-chunk"] = (key, stack)
+        y = stack @ z
+        return np.asarray(dynamics.hermite_coefficients(u, w) @ y.reshape(4, -1))
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
                        w: float) -> tuple[FloatArray, FloatArray, float]:
@@ -877,7 +959,22 @@ class Simulator:
                 return True
 
     def _propagate(self, s: SimulatorState, ta: float, tb: float) -> bool:
-        """The response from ta to tb [s] with the inputs held (False: failed at ta)."""
+        """The response from ta to tb [s] with the inputs held (False: failed at ta).
+
+        Chunk by chunk: the input z = [x_0; u; c_0; s_0] of a chunk of k sub-steps times
+        its compact operator -- the η rows of the k sub-steps and the velocity rows of the
+        last only (:meth:`_chunk_operator`; for a changing q∞ the Hermite combination of
+        the knots', :meth:`_interpolated_chunk`) -- is one vector [η_1 .. η_k, η'_k]: its
+        first k n entries are the (k, n) block appended to the buffer, its last 2n the
+        state at the chunk's end. Then σ2 at the end (one GEMV) and its max
+        (``max_sigma2``); the SIGMA_LIMIT refusal is decided by the bound
+        |σ_i| <= ||S_i|| ||x|| (:meth:`_stress_end`) and only where the bound cannot
+        decide it, by the stresses themselves: the same decision.
+
+        A step like the last one (the same operators, q∞, sub-step and number of
+        sub-steps, in one chunk) reuses the last one's checks and operator (the "plan"
+        memo: all functions of that key), so that it costs little more than its two
+        GEMVs."""
         lam = s.q * self._lam_per_q
         if lam >= s.flutter.lam_fl:
             return self._fail(s, f"q_inf: {s.q:.6g} Pa is at or beyond the flutter dynamic "
@@ -885,47 +982,104 @@ class Simulator:
                               f"damage state (lambda_bar = {lam:.6g} >= lambda_fl = "
                               f"{s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the plate has "
                               "failed (flutter)")
-        n_sub = max(1, math.ceil((tb - ta) / self.max_substep * (1.0 - _TIME_RTOL)))
-        h = float(f"{(tb - ta) / n_sub:.12e}")  # one operator for steps equal to round-off
-        if self._grows(s, h, _chunk_rows(min(CHUNK, n_sub))):
-            return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {s.plant.n}-mode time-response "
-                              "system a growing root below q_flutter = "
-                              f"{s.flutter.q_flutter:.6g} Pa (lambda_bar = {lam:.6g}, lambda_fl "
-                              f"= {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the response grows "
-                              "without bound, the plate has failed (flutter)")
-        amp = self._gust_amplitude(s.q)
+        cache = self._cache
+        span = tb - ta
+        sub = cache.spans.get(span)
+        if sub is None:
+            n_sub = max(1, math.ceil(span / self.max_substep * (1.0 - _TIME_RTOL)))
+            # one operator for steps equal to round-off
+            sub = cache.remember_span(span, n_sub, float(f"{span / n_sub:.12e}"))
+        n_sub, h = sub
+        x = s.x
+        n = x.shape[0] >> 1
+        n2 = 2 * n
+        key = (s.token, h, n_sub)
+        plan = cache.last.get("plan")
+        if plan is None or plan[0] != key:  # a new sub-step or operators
+            plan = (key, _chunk_rows(min(CHUNK, n_sub)), cache.scratch(n2 + 3),
+                    *self._stress_end(s))
+            cache.last["plan"] = plan
+        _, rows, z, sig2, bound2 = plan
+        qkey = (s.token, s.q)
+        held = cache.last.get("q")
+        if held is None or held[0] != qkey:  # a new q∞ (or operators)
+            if self._grows(s, h, rows):
+                return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {n}-mode time-response "
+                                  "system a growing root below q_flutter = "
+                                  f"{s.flutter.q_flutter:.6g} Pa (lambda_bar = {lam:.6g}, "
+                                  f"lambda_fl = {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the "
+                                  "response grows without bound, the plate has failed "
+                                  "(flutter)")
+            held = (qkey, self._gust_amplitude(s.q))
+            cache.last["q"] = held
+        amp = held[1]
         om = self.case.gust.omega
-        z_in = [self._held_pressure(s), 0.0, 0.0]
-        x, n = s.x, s.plant.n
+        u_held = self._held_pressure(s)
+        interp = s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)
         done = 0
         while done < n_sub:
             k = min(CHUNK, n_sub - done)
-            rows = _chunk_rows(k)
+            r = rows if k == n_sub else _chunk_rows(k)
             tc = ta + done * h
-            z_in[1:] = [amp * math.sin(om * tc), -amp * math.cos(om * tc)]
-            z = np.concatenate([x, z_in])
-            chunk = self._interpolated_chunk(s, h, rows, k, z) \
-                if rows <= INTERP_ROWS_MAX and self._interpolating(s) else None
-            if chunk is None:
-                op = self._operator(s, h, rows)
-                xs = (op[:k].reshape(k * 2 * n, -1) @ z).reshape(k, 2 * n)
-                eta, x = xs[:, :n], xs[-1]
-            else:
-                eta, x = chunk
-            s.buffer += (eta,)
+            z[:n2] = x
+            z[n2] = u_held
+            z[n2 + 1] = amp * math.sin(om * tc)
+            z[n2 + 2] = -amp * math.cos(om * tc)
+            y = self._interpolated_chunk(s, h, r, k, z) \
+                if interp and r <= INTERP_ROWS_MAX else None
+            if y is None:
+                y = self._chunk_operator(s, h, r, k) @ z
+            x = y[(k - 1) * n:]  # [η_k; η'_k]: a view of the new y (never modified)
+            s.buffer += (y[: k * n].reshape(k, n),)
             s.n_buffered += k
             done += k
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
-        sigma = self._ops(s)[1] @ x[:n]
-        smax, smin = float(sigma.max()), float(sigma.min())
-        # a sum is finite only if every entry is (NaN and inf propagate; an overflow of
-        # finite entries means stresses far beyond SIGMA_LIMIT anyway)
-        if not (math.isfinite(float(x.sum())) and max(smax, -smin) <= SIGMA_LIMIT):
+        sigma = sig2 @ x[:n]
+        smax = float(sigma.max())
+        # x·x finite: every entry is; with ||S_i||² x·x <= (SIGMA_LIMIT/2)² every |σ_i| is
+        # below the limit with a margin far beyond the round-off of σ. Otherwise (NaN, inf,
+        # or large) the exact test: a sum is finite only if every entry is (an overflow of
+        # finite entries means stresses far beyond SIGMA_LIMIT anyway). (BLAS ddot: a
+        # fraction of numpy's call, and no floating-point warning where x·x overflows.)
+        if not _ddot(x, x) * bound2 <= _SIGMA_BOUND2 and not (
+                math.isfinite(float(x.sum()))
+                and max(smax, -float(sigma.min())) <= SIGMA_LIMIT):
             self._too_large(s)
-        s.x = x.copy()
-        self._sigma_end = (s.x, s.token, smax, sigma)  # σ2 at the end and its max
+        s.x = x
+        self._sigma_end = (x, s.token, smax, sigma)  # σ2 at the end and its max
         return True
+
+    def _stress_end(self, s: SimulatorState) -> tuple[FloatArray, float]:
+        """σ2 as an (n_sig, n) matrix (:meth:`_ops`) and max_i ||S_i||² of its rows, per
+        operator token (one-entry memo: a step looks them up by one comparison)."""
+        m = self._cache.last.get("stress")
+        if m is not None and m[0] == s.token:
+            return m[1]
+        sig2 = self._ops(s)[1]
+        hit = (sig2, float(np.max(np.einsum("ij,ij->i", sig2, sig2), initial=0.0)))
+        self._cache.last["stress"] = (s.token, hit)
+        return hit
+
+    def _chunk_operator(self, s: SimulatorState, h: float, rows: int, k: int) -> FloatArray:
+        """(k n + n, 2n + 3) compact exact operator of a chunk of k <= rows sub-steps: the η
+        rows of the k sub-steps of :meth:`_operator` (exact), then the velocity rows of the
+        last, so that ``op @ z`` = [η_1 .. η_k, η'_k] (half the rows of the full operator:
+        the other velocities are never used). Row for row the product equals the full
+        operator's (the same dot products; checked bit for bit in the tests)."""
+        key = (s.token, s.q, h, k)
+        m = self._cache.last.get("chunk")
+        if m is not None and m[0] == key:
+            return m[1]
+        ck = ("chunk", *key)
+        op = self._cache.get(ck)
+        if op is None:
+            full = self._operator(s, h, rows, exact=True)
+            n = s.plant.n
+            op = self._cache.put(ck, np.concatenate([full[:k, :n].reshape(k * n, -1),
+                                                     full[k - 1, n:]]))
+        self._cache.last["chunk"] = (key, op)
+        return op
 
     def _too_large(self, s: SimulatorState) -> None:
         """InvalidValueError naming the input that drove the stresses beyond SIGMA_LIMIT."""
@@ -1145,14 +1299,20 @@ class Simulator:
     def outputs(self) -> dict[str, float | bool | int]:
         """Current outputs (SI): see the module docstring of the FMU for descriptions.
         ``failure_mode`` is an integer code: 0 while not failed, else 1 + the index of the
-        mode in ``failure.FAILURE_MODES`` (1 flutter, 2 saturation, 3 ply_strength)."""
+        mode in ``failure.FAILURE_MODES`` (1 flutter, 2 saturation, 3 ply_strength).
+
+        Per step three dot products with η (:meth:`_output_rows`): BLAS ddot called
+        directly (scipy's wrapper: about a quarter of numpy's call; the same kernel as
+        ``np.dot`` of two vectors, bit for bit), not one (3, n) GEMV, whose other summation
+        order would change the last bits; what changes only at updates (ξ's max and mean,
+        the failure mode) is memoised on the arrays / message it comes from."""
         s = self._s
-        n = self.plant.n
-        eta = s.x[:n]
-        lam = self.lambda_bar
-        w_te = float(self.plant.tip_te @ eta)
-        w_le = float(self.plant.tip_le @ eta)
-        ops = self._ops(s)[0]
+        m = self._cache.last.get("out-rows")
+        _, te, le, mid_y = m if m is not None and m[0] == s.token else self._output_rows(s)
+        eta = s.x[: te.shape[0]]
+        w_te = _ddot(te, eta)
+        w_le = _ddot(le, eta)
+        lam = s.q * self._lam_per_q
         lam_fl = s.flutter.lam_fl
         if self._xi_stats[0] is not s.xi:  # ξ changes only at updates (never in place)
             self._xi_stats = (s.xi, float(s.xi.max()), float(s.xi.mean()))
@@ -1160,7 +1320,7 @@ class Simulator:
             "time": s.time,
             "tip_displacement": w_te,
             "tip_twist": (w_le - w_te) / self.case.geometry.chord,
-            "midpoint_stress": float(ops.mid_sigma_y @ eta),
+            "midpoint_stress": _ddot(mid_y, eta),
             "max_sigma2": s.max_sigma2,
             "xi_max": self._xi_stats[1],
             "xi_mean": self._xi_stats[2],
@@ -1170,8 +1330,21 @@ class Simulator:
             "flutter_margin": 1.0 - lam / lam_fl,
             "cycles": s.cycles,
             "failed": s.failed,
-            "failure_mode": failure.mode_code(self.failure_mode),
+            "failure_mode": 0 if s.failure is None else failure.mode_code(self.failure_mode),
         }
+
+    def _output_rows(self, s: SimulatorState
+                     ) -> tuple[int, FloatArray, FloatArray, FloatArray]:
+        """(token, tip_te, tip_le, mid_sigma_y), (n,) each: ``plant.tip_te``,
+        ``plant.tip_le`` (tip deflections at the trailing and leading edge per unit η) and
+        the stress operators' ``mid_sigma_y`` (mid-point σy per unit η) of the operator
+        token (a new token with every refresh of the operators or of the plant's basis),
+        memoised as ``last["out-rows"]``."""
+        te, le, mid_y = (np.ascontiguousarray(v, dtype=np.float64) for v in
+                         (s.plant.tip_te, s.plant.tip_le, self._ops(s)[0].mid_sigma_y))
+        rows = (s.token, te, le, mid_y)
+        self._cache.last["out-rows"] = rows
+        return rows
 
     @property
     def xi(self) -> FloatArray:
