@@ -30,10 +30,12 @@ from aerodamage.analysis.simulator import (
     KNOT_AFTER_MOVES,
     KNOT_SPACING,
     OPERATOR_TOLERANCE,
+    SIGMA_LIMIT,
     Simulator,
     SimulatorSettings,
 )
 from aerodamage.case.loader import load_case
+from aerodamage.checks import InvalidValueError
 from aerodamage.kernels import dynamics, modal_count, rainflow
 from aerodamage.kernels.damage import DamageLaw
 from aerodamage.model.plant import grows, operating_system
@@ -279,3 +281,103 @@ def test_a_held_q_takes_the_exact_operators() -> None:
         outs.append((sim.outputs, sim.xi))
     assert outs[0][0] == outs[1][0]
     assert np.array_equal(outs[0][1], outs[1][1])
+
+
+# ------------------------------------------------------- the per-step response path
+def test_compact_chunk_operator_gives_the_full_operators_rows_bit_for_bit(
+        sim: Simulator) -> None:
+    """The compact chunk operator (η rows of the k sub-steps, velocity rows of the last)
+    times z is, row for row, the full operator's product (the same dot products), so the
+    held-q response is the one of the full operator to the last bit."""
+    s = sim._s
+    n = s.plant.n
+    h = float(f"{0.002 / 15:.12e}")
+    full = sim._operator(s, h, 16, exact=True)
+    rng = np.random.default_rng(12)
+    for k in (15, 16, 9, 1):
+        op = sim._chunk_operator(s, h, 16, k)
+        assert op.shape == (k * n + n, 2 * n + 3)
+        for _ in range(50):
+            z = rng.normal(size=2 * n + 3) * 10.0 ** rng.uniform(-8, 3, 2 * n + 3)
+            xs = (full[:k].reshape(k * 2 * n, -1) @ z).reshape(k, 2 * n)
+            y = op @ z
+            assert np.array_equal(y[: k * n].reshape(k, n), xs[:, :n])
+            assert np.array_equal(y[(k - 1) * n:], xs[-1])
+
+
+def test_knot_interval_memo_gives_the_search_result(sim: Simulator) -> None:
+    """The memoised knot interval (the last one found) is the one a fresh search finds,
+    for λ̄ anywhere in it, on its edges and just outside."""
+    case = sim.case
+    fresh = Simulator(case, plant=sim._plant0)
+    fresh.set_inputs(q_pa=case.q_of_lambda(18.2))
+    s = fresh._s
+    s.q_moves = KNOT_AFTER_MOVES
+    h = float(f"{0.002 / 15:.12e}")
+    lams = [18.2, 18.0, 18.4999999, 18.5, 17.9999999, 18.25, 19.0, 18.75, 18.3]
+    for lam in lams:
+        s.q = case.q_of_lambda(lam)
+        memo = fresh._knot_within_tolerance(s, h, 16)
+        fresh._cache.last.clear()
+        search = fresh._knot_within_tolerance(s, h, 16)
+        assert memo is not None and search is not None
+        assert memo[:3] == search[:3] and memo[3] is search[3], lam
+        a, w, u, _ = memo
+        assert a <= s.q * fresh._lam_per_q < a + w and 0.0 <= u < 1.0
+
+
+def test_stress_limit_is_decided_as_by_the_stresses() -> None:
+    """The SIGMA_LIMIT refusal, decided by a norm bound where it can and by the stresses
+    where it cannot: a held pressure driving the stresses to half the limit is taken (the
+    bound cannot decide it), one driving them to twice the limit is refused, state
+    unchanged; small ones are taken by the bound alone."""
+    case = load_case("paper-cantilever")
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    assert sim.advance(0.002)
+    before = sim.get_state()
+    probe = Simulator(case)
+    probe.set_state(before)
+    probe.set_inputs(gust_pressure=1e6)
+    assert probe.advance(0.002)
+    peak = float(np.abs(probe._sigma_end[3]).max())
+    p_limit = 1e6 * SIGMA_LIMIT / peak  # the static response dominates: σ ∝ p
+    for factor, taken in ((1e-6, True), (0.5, True), (2.0, False)):
+        probe.set_state(before)
+        probe.set_inputs(gust_pressure=factor * p_limit)
+        if taken:
+            assert probe.advance(0.002)
+            sigma = probe._sigma_end[3]
+            assert np.abs(sigma).max() <= SIGMA_LIMIT
+            assert probe.outputs["max_sigma2"] == float(sigma.max())
+            x = probe._s.x
+            by_bound = float(x @ x) * probe._stress_end(probe._s)[1] <= (SIGMA_LIMIT / 2) ** 2
+            assert by_bound == (factor < 0.01)  # 0.5: decided by the stresses themselves
+        else:
+            with pytest.raises(InvalidValueError, match=r"^gust_pressure: a value for which"):
+                probe.advance(0.002)
+            assert np.array_equal(probe._s.x, before["state"].x)
+            assert probe._s.time == before["state"].time
+
+
+def test_memos_are_cleared_with_the_state_of_another_simulator() -> None:
+    """A state restored from another simulator (its tokens may name other operators)
+    continues bit for bit as it does there, whatever the memos of the last steps held."""
+    case = load_case("paper-cantilever")
+    a = Simulator(case, _settings(time_scale=3e5))
+    b = Simulator(case, _settings(time_scale=3e5))
+    for sim in (a, b):
+        sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    for _ in range(60):
+        assert a.advance(0.002)
+    assert a._s.token > 0
+    for _ in range(5):
+        assert b.advance(0.002)  # b's memos: token 0
+    state = a.get_state()
+    b.set_state(state)
+    outs_b = [(b.advance(0.002), b.outputs)[1] for _ in range(30)]
+    outs_a = [(a.advance(0.002), a.outputs)[1] for _ in range(30)]
+    assert outs_a == outs_b
+    a.set_state(b.get_state())  # and back: the same again
+    assert [(a.advance(0.002), a.outputs)[1] for _ in range(5)] == \
+        [(b.advance(0.002), b.outputs)[1] for _ in range(5)]

@@ -363,6 +363,7 @@ class _Cache:
         self.last: dict[str, Any] = {}
         self.spans: dict[float, tuple[int, float]] = {}
         self._z = np.empty(0)
+        self._coef, self._cz = np.empty((4, 1)), np.empty(0)
 
     def remember_span(self, span: float, n_sub: int, h: float) -> tuple[int, float]:
         """Memo of a step's span [s] -> (sub-steps, sub-step [s]) (a function of the span
@@ -372,6 +373,13 @@ class _Cache:
             self.spans.clear()
         self.spans[span] = (n_sub, h)
         return n_sub, h
+
+    def hermite_work(self, size: int) -> tuple[FloatArray, FloatArray]:
+        """Work arrays of an interpolated chunk: the (4, 1) Hermite weights c and the
+        (4 size,) c ⊗ z (:meth:`Simulator._interpolated_chunk`)."""
+        if self._cz.size != 4 * size:
+            self._coef, self._cz = np.empty((4, 1)), np.empty(4 * size)
+        return self._coef, self._cz
 
     def scratch(self, size: int) -> FloatArray:
         """A (size,) work vector reused from step to step (the input [x; u; c; s] of a
@@ -758,29 +766,34 @@ class Simulator:
 
         The knot data of the interval, cut to the chunk -- for each of Φ(a), dΦ/dλ̄(a),
         Φ(b), dΦ/dλ̄(b) the η rows of the k sub-steps and the velocity rows of the last:
-        about a third of the knot data -- is stacked into one (4 (k n + n), 2n + 3) matrix
-        per interval and k (cached), so the chunk is one GEMV and the (4,) Hermite weights
-        applied to its four parts: no operator-size array per step."""
+        about a third of the knot data -- side by side in one (k n + n, 4 (2n + 3)) matrix
+        per interval and k (cached), so that with the Hermite weights c (4,) the chunk is
+        ONE GEMV with c ⊗ z: Σ_p c_p Φ_p z, no operator-size array per step, and a quarter
+        of the outputs (and their reductions) of the four products Φ_p z."""
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
         a, w, u, data = knot
+        cache = self._cache
         key = (s.token, h, rows, a, w, k)
-        m = self._cache.last.get("knot-chunk")
+        m = cache.last.get("knot-chunk")
         if m is not None and m[0] == key:
-            stack = m[1]
+            side = m[1]
         else:
             ck = ("knot-chunk", *key)
-            stack = self._cache.get(ck)
-            if stack is None:
+            side = cache.get(ck)
+            if side is None:
                 st_eta, st_vel = data[0], data[1]
                 n, m3 = st_eta.shape[2], st_eta.shape[3]
-                stack = self._cache.put(ck, np.concatenate(
-                    [st_eta[:, :k].reshape(4, k * n, m3), st_vel[:, k - 1]],
-                    axis=1).reshape(4 * (k * n + n), m3))
-            self._cache.last["knot-chunk"] = (key, stack)
-        y = stack @ z
-        return np.asarray(dynamics.hermite_coefficients(u, w) @ y.reshape(4, -1))
+                stack = np.concatenate([st_eta[:, :k].reshape(4, k * n, m3),
+                                        st_vel[:, k - 1]], axis=1)  # (4, k n + n, m3)
+                side = cache.put(ck, np.ascontiguousarray(
+                    stack.transpose(1, 0, 2).reshape(k * n + n, 4 * m3)))
+            cache.last["knot-chunk"] = (key, side)
+        coef, cz = cache.hermite_work(z.shape[0])
+        coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
+        np.multiply(coef, z, out=cz.reshape(4, -1))
+        return np.asarray(side @ cz)
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
                        w: float) -> tuple[FloatArray, FloatArray, float]:

@@ -156,6 +156,7 @@ __all__ = [
     "held_harmonic_operator_knot",
     "hermite_coefficients",
     "hermite_operator",
+    "hermite_weights",
     "hold_gain",
     "is_stable",
     "modal_energy",
@@ -917,8 +918,14 @@ def hermite_operator(stack: ArrayLike, u: float, width: float) -> NDArray[np.flo
 def hermite_coefficients(u: float, width: float) -> NDArray[np.float64]:
     """(4,) weights of Φ(a), dΦ/dp(a), Φ(b), dΦ/dp(b) in the cubic Hermite interpolant at
     p = a + u·width (:func:`hermite_operator`): h00, width·h10, h01, width·h11."""
+    return np.array(hermite_weights(u, width))
+
+
+def hermite_weights(u: float, width: float) -> tuple[float, float, float, float]:
+    """The weights of :func:`hermite_coefficients` as Python floats (no array: for a
+    caller that writes them into its own work array once per time step)."""
     uu = float(u)
     u2, u3 = uu * uu, uu * uu * uu
     w = float(width)
-    return np.array([2.0 * u3 - 3.0 * u2 + 1.0, (u3 - 2.0 * u2 + uu) * w,
-                     -2.0 * u3 + 3.0 * u2, (u3 - u2) * w])
+    return (2.0 * u3 - 3.0 * u2 + 1.0, (u3 - 2.0 * u2 + uu) * w,
+            -2.0 * u3 + 3.0 * u2, (u3 - u2) * w)
