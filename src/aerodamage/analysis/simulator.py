@@ -143,6 +143,10 @@ __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "DECAY_MARG
            "SimulatorState"]
 
 FloatArray = NDArray[np.float64]
+#: np.dot of a matrix and a vector is the GEMV that ``@`` calls (bit for bit) without
+#: the ufunc dispatch of matmul; maximum.reduce is ndarray.max without its Python wrapper
+_dot = np.dot
+_max_reduce = np.maximum.reduce
 
 #: the Simulator refreshes its stiffness, stress operators and λ̄_FL when any ξ has moved
 #: this much since they were built (ξ itself is always integrated exactly)
@@ -535,11 +539,15 @@ class Simulator:
         """Set the inputs held over the next steps (InvalidValueError for NaN, inf, q < 0;
         ``q_pa`` is named ``q_inf`` as the FMU input). Before the first step a new q∞ moves
         the periodic initial state to the new q∞."""
-        if q_pa is not None:
+        # the usual floats pass without the general check (which builds its message
+        # first); NaN, inf, q < 0 and every other type take it
+        if q_pa is not None and not (type(q_pa) is float and 0.0 <= q_pa < math.inf):
             check_number("q_inf", q_pa, 0.0, unit="Pa")
-        if gust_velocity is not None:
+        if gust_velocity is not None and not (type(gust_velocity) is float
+                                              and math.isfinite(gust_velocity)):
             check_number("gust_velocity", gust_velocity)
-        if gust_pressure is not None:
+        if gust_pressure is not None and not (type(gust_pressure) is float
+                                              and math.isfinite(gust_pressure)):
             check_number("gust_pressure", gust_pressure)
         s = self._s
         if q_pa is not None and not s.started and float(q_pa) != s.q:
@@ -793,7 +801,7 @@ class Simulator:
         coef, cz = cache.hermite_work(z.shape[0])
         coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
         np.multiply(coef, z, out=cz.reshape(4, -1))
-        return np.asarray(side @ cz)
+        return np.asarray(_dot(side, cz))
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
                        w: float) -> tuple[FloatArray, FloatArray, float]:
@@ -1010,12 +1018,9 @@ class Simulator:
         plan = cache.last.get("plan")
         if plan is None or plan[0] != key:  # a new sub-step or operators
             plan = (key, _chunk_rows(min(CHUNK, n_sub)), cache.scratch(n2 + 3),
-                    *self._stress_end(s))
-            cache.last["plan"] = plan
-        _, rows, z, sig2, bound2 = plan
-        qkey = (s.token, s.q)
-        held = cache.last.get("q")
-        if held is None or held[0] != qkey:  # a new q∞ (or operators)
+                    *self._stress_end(s), None, 0.0)
+        _, rows, z, sig2, bound2, q_plan, amp = plan
+        if q_plan != s.q:  # a new q∞ (or plan): the growth check and the gust amplitude
             if self._grows(s, h, rows):
                 return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {n}-mode time-response "
                                   "system a growing root below q_flutter = "
@@ -1023,15 +1028,18 @@ class Simulator:
                                   f"lambda_fl = {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the "
                                   "response grows without bound, the plate has failed "
                                   "(flutter)")
-            held = (qkey, self._gust_amplitude(s.q))
-            cache.last["q"] = held
-        amp = held[1]
+            amp = self._gust_amplitude(s.q)
+            plan = (key, rows, z, sig2, bound2, s.q, amp)
+        cache.last["plan"] = plan
         om = self.case.gust.omega
-        u_held = self._held_pressure(s)
+        u_held = s.gust_pressure + (self._velocity_pressure(s) if s.gust_velocity != 0.0
+                                    else 0.0)  # _held_pressure
         interp = s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)
         done = 0
         while done < n_sub:
-            k = min(CHUNK, n_sub - done)
+            k = n_sub - done
+            if k > CHUNK:
+                k = CHUNK
             r = rows if k == n_sub else _chunk_rows(k)
             tc = ta + done * h
             z[:n2] = x
@@ -1041,15 +1049,15 @@ class Simulator:
             y = self._interpolated_chunk(s, h, r, k, z) \
                 if interp and r <= INTERP_ROWS_MAX else None
             if y is None:
-                y = self._chunk_operator(s, h, r, k) @ z
+                y = _dot(self._chunk_operator(s, h, r, k), z)
             x = y[(k - 1) * n:]  # [η_k; η'_k]: a view of the new y (never modified)
             s.buffer += (y[: k * n].reshape(k, n),)
             s.n_buffered += k
             done += k
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
-        sigma = sig2 @ x[:n]
-        smax = float(sigma.max())
+        sigma = _dot(sig2, x[:n])
+        smax = float(_max_reduce(sigma))  # = sigma.max(), without its Python wrapper
         # x·x finite: every entry is; with ||S_i||² x·x <= (SIGMA_LIMIT/2)² every |σ_i| is
         # below the limit with a margin far beyond the round-off of σ. Otherwise (NaN, inf,
         # or large) the exact test: a sum is finite only if every entry is (an overflow of
