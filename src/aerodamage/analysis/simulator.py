@@ -27,7 +27,8 @@ Steps
   end; if it raises, the state is exactly what it was before the call.
 * Bounded memory: a step is cut at the damage-update times into segments and each segment
   into sub-steps of at most ``max_substep``, propagated in chunks of at most ``CHUNK``
-  sub-steps by cached operators (one matrix product per chunk), so the memory of a step does
+  sub-steps by cached operators (one matrix-vector product per chunk, of the η rows of its
+  sub-steps and the velocity rows of its last), so the memory of a step does
   not grow with its length; the operator cache is an LRU bounded in bytes
   (``CACHE_BYTES``), the modal samples waiting to be counted are counted early beyond
   ``MAX_BUFFER`` and stresses are counted in pieces of at most ``COUNT_BYTES`` (per
@@ -992,9 +993,10 @@ class Simulator:
         |σ_i| <= ||S_i|| ||x|| (:meth:`_stress_end`) and only where the bound cannot
         decide it, by the stresses themselves: the same decision.
 
-        A step like the last one (the same operators, q∞, sub-step and number of
-        sub-steps, in one chunk) reuses the last one's checks and operator (the "plan"
-        memo: all functions of that key), so that it costs little more than its two
+        A step like the last one (the same operators, sub-step and number of sub-steps,
+        and q∞) reuses the last one's sub-steps, stress matrix, growth check and gust
+        amplitude (the "plan" memo: all functions of that key) and its operator (the
+        memo of :meth:`_chunk_operator`), so that it costs little more than its two
         GEMVs."""
         lam = s.q * self._lam_per_q
         if lam >= s.flutter.lam_fl:
