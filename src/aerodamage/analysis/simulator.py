@@ -113,6 +113,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.blas import daxpy as _daxpy
 from scipy.linalg.blas import ddot as _ddot
 
 from ..case.loader import Case
@@ -737,11 +738,12 @@ class Simulator:
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
-        _, w, u, (st_eta, st_vel, _) = knot
-        return dynamics.hermite_operator(np.concatenate([st_eta, st_vel], axis=2), u, w)
+        _, w, u, (ka, kb, _) = knot
+        return dynamics.hermite_operator(np.stack([ka[0], ka[1], kb[0], kb[1]]), u, w)
 
     def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int) -> tuple[
-            float, float, float, tuple[FloatArray, FloatArray, float]] | None:
+            float, float, float, tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]
+            ] | None:
         """The coarsest knot interval [a, a + w) around s.q's λ̄ (down to MAX_KNOT_LEVEL)
         whose measured error meets operator_tolerance: (a, w, λ̄'s position u in [0, 1) in
         it, its :meth:`_knot_interval` data); None when no level meets it.
@@ -792,43 +794,53 @@ class Simulator:
             ck = ("knot-chunk", *key)
             side = cache.get(ck)
             if side is None:
-                st_eta, st_vel = data[0], data[1]
-                n, m3 = st_eta.shape[2], st_eta.shape[3]
-                stack = np.concatenate([st_eta[:, :k].reshape(4, k * n, m3),
-                                        st_vel[:, k - 1]], axis=1)  # (4, k n + n, m3)
-                side = cache.put(ck, np.ascontiguousarray(
-                    stack.transpose(1, 0, 2).reshape(k * n + n, 4 * m3)))
+                ka, kb = data[0], data[1]
+                n2, m3 = ka[0].shape[1], ka[0].shape[2]
+                n = n2 // 2
+                side3 = np.empty((k * n + n, 4, m3))  # rows x (Φ(a), Φ'(a), Φ(b), Φ'(b))
+                for p, op in enumerate((ka[0], ka[1], kb[0], kb[1])):
+                    side3[: k * n, p] = op[:k, :n].reshape(k * n, m3)
+                    side3[k * n:, p] = op[k - 1, n:]
+                side = cache.put(ck, side3.reshape(k * n + n, 4 * m3))
             cache.last["knot-chunk"] = (key, side)
         coef, cz = cache.hermite_work(z.shape[0])
         coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
         np.multiply(coef, z, out=cz.reshape(4, -1))
         return np.asarray(_dot(side, cz))
 
-    def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float,
-                       w: float) -> tuple[FloatArray, FloatArray, float]:
-        """Knot data of the interval [a, a + w] in λ̄ -- Φ, dΦ/dλ̄ at both ends
-        (``dynamics.held_harmonic_operator_knot``), split into the η rows and the velocity
-        rows, each (4, rows, n, 2n+3) -- and the interpolant's measured error at its middle
-        (relative to max|Φ| there; ∞ where a knot overflows)."""
+    def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float, w: float
+                       ) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]:
+        """Knot data of the interval [a, a + w] in λ̄ -- (Φ, dΦ/dλ̄) at a and at a + w
+        (:meth:`_knot`, each (rows, 2n, 2n+3); the cached knots themselves, no copies) --
+        and the interpolant's measured error at its middle (relative to max|Φ| there; ∞
+        where a knot overflows).
+
+        The error is formed in one work array (the midpoint weights are 1/2, w/8, 1/2,
+        -w/8; BLAS axpy in place): a new interval allocates no other operator-size
+        temporary (fresh large arrays are paid in page faults)."""
         key = ("interval", s.token, h, rows, a, w)
         hit = self._cache.get(key)
         if hit is None:
             try:
                 ka, kb = self._knot(s, h, rows, a), self._knot(s, h, rows, a + w)
-                stack = np.stack([ka[0], ka[1], kb[0], kb[1]])
                 mid = dynamics.held_harmonic_operator(
                     operating_system(s.plant, self._kr(s), a + 0.5 * w),
                     self.case.omega0 * h, s.plant.load,
                     self.case.gust.omega / self.case.omega0, rows)
-                scale = float(np.max(np.abs(mid)))
-                err = float(np.max(np.abs(dynamics.hermite_operator(stack, 0.5, w) - mid)))
+                c0, c1, c2, c3 = dynamics.hermite_weights(0.5, w)
+                diff = np.multiply(ka[0], c0)
+                flat = diff.reshape(-1)
+                for coef, knot in ((c1, ka[1]), (c2, kb[0]), (c3, kb[1])):
+                    flat = _daxpy(knot.reshape(-1), flat, a=coef)
+                flat -= mid.reshape(-1)
+                with np.errstate(invalid="ignore"):
+                    scale = max(float(mid.max()), -float(mid.min()))
+                    err = max(float(flat.max()), -float(flat.min()))
                 err = err / scale if scale > 0.0 and math.isfinite(err) else math.inf
-                n = s.plant.n
-                parts = (np.ascontiguousarray(stack[:, :, :n]),
-                         np.ascontiguousarray(stack[:, :, n:]))
             except InvalidValueError:  # overflow at a knot: growing fast there
-                parts, err = (np.zeros(0), np.zeros(0)), math.inf
-            hit = self._cache.put(key, (*parts, err))
+                ka = kb = (np.zeros(0), np.zeros(0))
+                err = math.inf
+            hit = self._cache.put(key, (ka, kb, err))
         return hit
 
     def _knot(self, s: SimulatorState, h: float, rows: int,
