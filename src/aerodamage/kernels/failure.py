@@ -148,7 +148,8 @@ def saturated_extent(xi: ArrayLike, xi_sat: float, fraction: float,
     ``checked=False`` (equal weights only) skips the checks of arguments the caller built
     and checked itself (the Simulator's damage update)."""
     if not checked and weights is None:
-        return np.asarray((np.asarray(xi) >= fraction * xi_sat).mean(axis=0), dtype=np.float64)
+        hit = np.asarray(xi) >= fraction * xi_sat
+        return np.asarray(np.add.reduce(hit, axis=0, dtype=np.float64) / hit.shape[0])
     x = check_array("xi", xi)
     if x.ndim != 2:
         fail("xi", "an array of shape (n_elem, n_ply)", x)

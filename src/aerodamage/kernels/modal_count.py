@@ -107,7 +107,7 @@ def count_reversals(sig: FloatArray, rising: bool) -> tuple[int, bool]:
     where the direction changes, a plateau counting once) and whether it rises into the
     last row; ``rising``: the direction carried into row 0. Half the reversals are the
     rainflow cycles the block adds (every reversal closes a range, a cycle is two ranges)."""
-    d = np.diff(sig)
+    d = sig[1:] - sig[:-1]
     up = d[d != 0.0] > 0.0  # plateaus keep the direction before them
     if up.size == 0:
         return 0, bool(rising)
@@ -200,14 +200,14 @@ def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
     k = need.shape[1]
     add = np.zeros(k)
     flat = None
-    nj = np.flatnonzero(need.any(axis=1))
+    nj = np.asarray(need.any(axis=1)).nonzero()[0]
     if nj.size == 0:
         return add, r_end, flat
     # rows to evaluate: c_j - 1 .. c_{j+1} + 1 of every interval some signal needs (few)
     mark = np.zeros(n_t, dtype=bool)
     for j in nj.tolist():
         mark[max(int(c[j]) - 1, 0): int(c[j + 1]) + 2] = True
-    rows = np.flatnonzero(mark)
+    rows = mark.nonzero()[0]
     fine = eta.take(rows, axis=0) @ s.T  # (n_r, k)
     # the positions each signal tests: the rows of its needed intervals (the last row
     # is the next block's first); c_j = j * stride but for the last
@@ -223,14 +223,14 @@ def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
     else:
         d[0] = 0.0
         tested[0] = False
-    gap = np.flatnonzero(rows[1:] != rows[:-1] + 1)
+    gap = (rows[1:] != rows[:-1] + 1).nonzero()[0]
     if gap.size:
         tested[gap] = False
         tested[gap + 1] = False
     d_l, d_r = d[:-1], d[1:]
     if (d[1:-1] == 0.0).any():  # plateaus (rare): those signals are counted densely
         flat = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
-    hit = np.flatnonzero(tested & (d_l > 0.0) & (d_r < 0.0))
+    hit = (tested & (d_l > 0.0) & (d_r < 0.0)).ravel().nonzero()[0]
     if hit.size:
         add = np.bincount(hit % k, weights=_f(fine.ravel()[hit], *law),
                           minlength=k).astype(np.float64)
@@ -289,11 +289,11 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
     last, env = last_env[:, 0], last_env[:, 1]
     r_pool = rising if pool is None else rising[pool]
     r_new = last > 0.0
-    zero = np.flatnonzero(last == 0.0)
+    zero = (last == 0.0).nonzero()[0]
     if zero.size:  # a plateau at the end (rare): the last non-zero difference's direction
         r_new[zero] = _directions(eta @ ops[zero, :n].T, r_pool[zero])[1][-1] > 0.0
     reach = env * (1.0 + MARGIN)
-    sel = np.flatnonzero(reach > p_min if strict else reach >= p_min)
+    sel = (reach > p_min if strict else reach >= p_min).nonzero()[0]
     if pool is None:
         rise_out = r_new
     else:
