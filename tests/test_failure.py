@@ -83,6 +83,26 @@ def test_residual_strength_follows_the_residual_stiffness_of_table1() -> None:
     assert float(idx) == pytest.approx(0.25, rel=1e-4)
 
 
+def test_residual_strengths_are_linear_and_the_scalar_bound_is_the_array_bound() -> None:
+    """The screen's first bound rests on two facts: the residual strengths are linear in ξ
+    (so least at an end of any range; checked against ``residual_strengths`` at many ξ) and
+    the scalar bound equals ``hashin_upper_bound`` of a symmetric envelope."""
+    yt0, dyt, s0, ds = failure.residual_strength_lines(AS4_3502_STRENGTHS, AS4_3502)
+    xi = np.linspace(0.0, 0.7, 15)
+    y_t, s = failure.residual_strengths(AS4_3502_STRENGTHS, AS4_3502, xi)
+    np.testing.assert_allclose(y_t, yt0 + dyt * xi, rtol=1e-12)
+    np.testing.assert_allclose(s, s0 + ds * xi, rtol=1e-12)
+    assert dyt < 0.0 and ds <= 0.0  # damage weakens the ply (AS4/3502: not in shear)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        top = rng.uniform(0.0, 1.0, 3) * [2e9, 300e6, 150e6]
+        x = float(rng.uniform(0.0, 0.7))
+        ref = failure.hashin_upper_bound(AS4_3502_STRENGTHS, AS4_3502, top, -top, x)
+        got = failure.hashin_bound_of_extremes(AS4_3502_STRENGTHS, yt0 + dyt * x,
+                                               s0 + ds * x, *top.tolist())
+        assert got == pytest.approx(ref, rel=1e-12)
+
+
 def test_the_screens_bounds_are_above_the_exact_index() -> None:
     """``evolution.strength_index`` with ``at_least``: each of its three bounds (weakest ply,
     envelope per point, extremes per point) is >= the exact index over a response of the

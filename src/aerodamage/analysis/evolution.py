@@ -151,9 +151,12 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
         flat = np.abs(ops12).reshape(-1, n) if abs_ops12 is None else abs_ops12
         cols = flat.reshape(-1, 3, n).max(axis=0) if col_max is None else col_max
-        top = np.broadcast_to(cols @ amp, (2, 3))
-        bound = failure.hashin_upper_bound(strengths, case.material, top, -top,
-                                           np.array([xi.min(), xi.max()]))
+        s1, s2, t12 = (cols @ amp).tolist()
+        yt0, dyt, s0, ds = failure.residual_strength_lines(strengths, case.material)
+        lo, hi = float(xi.min()), float(xi.max())
+        bound = failure.hashin_bound_of_extremes(
+            strengths, min(yt0 + dyt * lo, yt0 + dyt * hi), min(s0 + ds * lo, s0 + ds * hi),
+            s1, s2, t12)
         if bound < at_least:
             return bound
         env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)

@@ -58,12 +58,13 @@ evolution and the time-domain simulator both honour it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..checks import check_array, check_number, fail
-from .materials import Lamina, PlyStrengths, damaged_properties
+from .materials import Lamina, PlyStrengths, damaged_properties, xi_limit
 
 __all__ = [
     "DEFAULT_SATURATION_EXTENT",
@@ -72,10 +73,12 @@ __all__ = [
     "MATERIAL_MODES",
     "FailureCriteria",
     "hashin_indices",
+    "hashin_bound_of_extremes",
     "hashin_upper_bound",
     "material_failure",
     "mode_code",
     "ply_strength_index",
+    "residual_strength_lines",
     "residual_strengths",
     "saturated_extent",
     "saturation_reached",
@@ -180,6 +183,30 @@ def residual_strengths(strengths: PlyStrengths, lamina: Lamina,
     y_t = strengths.Y_T * np.asarray(p.E2) / lamina.E2
     s = strengths.S * np.asarray(p.G12) / lamina.G12
     return np.asarray(y_t, dtype=np.float64), np.asarray(s, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def residual_strength_lines(strengths: PlyStrengths,
+                            lamina: Lamina) -> tuple[float, float, float, float]:
+    """(Y_T(0), dY_T/dξ, S(0), dS/dξ) [Pa]: the residual strengths of
+    :func:`residual_strengths` are linear in ξ (they scale with E2(ξ) and G12(ξ), which are
+    linear in the adopted reading of Eqs. 16-19), so over any range of ξ they are least at
+    one of its ends. From two evaluations (ξ = 0 and half the lamina's ξ limit); cached."""
+    xi1 = 0.5 * min(xi_limit(lamina), 1.0)
+    y_t, s = residual_strengths(strengths, lamina, np.array([0.0, xi1]))
+    return (float(y_t[0]), float(y_t[1] - y_t[0]) / xi1, float(s[0]),
+            float(s[1] - s[0]) / xi1)
+
+
+def hashin_bound_of_extremes(strengths: PlyStrengths, y_t: float, s: float, sigma1: float,
+                             sigma2: float, tau12: float) -> float:
+    """:func:`hashin_upper_bound` (scalar arithmetic) for stresses anywhere within ±sigma1,
+    ±sigma2, ±tau12 [Pa] (each >= 0) against the residual strengths y_t, s [Pa]: every
+    term of each criterion at its largest value, tension and compression."""
+    shear = (tau12 / s) ** 2
+    fibre = max((sigma1 / strengths.X_T) ** 2 + shear, (sigma1 / strengths.X_C) ** 2)
+    matrix = max((sigma2 / y_t) ** 2, (sigma2 / strengths.Y_C) ** 2) + shear
+    return max(fibre, matrix)
 
 
 def hashin_indices(sigma: ArrayLike, X_T: ArrayLike, X_C: ArrayLike, Y_T: ArrayLike,
