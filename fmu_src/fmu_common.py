@@ -25,6 +25,7 @@ import gc
 import math
 import os
 import sys
+import threading
 from typing import Any
 
 __all__ = [
@@ -149,7 +150,8 @@ class _BlasThreads:
     costs one read of the thread count per library (plus two set_num_threads in a threaded
     host): the host may change its setting between any two calls of the FMU, so it is read
     at every call, with OpenBLAS's own C function (:meth:`_reader`: ~0.15 us, against
-    ~0.4 us for threadpoolctl's ``get_num_threads``, which looks the symbol up each time).
+    ~0.4 us for threadpoolctl's ``get_num_threads``, which looks the symbol up each time),
+    and set with it too where threadpoolctl would (:meth:`_setter`).
     Without threadpoolctl nothing is limited and :attr:`missing` says why.
     """
 
@@ -157,6 +159,8 @@ class _BlasThreads:
         self._libs: list[Any] | None = None
         #: (library controller, its thread-count reader) of each BLAS library
         self._readers: list[tuple[Any, Any]] = []
+        #: id(library controller) -> its thread-count setter (:meth:`_setter`)
+        self._setters: dict[int, Any] = {}
         self._depth = 0
         self._saved: list[tuple[Any, int]] = []
         self.missing: str | None = None
@@ -173,6 +177,7 @@ class _BlasThreads:
         except ImportError:
             self._libs = []
             self._readers = []
+            self._setters = {}
             self.missing = ("threadpoolctl is not installed where the FMU runs: BLAS runs "
                             "with the host's threads and results may differ in the last "
                             "digits between hosts (pip install threadpoolctl)")
@@ -184,6 +189,7 @@ class _BlasThreads:
             self._libs = []
             self.missing = f"threadpoolctl could not inspect the BLAS libraries: {exc}"
         self._readers = [(lib, self._reader(lib)) for lib in self._libs]
+        self._setters = {id(lib): self._setter(lib) for lib in self._libs}
 
     @staticmethod
     def _reader(lib: Any) -> Any:
@@ -203,6 +209,34 @@ class _BlasThreads:
             pass
         return method
 
+    @staticmethod
+    def _setter(lib: Any) -> Any:
+        """A callable that does ``lib.set_num_threads(n)``: for a pthreads OpenBLAS the C
+        function threadpoolctl's method ends in (``[prefix]openblas_set_num_threads
+        [suffix]``: ~0.3 us, against ~1.2 us for the method), but only while this Python
+        thread controls the library's shared pool in threadpoolctl's sense (the method keeps
+        that rule: it takes control when no thread has it and does nothing when another
+        thread has); otherwise, and for any other library, the method."""
+        method = lib.set_num_threads
+        try:
+            if (type(lib).__name__ != "OpenBLASController"
+                    or getattr(lib, "threading_layer", None) == "openmp"):
+                return method
+            function = lib._get_symbol("openblas_set_num_threads")
+            shared = lib._SHARED_STATE
+            if function is None or not hasattr(shared, "controlling_thread"):
+                return method
+        except BaseException:
+            return method
+
+        def set_num_threads(n: int) -> None:
+            if shared.controlling_thread is threading.current_thread():
+                function(n)
+            else:  # threadpoolctl decides (and may take control for this thread)
+                method(n)
+
+        return set_num_threads
+
     def __enter__(self) -> _BlasThreads:
         self._depth += 1
         if self._depth == 1:
@@ -212,7 +246,7 @@ class _BlasThreads:
                 for lib, read in self._readers:
                     n = read()
                     if n is not None and n != 1:
-                        lib.set_num_threads(1)
+                        self._setters.get(id(lib), lib.set_num_threads)(1)
                         self._saved.append((lib, n))
             except BaseException:
                 pass
@@ -224,7 +258,7 @@ class _BlasThreads:
             saved, self._saved = self._saved, []
             for lib, n in saved:
                 try:
-                    lib.set_num_threads(n)
+                    self._setters.get(id(lib), lib.set_num_threads)(n)
                 except BaseException:
                     pass
 
