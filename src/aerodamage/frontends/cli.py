@@ -373,8 +373,7 @@ def _allowable_scatter(args: argparse.Namespace, case: Case, life: float, rtol: 
     if args.workers is None:
         args.workers = "2"
     workers = _sweep_output(args)
-    where = (args.scheduler if args.scheduler is not None else
-             "this process" if workers == 0 else f"a local cluster of {workers} workers")
+    where = _sweep_place(args, workers)
     if not args.json:
         print(f"allowable {case.name} for {life:.4g} cycles: {len(pts)} material sample"
               f"{'s' if len(pts) != 1 else ''} on {where} -> {args.out}", file=sys.stderr)
@@ -519,6 +518,13 @@ def _sweep_output(args: argparse.Namespace) -> int:
     return workers
 
 
+def _sweep_place(args: argparse.Namespace, workers: int) -> str:
+    """Where a sweep runs, for the message before it starts."""
+    if args.scheduler is not None:
+        return str(args.scheduler)
+    return "this process" if workers == 0 else f"a local cluster of {workers} workers"
+
+
 def _run_sweep(args: argparse.Namespace, pts: list[SweepPoint], workers: int,
                label: str) -> SweepSummary:
     """Run the sweep with a progress bar; on an interrupt, say how to resume."""
@@ -543,8 +549,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     pts = _sweep_points(args, case)
     workers = _sweep_output(args)
-    where = (args.scheduler if args.scheduler is not None else
-             "this process" if workers == 0 else f"a local cluster of {workers} workers")
+    where = _sweep_place(args, workers)
     if not args.json:
         print(f"sweep {case.name}: {len(pts)} point{'s' if len(pts) != 1 else ''} "
               f"({args.backend}) on {where} -> {args.out}", file=sys.stderr)
