@@ -185,14 +185,18 @@ class Fmu:
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
+        self.set_parameters(fmu, params)
+        fmu.exitInitializationMode()
+        return fmu
+
+    def set_parameters(self, fmu: Any, params: dict[str, float] | None) -> None:
+        """Set ``params`` (name -> value, Real or Integer) on ``fmu`` in initialisation mode."""
         for name, value in (params or {}).items():
             var = self.vars[name]
             if var.type == "Real":
                 fmu.setReal([var.valueReference], [float(value)])
             else:
                 fmu.setInteger([var.valueReference], [int(value)])
-        fmu.exitInitializationMode()
-        return fmu
 
 
 Inputs = Callable[[int], list[float]]
@@ -544,12 +548,7 @@ def memory_child(fmu_path: Path, n_cycles: int) -> dict[str, Any]:
             fmu.reset()
             fmu.setupExperiment(startTime=0.0)
             fmu.enterInitializationMode()
-            for name, value in (params or {}).items():
-                var = f.vars[name]
-                if var.type == "Real":
-                    fmu.setReal([var.valueReference], [float(value)])
-                else:
-                    fmu.setInteger([var.valueReference], [int(value)])
+            f.set_parameters(fmu, params)
             fmu.exitInitializationMode()
             fmu.setReal(vr_in, [u0])
             fmu.doStep(0.0, DT)
