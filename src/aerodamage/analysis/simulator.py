@@ -1197,10 +1197,8 @@ class Simulator:
         whose stresses stay below ``env`` (n_sig,) [Pa]: at most n_t / 2 + 1 peaks, each
         adding at most f(env) (the law's σ̄^m, 0 below the endurance limit)."""
         law = self.law
-        sb = np.maximum(env - law.sigma_ref, 0.0)
-        if law.endurance > 0.0:
-            sb[env < law.endurance] = 0.0
-        return (0.5 * n_t + 1.0) * rainflow.power(sb, law.exponent)
+        return (0.5 * n_t + 1.0) * rainflow.peak_damage(env, law.exponent, law.sigma_ref,
+                                                        law.endurance)
 
     def _counted(self, s: SimulatorState, n_t: int, env_mode: FloatArray, total: FloatArray
                  ) -> tuple[NDArray[np.intp] | None, FloatArray | None]:

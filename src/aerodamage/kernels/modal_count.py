@@ -58,7 +58,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from .rainflow import power
+from .rainflow import peak_damage
 
 __all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "count_reversals",
            "damage_threshold", "joint_operator"]
@@ -78,15 +78,6 @@ def damage_threshold(sigma_ref: float, endurance: float) -> float:
     """p_min [Pa]: a cycle whose peak is below it adds exactly 0 (f(p) > 0 needs
     p > σ_ref and p >= endurance)."""
     return max(float(sigma_ref), float(endurance))
-
-
-def _f(p: FloatArray, exponent: float, sigma_ref: float, endurance: float) -> FloatArray:
-    """f(p) of every peak p: max(p - σ_ref, 0)^m, exactly 0 below the endurance limit."""
-    if endurance <= sigma_ref:
-        sb = np.maximum(p - sigma_ref, 0.0)
-    else:  # p >= endurance > σ_ref: p - σ_ref > 0
-        sb = np.where(p >= endurance, p - sigma_ref, 0.0)
-    return power(sb, exponent)
 
 
 def _directions(sig: FloatArray, rising: BoolArray) -> tuple[FloatArray, FloatArray]:
@@ -122,7 +113,7 @@ def _dense(sig: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float
     d, carried = _directions(sig, rising)
     peak = np.zeros(sig.shape, dtype=bool)
     peak[:-1] = (carried[:-1] > 0.0) & (d[1:] < 0.0)
-    fp = _f(sig, exponent, sigma_ref, endurance)
+    fp = peak_damage(sig, exponent, sigma_ref, endurance)
     rise_end = carried[-1] > 0.0
     added = (fp * peak).sum(axis=0) + 0.5 * (fp[-1] * rise_end - fp[0] * rising)
     return np.maximum(added, 0.0), rise_end
@@ -232,7 +223,7 @@ def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
         flat = (tested & ((d_l == 0.0) | (d_r == 0.0))).any(axis=0)
     hit = (tested & (d_l > 0.0) & (d_r < 0.0)).ravel().nonzero()[0]
     if hit.size:
-        add = np.bincount(hit % k, weights=_f(fine.ravel()[hit], *law),
+        add = np.bincount(hit % k, weights=peak_damage(fine.ravel()[hit], *law),
                           minlength=k).astype(np.float64)
     if rows[-1] == n_t - 1:  # the last interval needed: its last difference
         last_n = need[-1]
@@ -326,7 +317,7 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
     # last interval's own samples where it is evaluated (consistent with its peaks)
     add, r_end, flat = _peaks(eta, js[:, :n], c, need, r_new.take(sel), r0, law)
     # an unproven, not needed last interval has σ_last < p_min: its direction is irrelevant
-    ends = _f(coarse[::n_j], *law)  # rows 0 and n_j
+    ends = peak_damage(coarse[::n_j], *law)  # rows 0 and n_j
     add += 0.5 * (ends[1] * r_end - ends[0] * r0)
     if flat is not None and flat.any():  # a plateau: those signals' whole block, exactly
         fi = np.flatnonzero(flat)

@@ -60,6 +60,7 @@ from ..checks import check_array, check_choice, check_number, fail
 __all__ = [
     "Driving",
     "last_reversals",
+    "peak_damage",
     "power",
     "rainflow_cycles",
     "rainflow_damage_sum",
@@ -197,6 +198,17 @@ def power(x: NDArray[np.float64], m: float) -> NDArray[np.float64]:
     return np.power(x, m)
 
 
+def peak_damage(peak: NDArray[np.float64], exponent: float, threshold: float = 0.0,
+                endurance: float = 0.0) -> NDArray[np.float64]:
+    """sigma_bar^m of cycles with the peaks ``peak`` [Pa], peak driving: max(peak -
+    threshold, 0)^m, exactly 0 for a peak below ``endurance`` (the cut-off)."""
+    if endurance <= threshold:  # below the cut-off the clip gives 0 anyway
+        sb = np.maximum(peak - threshold, 0.0)
+    else:  # peak >= endurance > threshold: peak - threshold > 0
+        sb = np.where(peak >= endurance, peak - threshold, 0.0)
+    return power(sb, exponent)
+
+
 def _cycle_damage(
     a: NDArray[np.float64],
     b: NDArray[np.float64],
@@ -212,16 +224,14 @@ def _cycle_damage(
     add exactly 0."""
     hi = np.maximum(a, b)
     if driving == "peak":
-        sb = hi - threshold
-        below = hi < endurance if endurance > 0.0 else None
+        dmg = peak_damage(hi, exponent, threshold, endurance)
     else:
         tensile = np.maximum(hi, 0.0) - np.maximum(np.minimum(a, b), 0.0)
         sb = tensile - threshold
-        below = tensile < endurance if endurance > 0.0 else None
-    np.maximum(sb, 0.0, out=sb)
-    if below is not None:
-        sb[below] = 0.0
-    dmg = power(sb, exponent)
+        np.maximum(sb, 0.0, out=sb)
+        if endurance > 0.0:
+            sb[tensile < endurance] = 0.0
+        dmg = power(sb, exponent)
     if weight != 1.0:
         dmg *= weight
     # consecutive reversals always differ, so ranges are > 0 and min_range = 0 drops nothing
