@@ -118,6 +118,22 @@ def _package_entries(src: Path) -> dict[str, bytes]:
     return out
 
 
+def _native_entries() -> dict[str, bytes]:
+    """The compiled kernels (``aerodamage/kernels/_native/lib*.so``, built by ``pip install``
+    from the C sources next to it) for the FMU's copy of the package, if they are present and
+    built from those sources; else none, with a warning: the FMU then runs their numpy twins
+    (the same results, slower). Relative path in the package (posix) -> content."""
+    from aerodamage.kernels import _native
+
+    lib = _native.library()
+    if lib is None:
+        print(f"build_fmu.py: warning: no compiled kernels ({_native.disabled_reason()}); "
+              "the FMU will run their numpy twins (slower)", file=sys.stderr)
+        return {}
+    path = Path(lib._name)
+    return {f"aerodamage/{path.relative_to(LIB).as_posix()}": path.read_bytes()}
+
+
 def _copy_package(src: Path, dest: Path) -> None:
     """Copy a Python package without caches, editor files or compiled objects."""
     for rel, data in _package_entries(src).items():
@@ -174,6 +190,7 @@ def stage_entries(name: str, src: Path, presets: Path) -> tuple[str, dict[str, b
     plain.update({f"{m}.py": (src / f"{m}.py").read_bytes() for m in support})
     if NEEDS_PHYSICS[name]:
         plain.update({f"aerodamage/{k}": v for k, v in _package_entries(LIB).items()})
+        plain.update(_native_entries())
         plain.update({f"presets/{p.name}": p.read_bytes()
                       for p in sorted(presets.glob("*.toml"))})
     suffix = bundle_suffix(plain)
