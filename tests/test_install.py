@@ -34,6 +34,8 @@ from typing import Any
 
 import pytest
 
+from aerodamage.kernels import _native
+
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -44,7 +46,7 @@ MEMORY_LIMIT = 3 * 1024**3
 #: not copied into the build tree: environments, caches, build outputs, the FMUs
 IGNORED = shutil.ignore_patterns(".git", ".venv", "venv", "build", "dist", "out", "*.egg-info",
                                  "__pycache__", ".pytest_cache", ".ruff_cache", ".mypy_cache",
-                                 "*.fmu", "*.ssp")
+                                 "*.fmu", "*.ssp", "*.so")
 
 
 def _cap_memory() -> None:
@@ -121,6 +123,17 @@ def test_the_installed_package_is_imported(installed: dict[str, Path]) -> None:
     assert Path(out[0]).resolve().is_relative_to(venv), out[0]
     presets = Path(out[1]).resolve()
     assert presets.is_relative_to(venv) and (presets / "paper-cantilever.toml").is_file()
+
+
+def test_the_installed_package_loads_its_compiled_kernels(installed: dict[str, Path]) -> None:
+    """The wheel carries the library built from its C sources, and those sources (the
+    library's hash check needs them): the installed package runs the compiled kernels."""
+    if _native.library() is None:
+        pytest.skip(f"no compiled kernels in the source tree: {_native.disabled_reason()}")
+    code = ("from aerodamage.kernels import _native; "
+            "print(_native.library() is not None, _native.disabled_reason())")
+    out = _run([str(installed["python"]), "-c", code], cwd=installed["elsewhere"]).stdout
+    assert out.strip() == "True", out
 
 
 def test_flutter_of_the_paper_case_from_another_folder(installed: dict[str, Path]) -> None:

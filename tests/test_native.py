@@ -3,6 +3,7 @@ sources next to it, refused when stale or disabled, bundled into the plate FMU."
 
 from __future__ import annotations
 
+import importlib
 import shutil
 import subprocess
 import sys
@@ -49,3 +50,31 @@ def test_a_stale_library_is_refused(tmp_path: Path) -> None:
     for lib in copy.glob("lib*.so"):
         lib.unlink()
     assert "no compiled library" in _probe(copy)
+
+
+def test_the_plate_fmu_bundles_and_loads_the_library(plate_fmu: Path, tmp_path: Path) -> None:
+    """build_fmu.py puts the library (and its sources) into the FMU's copy of the package, and
+    the FMU, run by FMPy, loads it from there (not from the source tree)."""
+    import zipfile
+
+    from conftest import FmuInstance
+    from fmpy import extract
+
+    if _native.library() is None:
+        pytest.skip(_native.disabled_reason())
+    names = zipfile.ZipFile(plate_fmu).namelist()
+    native = [n for n in names if "/kernels/_native/" in n]
+    assert any(n.rsplit("/", 1)[1].startswith("lib") and n.endswith(".so") for n in native)
+    assert any(n.endswith("/native.h") for n in native), native
+    unzip = Path(extract(str(plate_fmu), str(tmp_path / "unzip")))
+    inst = FmuInstance(plate_fmu, str(unzip))
+    try:
+        packages = [name for name, m in list(sys.modules.items())
+                    if name.startswith("aerodamage_") and "." not in name
+                    and Path(m.__file__ or "/").resolve().is_relative_to(unzip.resolve())]
+        assert len(packages) == 1, packages
+        bundled = importlib.import_module(f"{packages[0]}.kernels._native")
+        assert Path(bundled.HERE).is_relative_to(unzip.resolve())
+        assert bundled.library() is not None, bundled.disabled_reason()
+    finally:
+        inst.fmu.freeInstance()
