@@ -18,7 +18,10 @@ What it does:
    10x11, 16 dynamic modes, q_inf held at lambda_bar = 18, the built-in paper gust, damage
    growing, counted every 0.05 s); q_inf changing every step (lambda_bar = 18 + sin(2 pi k /
    500), a slow sine over 17..19, as from a flight-trajectory FMU upstream); both again in a
-   child process with the BLAS thread variables unset (a multi-threaded BLAS host).
+   child process with the BLAS thread variables unset (a multi-threaded BLAS host), and
+   in one with the compiled kernels disabled (``AERODAMAGE_NATIVE=0``: the numpy twins that
+   run where the FMU's library cannot load; no target). The output says whether the plate
+   FMU runs its compiled kernels (``RESULT native=1``).
    Targets: start values <= 3x the floor; q changing <= 1.5x the held-q step; the
    multi-threaded host no slower than the single-threaded one (10 % for timing noise);
 3. breaks the plate's step down (best of 3) by timing wrappers around the slave's and the
@@ -271,18 +274,27 @@ def loop_child(empty_path: Path, plate_path: Path) -> dict[str, Any]:
     import numpy as np  # noqa: F401  (FMPy imports numpy before the FMU does)
     from threadpoolctl import threadpool_info
 
-    with tempfile.TemporaryDirectory(prefix="bench_fmu_mt_") as tmp:
-        out: dict[str, Any] = dict(loops(Fmu(empty_path, Path(tmp)), Fmu(plate_path, Path(tmp))))
+    with tempfile.TemporaryDirectory(prefix="bench_fmu_child_") as tmp:
+        plate = Fmu(plate_path, Path(tmp))
+        out: dict[str, Any] = dict(loops(Fmu(empty_path, Path(tmp)), plate))
+        out["kernels"] = fmu_native_state(plate.unzip)
     out["blas_threads"] = max((p["num_threads"] for p in threadpool_info()), default=1)
     return out
 
 
-def run_loop_child(empty_path: Path, plate_path: Path) -> dict[str, Any]:
-    """loop_child in a fresh interpreter with the BLAS thread variables unset (a
-    multi-threaded BLAS host); its JSON result."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    env[MT_ENV] = "1"
+def run_loop_child(empty_path: Path, plate_path: Path, *, numpy_twins: bool = False
+                   ) -> dict[str, Any]:
+    """loop_child in a fresh interpreter, its JSON result: with the BLAS thread variables
+    unset (a multi-threaded BLAS host), or (``numpy_twins``) single-threaded with the compiled
+    kernels disabled (``AERODAMAGE_NATIVE=0``: the numpy twins, what the FMU runs where its
+    library cannot load)."""
+    env = dict(os.environ)
+    if numpy_twins:
+        env["AERODAMAGE_NATIVE"] = "0"
+    else:
+        for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.pop(k, None)
+        env[MT_ENV] = "1"
     res = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--loop-child",
                           str(empty_path), str(plate_path)], capture_output=True, text=True,
                          check=False, cwd=ROOT, env=env)
@@ -291,7 +303,24 @@ def run_loop_child(empty_path: Path, plate_path: Path) -> dict[str, Any]:
     return dict(json.loads(res.stdout.strip().splitlines()[-1]))
 
 
-def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]:
+def fmu_native_state(unzip: str) -> str:
+    """Whether the FMU unpacked in ``unzip`` (instantiated in this process) runs its compiled
+    kernels: "compiled kernels" or "numpy twins (<why>)"."""
+    import importlib
+
+    root = Path(unzip).resolve()
+    names = [name for name, m in list(sys.modules.items())
+             if name.startswith("aerodamage_") and "." not in name
+             and Path(getattr(m, "__file__", None) or "/").resolve().is_relative_to(root)]
+    if len(names) != 1:
+        return f"unknown ({len(names)} bundled packages of this FMU loaded)"
+    native = importlib.import_module(f"{names[0]}.kernels._native")
+    return "compiled kernels" if native.library() is not None else \
+        f"numpy twins ({native.disabled_reason()})"
+
+
+def print_loops(st: dict[str, Any], mt: dict[str, Any] | None,
+                tw: dict[str, Any] | None = None) -> dict[str, Any]:
     """The step-cost table (ratios to the floor and to the held-q step); RESULT values."""
     held = st["plate_const"]["mean"]
     print()
@@ -304,10 +333,15 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]
         rows += [(f"multi-threaded BLAS host ({mt['blas_threads']} threads), start values",
                   mt, "const"),
                  ("multi-threaded BLAS host, q_inf every step", mt, "sine")]
+    if tw is not None:
+        rows += [(f"numpy twins ({tw['kernels']}), start values", tw, "const"),
+                 ("numpy twins, q_inf every step", tw, "sine")]
     for name, d, regime in rows:
         e, p = d[f"empty_{regime}"], d[f"plate_{regime}"]
         ratio, rel = p["mean"] / e["mean"], p["mean"] / held
-        if d is mt:
+        if d is tw:
+            target, ok = "none (what runs where the library cannot load)", None
+        elif d is mt:
             target = "no slower than single-threaded"
             ok = p["mean"] <= 1.1 * st[f"plate_{regime}"]["mean"]  # 10 %: timing noise
         elif regime == "const":
@@ -315,7 +349,8 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]
         else:
             target, ok = f"<= {SINE_TARGET:g}x held-q", rel <= SINE_TARGET
         print(f"| {name} | {e['mean']:.1f} / {e['median']:.1f} | {p['mean']:.1f} / "
-              f"{p['median']:.1f} | {ratio:.1f}x | {rel:.2f}x | {target}: {verdict(ok)} |")
+              f"{p['median']:.1f} | {ratio:.1f}x | {rel:.2f}x | {target}"
+              f"{'' if ok is None else ': ' + verdict(ok)} |")
     sys.stdout.flush()
     out: dict[str, Any] = {
         "step_ratio_const": st["plate_const"]["mean"] / st["empty_const"]["mean"],
@@ -328,6 +363,9 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None) -> dict[str, Any]
                    step_us_mt_sine=mt["plate_sine"]["mean"],
                    step_mt_over_st=mt["plate_const"]["mean"] / held,
                    mt_blas_threads=mt["blas_threads"])
+    if tw is not None:
+        out.update(step_us_twins_const=tw["plate_const"]["mean"],
+                   step_us_twins_sine=tw["plate_sine"]["mean"])
     return out
 
 
@@ -714,6 +752,8 @@ def main() -> None:
                         help="rebuild models/DamagedCompositePlate.fmu from fmu_src first")
     parser.add_argument("--no-mt", action="store_true",
                         help="skip the multi-threaded-BLAS host (a child process)")
+    parser.add_argument("--no-twins", action="store_true",
+                        help="skip the plate with its numpy twins (AERODAMAGE_NATIVE=0, a child)")
     parser.add_argument("--fmu", type=Path,
                         help="the plate FMU to measure (models/DamagedCompositePlate.fmu)")
     parser.add_argument("--memory-child", type=Path, help=argparse.SUPPRESS)
@@ -752,8 +792,13 @@ def main() -> None:
               f"steps; best of {REPEAT} fresh instances; the floor and the plate "
               f"interleaved in one process")
         st = loops(empty, plate)
+        kernels = fmu_native_state(plate.unzip)
+        print(f"the plate FMU runs its {kernels}")
         mt = run_loop_child(empty_path, plate_path) if not args.no_mt else None
-        results: dict[str, Any] = print_loops(st, mt)
+        tw = run_loop_child(empty_path, plate_path, numpy_twins=True) \
+            if not args.no_twins else None
+        results: dict[str, Any] = print_loops(st, mt, tw)
+        results["native"] = int(kernels == "compiled kernels")
         if not args.no_breakdown:
             print_breakdown(best_breakdown(plate, q_constant(q18)),
                             best_breakdown(plate, q_sine(q18)), st["empty_const"],
