@@ -3,7 +3,6 @@ sources next to it, refused when stale or disabled, bundled into the plate FMU."
 
 from __future__ import annotations
 
-import importlib
 import shutil
 import subprocess
 import sys
@@ -52,13 +51,36 @@ def test_a_stale_library_is_refused(tmp_path: Path) -> None:
     assert "no compiled library" in _probe(copy)
 
 
+#: run in a fresh interpreter: instantiate the FMU with FMPy, then import its bundled
+#: package's _native (in one process an FMU's modules are imported once, from the first
+#: unzip folder: a fresh process sees this FMU's own)
+_FMU_PROBE = """
+import importlib, json, sys
+from pathlib import Path
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu, where = sys.argv[1], sys.argv[2]
+md = read_model_description(fmu)
+unzip = Path(extract(fmu, where)).resolve()
+slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="probe")
+slave.instantiate()
+names = [n for n, m in list(sys.modules.items()) if n.startswith("aerodamage_") and "." not in n
+         and Path(getattr(m, "__file__", None) or "/").resolve().is_relative_to(unzip)]
+native = importlib.import_module(names[0] + ".kernels._native") if len(names) == 1 else None
+print(json.dumps({"packages": names, "here": str(native.HERE) if native else "",
+                  "loaded": bool(native and native.library() is not None),
+                  "why": native.disabled_reason() if native else ""}), flush=True)
+slave.freeInstance()
+import os; os._exit(0)
+"""
+
+
 def test_the_plate_fmu_bundles_and_loads_the_library(plate_fmu: Path, tmp_path: Path) -> None:
     """build_fmu.py puts the library (and its sources) into the FMU's copy of the package, and
     the FMU, run by FMPy, loads it from there (not from the source tree)."""
+    import json
     import zipfile
-
-    from conftest import FmuInstance
-    from fmpy import extract
 
     if _native.library() is None:
         pytest.skip(_native.disabled_reason())
@@ -66,15 +88,10 @@ def test_the_plate_fmu_bundles_and_loads_the_library(plate_fmu: Path, tmp_path: 
     native = [n for n in names if "/kernels/_native/" in n]
     assert any(n.rsplit("/", 1)[1].startswith("lib") and n.endswith(".so") for n in native)
     assert any(n.endswith("/native.h") for n in native), native
-    unzip = Path(extract(str(plate_fmu), str(tmp_path / "unzip")))
-    inst = FmuInstance(plate_fmu, str(unzip))
-    try:
-        packages = [name for name, m in list(sys.modules.items())
-                    if name.startswith("aerodamage_") and "." not in name
-                    and Path(m.__file__ or "/").resolve().is_relative_to(unzip.resolve())]
-        assert len(packages) == 1, packages
-        bundled = importlib.import_module(f"{packages[0]}.kernels._native")
-        assert Path(bundled.HERE).is_relative_to(unzip.resolve())
-        assert bundled.library() is not None, bundled.disabled_reason()
-    finally:
-        inst.fmu.freeInstance()
+    res = subprocess.run([sys.executable, "-c", _FMU_PROBE, str(plate_fmu), str(tmp_path)],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert len(got["packages"]) == 1, got
+    assert Path(got["here"]).is_relative_to(tmp_path.resolve()), got
+    assert got["loaded"], got["why"]
