@@ -87,11 +87,11 @@ def _assert_same_state(a: SimulatorState, b: SimulatorState) -> None:
 
 _INJECT = [
     # (module attribute, call that fails): inside the second damage update's rainflow count,
-    # the third flutter re-evaluation, the growth of the second update, a new step operator
-    # after a refresh
+    # the third flutter re-evaluation, the growth of the second update (its DamageUpdate
+    # pass, compiled or numpy), a new step operator after a refresh
     ("modal_count.count_block", 2),
     ("flutter_estimate", 3),
-    ("damage.grow", 2),
+    ("DamageUpdate.__call__", 2),
     ("dynamics.held_harmonic_operator", 2),
 ]
 

@@ -62,7 +62,7 @@ from ..kernels import damage, dynamics, failure, flutter
 from ..kernels.damage import DamageLaw
 from ..kernels.gust import Gust
 from ..kernels.laminate import stress_transform
-from ..kernels.materials import xi_limit
+from ..kernels.materials import Lamina, PlyStrengths, xi_limit
 from ..model.assembly import damage_field
 from ..model.plant import (
     Plant,
@@ -120,10 +120,29 @@ def material_stress_operators(plant: Plant, ops: StressOperators) -> FloatArray:
     return np.asarray(np.einsum("kij,egkjm->egkim", t, ops.ply_xy, optimize=True))
 
 
+#: [(strengths, lamina, lines)] of the last call of :func:`_strength_lines`
+_LINES_MEMO: list[tuple[PlyStrengths, Lamina, tuple[float, float, float, float]]] = []
+
+
+def _strength_lines(strengths: PlyStrengths, lamina: Lamina
+                    ) -> tuple[float, float, float, float]:
+    """``failure.residual_strength_lines`` memoised on the identity of its (frozen, so
+    immutable) arguments: its lru_cache hashes both dataclasses field by field on every
+    call, a few us of the Simulator's damage update."""
+    if _LINES_MEMO:
+        m = _LINES_MEMO[0]
+        if m[0] is strengths and m[1] is lamina:
+            return m[2]
+    lines = failure.residual_strength_lines(strengths, lamina)
+    _LINES_MEMO[:] = [(strengths, lamina, lines)]
+    return lines
+
+
 def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: FloatArray, *,
                    at_least: float | None = None, ops12: FloatArray | None = None,
                    abs_ops12: FloatArray | None = None, col_max: FloatArray | None = None,
-                   envelope: FloatArray | None = None) -> float:
+                   envelope: FloatArray | None = None,
+                   xi_range: tuple[float, float] | None = None) -> float:
     """The largest Hashin (1980) index of the damaged plies (``failure.ply_strength_index``:
     residual Y_T(ξ), S(ξ)) over the modal amplitudes ``eta`` (n_t, n) [m], at every element,
     Gauss point and ply, from the material-axis stress operators
@@ -137,28 +156,30 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
     weakest at ξ's least or largest value; ``col_max`` (3, n) may give the operators'
     largest absolute values per component); (2) the envelope point by point (|σ| <=
     Σ_m |op_m| envelope_m; ``abs_ops12`` (n_elem·n_gp·n_ply·3, n) may give the operators'
-    absolute values); (3) the extreme values of each stress component over the samples."""
+    absolute values); (3) the extreme values of each stress component over the samples.
+    ``xi_range`` may give (ξ.min(), ξ.max()) (the Simulator knows them from its update)."""
     case = plant.case
     strengths = case.failure.strengths
     if strengths is None:
         fail("failure.strengths", "the ply strengths (for a strength index)", None)
     if ops12 is None:
         ops12 = material_stress_operators(plant, ops)
-    xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
     shape = ops12.shape[:-1]
     n = ops12.shape[-1]
     if at_least is not None:
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
         flat = np.abs(ops12).reshape(-1, n) if abs_ops12 is None else abs_ops12
         cols = flat.reshape(-1, 3, n).max(axis=0) if col_max is None else col_max
-        s1, s2, t12 = (cols @ amp).tolist()
-        yt0, dyt, s0, ds = failure.residual_strength_lines(strengths, case.material)
-        lo, hi = float(xi.min()), float(xi.max())
+        s1, s2, t12 = np.dot(cols, amp).tolist()  # the GEMV of cols @ amp, bit for bit
+        yt0, dyt, s0, ds = _strength_lines(strengths, case.material)
+        lo, hi = (float(xi.min()), float(xi.max())) if xi_range is None else xi_range
         bound = failure.hashin_bound_of_extremes(
             strengths, min(yt0 + dyt * lo, yt0 + dyt * hi), min(s0 + ds * lo, s0 + ds * hi),
             s1, s2, t12)
         if bound < at_least:
             return bound
+    xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
+    if at_least is not None:
         env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)
         bound = failure.hashin_upper_bound(strengths, case.material, env, -env, xi_b)
         if bound < at_least:

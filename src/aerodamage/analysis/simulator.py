@@ -121,6 +121,7 @@ from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBST
 from ..checks import InvalidValueError, check_choice, check_number, fail
 from ..kernels import aero, damage, dynamics, failure, flutter, modal_count, rainflow
 from ..kernels.damage import DamageLaw
+from ..kernels.damage_update import DamageUpdate
 from ..kernels.materials import xi_limit
 from ..model.assembly import damage_field
 from ..model.plant import (
@@ -870,6 +871,17 @@ class Simulator:
             hit = self._cache.put(key, (ops, sig2, modal_count.joint_operator(sig2)))
         return hit
 
+    def _material_memo(self, s: SimulatorState) -> tuple[
+            int, StressOperators, FloatArray, FloatArray, FloatArray]:
+        """(token, the stress operators, *:meth:`_material_ops`) of the operators' damage
+        state, memoised as ``last["ops12"]`` (one tuple comparison per damage update instead
+        of two LRU lookups)."""
+        m = self._cache.last.get("ops12")
+        if m is None or m[0] != s.token:
+            m = (s.token, self._ops(s)[0], *self._material_ops(s))
+            self._cache.last["ops12"] = m
+        return m
+
     def _material_ops(self, s: SimulatorState) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The material-axis stress operators of the operators' damage state
         (``evolution.material_stress_operators``), their absolute values flattened to
@@ -1252,6 +1264,12 @@ class Simulator:
         skipped[subset] = False
         return np.flatnonzero(skipped & (bound >= self.settings.count_tolerance * largest))
 
+    #: the damage update's kernel (built on the first update; it memoises what it knows
+    #: of the last ξ by identity: ξ is never modified in place) and the all-zero dsum the
+    #: updates leave (read-only, shared by the states): per instance, set on first use
+    _damage_update: DamageUpdate | None = None
+    _zero_dsum: FloatArray | None = None
+
     def _update(self, s: SimulatorState) -> bool:
         """A damage update at s.time: count, grow ξ by the damage counted since the last
         update, refresh the operators once ξ has moved by more than OPERATOR_DXI from the
@@ -1259,22 +1277,40 @@ class Simulator:
         REBASE_DXI). False when the plate has failed: flutter, then the material modes of
         the case's [failure] with the kernels ``evolve`` uses -- the CDS by the grown ξ, ply
         strength by the largest Hashin index over the samples buffered since the last count
-        (the whole interval unless more than MAX_BUFFER samples were counted early)."""
+        (the whole interval unless more than MAX_BUFFER samples were counted early).
+
+        The growth, the refresh test, the saturated extent and ξ's extremes are one pass of
+        ``kernels/damage_update.py`` (compiled when the library is there; the same floats
+        as its numpy twin), memoised on the ξ array (never modified in place); the messages
+        are built only on failure."""
         crit = self.case.failure
-        eta = np.concatenate(s.buffer, axis=0) if len(s.buffer) > 1 else s.buffer[0]
+        buf = s.buffer
+        eta = np.concatenate(buf, axis=0) if len(buf) > 1 else buf[0]
         s.buffer = (eta,)
         envelope = self._count(s)
+        upd = self._damage_update
+        if upd is None:  # built on the first update: a function of the law and settings
+            upd = self._damage_update = DamageUpdate(
+                self.law, self.settings.time_scale, crit.saturation_fraction, OPERATOR_DXI)
+        xi = s.xi
         sidx = None
         if crit.ply_strength and envelope is not None:
-            ops12, abs_ops12, col_max = self._material_ops(s)
-            sidx = strength_index(s.plant, s.xi, self._ops(s)[0], eta, at_least=1.0,
-                                  ops12=ops12, abs_ops12=abs_ops12, col_max=col_max,
-                                  envelope=envelope)
-        dsum = np.add.reduce(s.dsum, axis=1) * (1.0 / s.dsum.shape[1])  # mean over the points
-        s.dsum = np.zeros_like(s.dsum)
-        if np.any(dsum > 0.0):
-            s.xi = damage.grow(self.law, s.xi, dsum, self.settings.time_scale, checked=False)
-            if float(np.max(np.abs(s.xi - s.xi_ops))) > OPERATOR_DXI:
+            _, ops, ops12, abs_ops12, col_max = self._material_memo(s)
+            _, lo, hi = upd.describe(xi)  # memoised: known from the last update
+            sidx = strength_index(s.plant, xi, ops, eta, at_least=1.0, ops12=ops12,
+                                  abs_ops12=abs_ops12, col_max=col_max, envelope=envelope,
+                                  xi_range=(lo, hi))
+        dsum = s.dsum
+        zero = self._zero_dsum
+        if zero is None or zero.shape != dsum.shape:
+            zero = np.zeros_like(dsum)
+            zero.flags.writeable = False  # shared by the states: never written
+            self._zero_dsum = zero
+        res = upd(dsum, xi, s.xi_ops)
+        s.dsum = zero
+        if res.grew:
+            s.xi = res.xi
+            if res.refresh:
                 self._refresh_operators(s)
         lam = s.q * self._lam_per_q
         if lam >= s.flutter.lam_fl:
@@ -1283,9 +1319,8 @@ class Simulator:
                               f"(lambda_fl = {s.flutter.lam_fl:.6g}), at or below q_inf = "
                               f"{s.q:.6g} Pa (lambda_bar = {lam:.6g}): the plate has failed "
                               "(flutter)")
-        ext = failure.saturated_extent(s.xi, self.law.xi_sat, crit.saturation_fraction,
-                                       checked=False)
-        if crit.saturation and ext.max() >= crit.saturation_extent:
+        ext = res.extent
+        if crit.saturation and max(ext.tolist()) >= crit.saturation_extent:
             return self._fail(s, f"the damage grown by t = {s.time:.6g} s saturated "
                               f"{ext.max():.4g} of ply {int(ext.argmax()) + 1}'s area (xi >= "
                               f"{crit.saturation_fraction:g} xi_sat), at or above "
