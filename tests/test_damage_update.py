@@ -56,7 +56,7 @@ def test_the_twin_is_the_simulators_former_update() -> None:
     assert res.grew and res.xi.tobytes() == new.tobytes()
     assert res.refresh == (float(np.max(np.abs(new - ops))) > OPERATOR_DXI)
     ext = failure.saturated_extent(new, LAW.xi_sat, 0.9, checked=False)
-    assert res.extent.tobytes() == ext.tobytes()
+    assert res.extent.tobytes() == ext.tobytes() and res.extent_max == float(ext.max())
     assert (res.xi_min, res.xi_max) == (float(new.min()), float(new.max()))
 
 
@@ -159,8 +159,8 @@ def test_other_layouts_take_the_twin() -> None:
 def test_describe_is_memoised_on_identity() -> None:
     upd = DamageUpdate(LAW, 10.0, 0.9, OPERATOR_DXI)
     xi = np.full((5, 2), 0.37)
-    ext, lo, hi = upd.describe(xi)
-    assert ext.tolist() == [1.0, 1.0] and lo == hi == 0.37
+    ext, top, lo, hi = upd.describe(xi)
+    assert ext.tolist() == [1.0, 1.0] and top == 1.0 and lo == hi == 0.37
     assert upd.describe(xi)[0] is ext
     other = np.full((5, 2), 0.1)
     assert upd.describe(other)[0].tolist() == [0.0, 0.0]

@@ -343,7 +343,7 @@ def test_a_failure_inside_the_simulator_mid_step_leaves_the_state_bit_identical(
     """Row 1: the failure happens inside the Simulator's step, after part of it (the
     response over the step) is computed, in the damage update; the Simulator's step is
     transactional, so the FMU state is bit-identical to the one before the step."""
-    from aerodamage.kernels import damage
+    from aerodamage.kernels.damage_update import DamageUpdate
 
     slave = make_slave(plate_module)
     for k in range(3):
@@ -354,9 +354,9 @@ def test_a_failure_inside_the_simulator_mid_step_leaves_the_state_bit_identical(
 
     def fail(*args: Any, **kwargs: Any) -> Any:
         calls.append(1)
-        raise MemoryError("injected in damage.grow")
+        raise MemoryError("injected in the damage growth")
 
-    monkeypatch.setattr(damage, "grow", fail)
+    monkeypatch.setattr(DamageUpdate, "__call__", fail)  # the growth, compiled or numpy
     assert not slave.do_step(slave.current_time, 0.05)  # includes a damage update
     assert calls, "the injected failure was not reached"
     assert_bit_equal(snapshot(slave), before)

@@ -164,7 +164,6 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
         fail("failure.strengths", "the ply strengths (for a strength index)", None)
     if ops12 is None:
         ops12 = material_stress_operators(plant, ops)
-    shape = ops12.shape[:-1]
     n = ops12.shape[-1]
     if at_least is not None:
         amp = np.abs(eta).max(axis=0) if envelope is None else envelope
@@ -178,6 +177,7 @@ def strength_index(plant: Plant, xi: FloatArray, ops: StressOperators, eta: Floa
             s1, s2, t12)
         if bound < at_least:
             return bound
+    shape = ops12.shape[:-1]
     xi_b = xi[:, None, :]  # (n_elem, 1, n_ply) against (n_elem, n_gp, n_ply)
     if at_least is not None:
         env = (flat @ amp).reshape(shape)  # (n_elem, n_gp, n_ply, 3)

@@ -1296,7 +1296,7 @@ class Simulator:
         sidx = None
         if crit.ply_strength and envelope is not None:
             _, ops, ops12, abs_ops12, col_max = self._material_memo(s)
-            _, lo, hi = upd.describe(xi)  # memoised: known from the last update
+            _, _, lo, hi = upd.describe(xi)  # memoised: known from the last update
             sidx = strength_index(s.plant, xi, ops, eta, at_least=1.0, ops12=ops12,
                                   abs_ops12=abs_ops12, col_max=col_max, envelope=envelope,
                                   xi_range=(lo, hi))
@@ -1319,8 +1319,8 @@ class Simulator:
                               f"(lambda_fl = {s.flutter.lam_fl:.6g}), at or below q_inf = "
                               f"{s.q:.6g} Pa (lambda_bar = {lam:.6g}): the plate has failed "
                               "(flutter)")
-        ext = res.extent
-        if crit.saturation and max(ext.tolist()) >= crit.saturation_extent:
+        if crit.saturation and res.extent_max >= crit.saturation_extent:
+            ext = res.extent
             return self._fail(s, f"the damage grown by t = {s.time:.6g} s saturated "
                               f"{ext.max():.4g} of ply {int(ext.argmax()) + 1}'s area (xi >= "
                               f"{crit.saturation_fraction:g} xi_sat), at or above "

@@ -37,18 +37,27 @@ FloatArray = NDArray[np.float64]
 _c_i64, _c_dbl, _c_ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 
 
+class _Params(ctypes.Structure):
+    """``ad_update_params`` of ``_native/update.c`` (keep the two in step): what does not
+    change from one update to the next, passed by pointer."""
+
+    _fields_ = [("n_elem", _c_i64), ("n_gp", _c_i64), ("n_ply", _c_i64),
+                ("inv_gp", _c_dbl), ("k", _c_dbl), ("cycles", _c_dbl), ("xi_sat", _c_dbl),
+                ("sat_thr", _c_dbl), ("dxi", _c_dbl), ("work", _c_ptr), ("stats", _c_ptr)]
+
+
 def _bind() -> tuple[Any, Any] | None:
     """(ad_update_expo, ad_update_apply) of the library with their ctypes signatures, or
     None (no library, or one without these kernels)."""
     lib = library()
     if lib is None or not hasattr(lib, "ad_update_apply"):
         return None
-    expo, apply = lib.ad_update_expo, lib.ad_update_apply
-    expo.argtypes = [_c_ptr, _c_i64, _c_i64, _c_i64, _c_dbl, _c_dbl, _c_dbl, _c_ptr]
-    expo.restype = _c_i64
-    apply.argtypes = [_c_ptr, _c_ptr, _c_ptr, _c_i64, _c_i64, _c_dbl, _c_dbl, _c_dbl,
-                      _c_ptr, _c_ptr, _c_ptr]
-    apply.restype = _c_i64
+    # PYFUNCTYPE: called with the GIL held (the kernels take ~1 us: releasing and taking
+    # it back again would cost about as much); pointers only (addresses as ints): ctypes
+    # converts a double or int64 argument at ~0.15 us, the constants are in the _Params
+    expo = ctypes.PYFUNCTYPE(_c_i64, _c_ptr, _c_ptr)(("ad_update_expo", lib))
+    apply = ctypes.PYFUNCTYPE(_c_i64, _c_ptr, _c_ptr, _c_ptr, _c_ptr, _c_ptr)(
+        ("ad_update_apply", lib))
     return expo, apply
 
 
@@ -80,12 +89,14 @@ class UpdateResult(NamedTuple):
     """One damage update: ``grew`` (some mean damage sum > 0; else ``xi`` is the input
     array itself and the rest describe it), ``xi`` (n_elem, n_ply) the grown damage (a new
     array), ``refresh`` (max |xi - xi_ops| > dxi; False when nothing grew), ``extent``
-    (n_ply,) the saturated fraction of each ply, ``xi_min`` / ``xi_max`` its extremes."""
+    (n_ply,) the saturated fraction of each ply and ``extent_max`` its largest value,
+    ``xi_min`` / ``xi_max`` the extremes of xi."""
 
     grew: bool
     xi: FloatArray
     refresh: bool
     extent: FloatArray
+    extent_max: float
     xi_min: float
     xi_max: float
 
@@ -111,15 +122,16 @@ class DamageUpdate:
         ok = math.isfinite(k) and math.isfinite(self.time_scale) and self.time_scale >= 0.0
         self._k = k
         self._c = _kernels() if native and ok else None
-        #: work arrays (n_elem, n_ply) and stats (3,) and their addresses, per shape
-        self._work: tuple[tuple[int, ...], FloatArray, int, FloatArray, int] | None = None
+        #: (dsum's shape, the kernels' parameters, their address, the work (n_elem, n_ply)
+        #: and stats (4,) arrays they point to), made for the first shape and on a change
+        self._work: tuple[tuple[int, ...], _Params, int, FloatArray, FloatArray] | None = None
         #: (array, address) of the last xi and xi_ops seen (identity memos: an address
         #: costs ~1 us to read, and both change only at updates / refreshes)
         self._xi_addr: tuple[FloatArray | None, int] = (None, 0)
         self._ops_addr: tuple[FloatArray | None, int] = (None, 0)
-        #: (xi, extent, min, max) of the last damage field described or grown
-        self._known: tuple[FloatArray | None, FloatArray, float, float] = (
-            None, np.zeros(0), 0.0, 0.0)
+        #: (xi, extent, its max, min, max) of the last damage field described or grown
+        self._known: tuple[FloatArray | None, FloatArray, float, float, float] = (
+            None, np.zeros(0), 0.0, 0.0, 0.0)
 
     @property
     def native(self) -> bool:
@@ -131,63 +143,66 @@ class DamageUpdate:
         if c is None:
             return self.numpy(dsum, xi, xi_ops)
         shape = dsum.shape
+        xi_memo, ops_memo = self._xi_addr, self._ops_addr
         if not (len(shape) == 3 and shape[1] >= 1 and xi.shape == xi_ops.shape
                 == (shape[0], shape[2]) and xi.size > 0
-                and dsum.dtype is _F64 and xi.dtype is _F64 and xi_ops.dtype is _F64
-                and dsum.flags.c_contiguous and xi.flags.c_contiguous
-                and xi_ops.flags.c_contiguous):
+                and dsum.dtype is _F64 and dsum.flags.c_contiguous
+                # xi and xi_ops as memoised (checked when they were) or checked now
+                and (xi_memo[0] is xi or (xi.dtype is _F64 and xi.flags.c_contiguous))
+                and (ops_memo[0] is xi_ops or (xi_ops.dtype is _F64
+                                               and xi_ops.flags.c_contiguous))):
             return self.numpy(dsum, xi, xi_ops)
-        n_elem, n_gp, n_ply = shape
         work = self._work
-        if work is None or work[0] != xi.shape:
-            w, st = np.empty(xi.shape), np.empty(3)
-            work = self._work = (xi.shape, w, _addr(w), st, _addr(st))
-        _, w, w_addr, st, st_addr = work
+        if work is None or work[0] != shape:
+            work = self._work = self._params(shape)
+        _, _, prm_addr, w, st = work
         expo_fn, apply_fn = c
-        d_addr = _addr(dsum)
-        if not expo_fn(d_addr, n_elem, n_gp, n_ply, 1.0 / n_gp,
-                       self._k, self.time_scale, w_addr):
-            ext, lo, hi = self.describe(xi)
-            return UpdateResult(False, xi, False, ext, lo, hi)
+        if not expo_fn(prm_addr, _addr(dsum)):
+            return UpdateResult(False, xi, False, *self.describe(xi))
         np.expm1(w, out=w)  # numpy's expm1: the reference's bits (w held -expo)
-        memo = self._xi_addr
-        xi_addr = memo[1] if memo[0] is xi else _addr(xi)
-        memo = self._ops_addr
-        if memo[0] is not xi_ops:
-            memo = self._ops_addr = (xi_ops, _addr(xi_ops))
+        xi_addr = xi_memo[1] if xi_memo[0] is xi else _addr(xi)
+        if ops_memo[0] is not xi_ops:
+            ops_memo = self._ops_addr = (xi_ops, _addr(xi_ops))
         new = np.empty(xi.shape)
         new_addr = _addr(new)
-        ext = np.empty(n_ply)
-        refresh = apply_fn(xi_addr, w_addr, memo[1], n_elem, n_ply,
-                           self.law.xi_sat, self.threshold, self.dxi, new_addr, _addr(ext),
-                           st_addr)
-        self._xi_addr = (new, new_addr)  # the next update's xi
-        lo, hi = st.tolist()[1:]
-        self._known = (new, ext, lo, hi)
-        return UpdateResult(True, new, bool(refresh), ext, lo, hi)
+        ext = np.empty(shape[2])
+        refresh = apply_fn(prm_addr, xi_addr, ops_memo[1], new_addr, _addr(ext))
+        self._xi_addr = (new, new_addr)  # the next update's xi (C-contiguous float64)
+        _, lo, hi, top = st.tolist()
+        self._known = (new, ext, top, lo, hi)
+        return UpdateResult(True, new, bool(refresh), ext, top, lo, hi)
 
-    def describe(self, xi: FloatArray) -> tuple[FloatArray, float, float]:
-        """(saturated extent (n_ply,), min, max) of a damage field: numpy, memoised on the
+    def _params(self, shape: tuple[int, ...]
+                ) -> tuple[tuple[int, ...], _Params, int, FloatArray, FloatArray]:
+        """The kernels' parameters for dsum of ``shape`` (n_elem, n_gp, n_ply), >= 1 each,
+        with their work arrays (kept alive here: the parameters point to them)."""
+        n_elem, n_gp, n_ply = shape
+        w, st = np.empty((n_elem, n_ply)), np.empty(4)
+        prm = _Params(n_elem, n_gp, n_ply, 1.0 / n_gp, self._k, self.time_scale,
+                      self.law.xi_sat, self.threshold, self.dxi, _addr(w), _addr(st))
+        return shape, prm, ctypes.addressof(prm), w, st
+
+    def describe(self, xi: FloatArray) -> tuple[FloatArray, float, float, float]:
+        """(saturated extent (n_ply,), its max, min, max) of a damage field: numpy, memoised on the
         identity of the last field described or grown (an identity memo: the caller never
         modifies a damage field in place, as the Simulator's states never do). The extent
         array is shared: read it, do not write it."""
         known = self._known
         if known[0] is xi:
-            return known[1], known[2], known[3]
+            return known[1], known[2], known[3], known[4]
         ext = failure.saturated_extent(xi, self.law.xi_sat, self.fraction, checked=False)
-        lo, hi = float(xi.min()), float(xi.max())
-        self._known = (xi, ext, lo, hi)
-        return ext, lo, hi
+        top, lo, hi = float(ext.max()), float(xi.min()), float(xi.max())
+        self._known = (xi, ext, top, lo, hi)
+        return ext, top, lo, hi
 
     def numpy(self, dsum: FloatArray, xi: FloatArray, xi_ops: FloatArray) -> UpdateResult:
         """The reference: the Simulator's update as numpy expressions."""
         d = np.add.reduce(dsum, axis=1) * (1.0 / dsum.shape[1])  # mean over the points
         if not np.any(d > 0.0):
-            ext, lo, hi = self.describe(xi)
-            return UpdateResult(False, xi, False, ext, lo, hi)
+            return UpdateResult(False, xi, False, *self.describe(xi))
         new = damage.grow(self.law, xi, d, self.time_scale, checked=False)
         refresh = float(np.max(np.abs(new - xi_ops))) > self.dxi
         ext = failure.saturated_extent(new, self.law.xi_sat, self.fraction, checked=False)
-        lo, hi = float(new.min()), float(new.max())
-        self._known = (new, ext, lo, hi)
-        return UpdateResult(True, new, refresh, ext, lo, hi)
+        top, lo, hi = float(ext.max()), float(new.min()), float(new.max())
+        self._known = (new, ext, top, lo, hi)
+        return UpdateResult(True, new, refresh, ext, top, lo, hi)

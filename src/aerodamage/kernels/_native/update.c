@@ -18,7 +18,8 @@
  * differs from libm's in the last bit for ~1 % of arguments), and the results must be the
  * numpy reference's bit for bit. So the update is two calls with numpy's expm1 between them:
  * ad_update_expo writes -expo, numpy overwrites it in place with expm1(-expo) (elementwise,
- * independent of the array's length and alignment), ad_update_apply finishes.
+ * independent of the array's length and alignment), ad_update_apply finishes. The caller
+ * guarantees the shapes (>= 1 each) and that every array is C-contiguous float64 of them.
  *
  * Exactness: every value is one IEEE operation in the same order as the numpy code, so the
  * results are identical provided the compiler neither reassociates nor fuses: the build has
@@ -34,15 +35,31 @@
 
 #include "native.h"
 
-/* -expo of every (e, p), contiguous (n_elem, n_ply), into neg_expo. dsum is
- * (n_elem, n_gp, n_ply) contiguous, n_gp >= 1; inv_gp = 1 / n_gp; k = rate_coefficient /
- * xi_sat and cycles are the caller's (finite, >= 0). Returns 1 if some mean D > 0
- * (np.any(D > 0): growth), else 0 (neg_expo is written either way; with 0 the caller keeps
- * xi unchanged). */
-AD_EXPORT int64_t ad_update_expo(const double *dsum, int64_t n_elem, int64_t n_gp,
-                                 int64_t n_ply, double inv_gp, double k, double cycles,
-                                 double *neg_expo)
+/* What does not change from one update to the next (set once per Simulator and shape by
+ * kernels/damage_update.py, which mirrors it as a ctypes Structure: keep the two in step):
+ * the shapes, the law's constants and the persistent work arrays. Passing it by pointer
+ * keeps the calls at 2 and 5 pointer arguments: ctypes converts each double or int64
+ * argument at ~0.15 us, more than the kernels' own work. */
+typedef struct {
+    int64_t n_elem, n_gp, n_ply; /* dsum (n_elem, n_gp, n_ply); xi (n_elem, n_ply); >= 1 */
+    double inv_gp;               /* 1 / n_gp */
+    double k;                    /* rate_coefficient / xi_sat (finite, >= 0) */
+    double cycles;               /* blocks per update, time_scale (finite, >= 0) */
+    double xi_sat;               /* the CDS */
+    double sat_thr;              /* fraction * xi_sat: saturated at xi >= it */
+    double dxi;                  /* the operators are refreshed beyond max |xi - xi_ops| */
+    double *work;                /* (n_elem, n_ply): -expo, then numpy's expm1(-expo) */
+    double *stats;               /* (4,): see ad_update_apply */
+} ad_update_params;
+
+/* -expo of every (e, p) into p->work. dsum is (n_elem, n_gp, n_ply) contiguous. Returns 1
+ * if some mean D > 0 (np.any(D > 0): growth), else 0 (the work is written either way; with
+ * 0 the caller keeps xi unchanged). */
+AD_EXPORT int64_t ad_update_expo(const ad_update_params *prm, const double *dsum)
 {
+    const int64_t n_elem = prm->n_elem, n_gp = prm->n_gp, n_ply = prm->n_ply;
+    const double inv_gp = prm->inv_gp, k = prm->k, cycles = prm->cycles;
+    double *neg_expo = prm->work;
     int64_t grows = 0;
     for (int64_t e = 0; e < n_elem; e++) {
         const double *blk = dsum + e * n_gp * n_ply;
@@ -62,18 +79,21 @@ AD_EXPORT int64_t ad_update_expo(const double *dsum, int64_t n_elem, int64_t n_g
     return grows;
 }
 
-/* Finish the growth from em1 = expm1(-expo) (numpy, in place of ad_update_expo's output):
- * xi_new = min(xi + gap * (-em1), max(xi, xi_sat)), gap = max(xi_sat - xi, 0), for the
- * values of xi (contiguous (n_elem, n_ply), n_elem >= 1, n_ply >= 1).
- * Also, of xi_new:
+/* Finish the growth from em1 = expm1(-expo) (numpy, in place in p->work):
+ * xi_new = min(xi + gap * (-em1), max(xi, xi_sat)), gap = max(xi_sat - xi, 0), for every
+ * value of xi (contiguous (n_elem, n_ply)). Also, of xi_new:
  *   ext[p]   = #{e : xi_new[e, p] >= sat_thr} / n_elem       (failure.saturated_extent)
  *   stats[0] = max |xi_new - xi_ops| (NaN if any difference is NaN, like np.max)
  *   stats[1] = min xi_new, stats[2] = max xi_new (NaN if any is NaN, like ndarray.min/max)
+ *   stats[3] = max ext (the saturation test's; counts: never NaN)
  * Returns 1 if stats[0] > dxi (the operators are refreshed), else 0. */
-AD_EXPORT int64_t ad_update_apply(const double *xi, const double *em1, const double *xi_ops,
-                                  int64_t n_elem, int64_t n_ply, double xi_sat, double sat_thr,
-                                  double dxi, double *xi_new, double *ext, double *stats)
+AD_EXPORT int64_t ad_update_apply(const ad_update_params *prm, const double *xi,
+                                  const double *xi_ops, double *xi_new, double *ext)
 {
+    const int64_t n_elem = prm->n_elem, n_ply = prm->n_ply;
+    const double xi_sat = prm->xi_sat, sat_thr = prm->sat_thr;
+    const double *em1 = prm->work;
+    double *stats = prm->stats;
     double dev = 0.0, lo = INFINITY, hi = -INFINITY;
     int nan_dev = 0, nan_xi = 0;
     for (int64_t p = 0; p < n_ply; p++)
@@ -108,10 +128,15 @@ AD_EXPORT int64_t ad_update_apply(const double *xi, const double *em1, const dou
                 ext[p] += 1.0;
         }
     }
-    for (int64_t p = 0; p < n_ply; p++)
+    double ext_max = 0.0;
+    for (int64_t p = 0; p < n_ply; p++) {
         ext[p] = ext[p] / (double)n_elem;
+        if (ext[p] > ext_max)
+            ext_max = ext[p];
+    }
     stats[0] = nan_dev ? NAN : dev;
     stats[1] = nan_xi ? NAN : lo;
     stats[2] = nan_xi ? NAN : hi;
-    return (!nan_dev && dev > dxi) ? 1 : 0;
+    stats[3] = ext_max;
+    return (!nan_dev && dev > prm->dxi) ? 1 : 0;
 }
