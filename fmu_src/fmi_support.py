@@ -731,12 +731,14 @@ class GuardedSlave(Fmi2Slave):
                              "call fmi2ExitInitializationMode first" if self.state in
                              (INSTANTIATED, INITIALIZATION_MODE) else "")
             return False
-        if not (math.isfinite(dt) and dt > 0.0):
+        if not 0.0 < dt < math.inf:  # finite and > 0 (NaN fails the comparisons)
             self.illegal("fmi2DoStep", (STEP_COMPLETE,),
                          f"communicationStepSize: a finite number > 0 s, got {dt!r}")
             return False
         now = self.current_time
-        if not abs(t - now) <= 1e-9 * max(1.0, abs(now)):  # the FMU's time to a few ulps
+        # the FMU's time to a few ulps: |t - now| <= 1e-9 max(1, |now|), as comparisons
+        tol = 1e-9 if -1.0 <= now <= 1.0 else 1e-9 * (now if now > 0.0 else -now)
+        if not -tol <= t - now <= tol:  # (NaN fails them)
             self.illegal("fmi2DoStep", (STEP_COMPLETE,),
                          f"currentCommunicationPoint: the FMU's time {now!r} s "
                          f"(or the time of an FMU state restored with fmi2SetFMUstate), "

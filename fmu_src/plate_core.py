@@ -35,7 +35,7 @@ from collections.abc import Callable, Mapping, MutableMapping
 from pathlib import Path
 from typing import Any
 
-from aerodamage.analysis.simulator import Simulator, SimulatorSettings
+from aerodamage.analysis.simulator import OUTPUT_NAMES, Simulator, SimulatorSettings
 from aerodamage.case import schema
 from aerodamage.case.loader import case_from_dict
 from fmu_common import InputError, ParameterError, check_range
@@ -124,6 +124,24 @@ _BOOLEAN_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Boolea
 _INTEGER_OUTPUTS = tuple(name for name, kind in _OUTPUT_TYPES if kind == "Integer")
 if len(_REAL_OUTPUTS) + len(_BOOLEAN_OUTPUTS) + len(_INTEGER_OUTPUTS) != len(OUTPUTS):
     raise ValueError("plate_core.OUTPUTS: every type must be Real, Boolean or Integer")
+
+
+def _compiled(expression: str) -> Callable[[tuple[Any, ...]], Any]:
+    """``lambda v: <expression>``: the per-step reads of a Simulator.output_values tuple
+    ``v`` as one expression each, generated from OUTPUTS below (a dict display with
+    constant keys, a chain of additions: about half the cost of dict(zip(...)) and of
+    sum(itemgetter(...)), the FMU's per-step floor being ~11 us)."""
+    fn: Callable[[tuple[Any, ...]], Any] = eval(f"lambda v: {expression}", {})
+    return fn
+
+
+#: every output must be one of the Simulator's (ValueError here otherwise)
+_INDEX = {name: OUTPUT_NAMES.index(name) for name in OUTPUTS}
+#: Simulator.output_values -> the dict of OUTPUTS (declaration order), and the sum of the
+#: Real ones (finite only if every one is; floats only: the Simulator's tuple is typed)
+_outputs_of = _compiled("{" + ", ".join(f"{name!r}: v[{_INDEX[name]}]" for name in OUTPUTS)
+                        + "}")
+_real_sum = _compiled(" + ".join(f"v[{_INDEX[name]}]" for name in _REAL_OUTPUTS) or "0.0")
 _INPUT_CHECKS = tuple((name, lo, hi, unit) for name, (unit, lo, hi, _) in INPUTS.items())
 #: the inputs' bounds are finite, so ``lo <= v <= hi`` is False for NaN and inf: the whole
 #: check of check_range (the per-step test of :meth:`PlateCore.check_inputs`); checked
@@ -274,13 +292,25 @@ class PlateCore:
         """The simulator's outputs as FMU values (a non-finite Real keeps its last value in
         ``values``, logged at error level).
 
-        The per-step case -- every Real finite -- is one conversion per output and one
-        sum: a sum of floats is finite only if every term is (an inf or a NaN term makes
-        it inf or NaN); a sum that is not finite (a non-finite term, or finite terms whose
-        sum overflows) takes the output-by-output path, which keeps and logs each
-        non-finite one."""
-        out = self.sim.outputs
-        new: dict[str, Any] = {name: float(out[name]) for name in _REAL_OUTPUTS}
+        The per-step case -- every Real finite -- is one sum: a sum of floats is finite
+        only if every term is (an inf or a NaN term makes it inf or NaN); a sum that is not
+        finite (a non-finite term, or finite terms whose sum overflows) takes the
+        output-by-output path, which keeps and logs each non-finite one. The Simulator's
+        values come as one tuple (``Simulator.output_values``, already Python floats, bool
+        and int: no conversion; the sum and the dict are one generated expression each,
+        :func:`_compiled`); a simulator without it gives its ``outputs`` dict, each output
+        converted."""
+        sim = self.sim
+        read = getattr(sim, "output_values", None)
+        if read is not None:  # a Simulator: its tuple, typed (Python float, bool, int)
+            vals = read()
+            if not math.isfinite(_real_sum(vals)):
+                return self._checked_outputs(dict(zip(OUTPUT_NAMES, vals, strict=True)),
+                                             values)
+            new: dict[str, Any] = _outputs_of(vals)
+            return new
+        out = sim.outputs  # any other simulator (a stand-in): its dict, converted
+        new = {name: float(out[name]) for name in _REAL_OUTPUTS}
         if not math.isfinite(sum(new.values())):
             return self._checked_outputs(out, values)
         for name in _BOOLEAN_OUTPUTS:

@@ -208,6 +208,53 @@ def test_outputs_equal_the_output_by_output_path(core_module: ModuleType,
     assert all(math.isfinite(got[n]) for n in got)
 
 
+@pytest.mark.parametrize("reals", [
+    {}, {"xi_max": math.nan}, {"tip_displacement": math.inf, "cycles": -math.inf},
+    {"max_sigma2": 1.0e308, "q_flutter": 1.0e308},  # finite, but their sum overflows
+    {"midpoint_stress": -0.0, "lambda_fl": 5e-324},
+])
+def test_the_simulators_tuple_gives_the_output_by_output_path(
+        core_module: ModuleType, reals: dict[str, float]) -> None:
+    """A simulator with ``output_values`` (the Simulator's typed tuple, read without a
+    dict): the same outputs, types, order and messages as the checked path of its
+    ``outputs`` dict."""
+    names = sys.modules["aerodamage.analysis.simulator"].OUTPUT_NAMES
+    last = {name: -7.0 for name in core_module.OUTPUTS}
+    sim_out = _sim_outputs(core_module, **reals)
+    sim_out["failed"], sim_out["failure_mode"] = False, 2  # typed, as the Simulator's
+    log: list[str] = []
+    core = core_module.PlateCore.__new__(core_module.PlateCore)
+    core.log_error = log.append
+    values = tuple(sim_out[name] for name in names)
+    core.sim = SimpleNamespace(output_values=lambda: values)
+    got = core.outputs(last)
+    fast_log = list(log)
+    log.clear()
+    want = core._checked_outputs(sim_out, last)
+    assert got == want and log == fast_log
+    assert list(got) == list(want) == list(core_module.OUTPUTS)
+    assert [type(v) for v in got.values()] == [type(v) for v in want.values()]
+    bad = sorted(n for n, v in reals.items() if not math.isfinite(v))
+    assert sorted(n for n in got if got[n] == -7.0) == bad
+
+
+def test_the_simulators_tuple_is_its_outputs(plate_slave_module: ModuleType) -> None:
+    """Simulator.outputs is output_values named by OUTPUT_NAMES, bit for bit, typed; the
+    plate's outputs are among them."""
+    sim_module = sys.modules["aerodamage.analysis.simulator"]
+    from aerodamage.case.loader import load_case
+
+    case = load_case("paper-cantilever")
+    sim = sim_module.Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    for _ in range(30):
+        sim.advance(0.002)
+        values = sim.output_values()
+        assert sim.outputs == dict(zip(sim_module.OUTPUT_NAMES, values, strict=True))
+        assert [type(v) for v in values] == [float] * 12 + [bool, int]
+    assert set(sys.modules["plate_core"].OUTPUTS) <= set(sim_module.OUTPUT_NAMES)
+
+
 def _reference_check(core_module: ModuleType, values: dict[str, Any]) -> Any:
     """The three check_range calls alone (the checked path), or the message it raises."""
     check_range = sys.modules["fmu_common"].check_range

@@ -376,6 +376,7 @@ def test_outputs_lost_after_a_step_put_the_fmu_in_the_error_state(
         raise MemoryError("injected in outputs")
 
     monkeypatch.setattr(type(slave.core.sim), "outputs", property(broken))
+    monkeypatch.setattr(type(slave.core.sim), "output_values", broken)  # (the FMU's read)
     assert not step(slave, 1)
     monkeypatch.undo()
     assert slave.state == "error" and "outputs could not be read" in errors(slave)[-1]

@@ -141,7 +141,7 @@ from .stability import FlutterEstimate, flutter_estimate
 
 __all__ = ["CACHE_BYTES", "CHUNK", "COUNT_BYTES", "COUNT_TOLERANCE", "DECAY_MARGIN",
            "INTERP_ROWS_MAX", "KNOT_AFTER_MOVES", "KNOT_SPACING", "MAX_BUFFER",
-           "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI", "OPERATOR_TOLERANCE",
+           "MAX_KNOT_LEVEL", "MAX_SUBSTEPS", "OPERATOR_DXI", "OPERATOR_TOLERANCE", "OUTPUT_NAMES",
            "SIGMA_LIMIT", "Simulator", "SimulatorSettings", "TOP_SWITCH", "TOP_TIE",
            "SimulatorState"]
 
@@ -208,6 +208,10 @@ TOP_SWITCH = 0.1
 #: damage sums within this (relative) of the largest tie (the plate's mirror points, to
 #: round-off): the first of them is taken
 TOP_TIE = 1e-9
+#: the names of :attr:`Simulator.outputs`, in the order of :meth:`Simulator.output_values`
+OUTPUT_NAMES = ("time", "tip_displacement", "tip_twist", "midpoint_stress", "max_sigma2",
+                "xi_max", "xi_mean", "lambda_bar", "lambda_fl", "q_flutter", "flutter_margin",
+                "cycles", "failed", "failure_mode")
 #: relative tolerance of the number of sub-steps (masters pass 0.010000000000000009)
 _TIME_RTOL = 1e-9
 #: an update time this close (relative to the interval) to a step's end is done at its end
@@ -1369,6 +1373,14 @@ class Simulator:
         ``failure_mode`` is an integer code: 0 while not failed, else 1 + the index of the
         mode in ``failure.FAILURE_MODES`` (1 flutter, 2 saturation, 3 ply_strength).
 
+        The values of :meth:`output_values`, named by :data:`OUTPUT_NAMES`."""
+        return dict(zip(OUTPUT_NAMES, self.output_values(), strict=True))
+
+    def output_values(self) -> tuple[Any, ...]:
+        """The values of :attr:`outputs` in the order of :data:`OUTPUT_NAMES`, as a tuple
+        (no dict: the FMU's per-step read, ``plate_core.PlateCore.outputs``): Python floats,
+        then ``failed`` a bool and ``failure_mode`` an int.
+
         Per step three dot products with η (:meth:`_output_rows`): BLAS ddot called
         directly (scipy's wrapper: about a quarter of numpy's call; the same kernel as
         ``np.dot`` of two vectors, bit for bit), not one (3, n) GEMV, whose other summation
@@ -1377,29 +1389,18 @@ class Simulator:
         s = self._s
         m = self._cache.last.get("out-rows")
         _, te, le, mid_y = m if m is not None and m[0] == s.token else self._output_rows(s)
-        eta = s.x[: te.shape[0]]
-        w_te = _ddot(te, eta)
-        w_le = _ddot(le, eta)
+        x = s.x  # (2n,): ddot's n is the rows' (n,), so it reads η = x[:n] without a view
+        w_te = _ddot(te, x)
         lam = s.q * self._lam_per_q
-        lam_fl = s.flutter.lam_fl
-        if self._xi_stats[0] is not s.xi:  # ξ changes only at updates (never in place)
-            self._xi_stats = (s.xi, float(s.xi.max()), float(s.xi.mean()))
-        return {
-            "time": s.time,
-            "tip_displacement": w_te,
-            "tip_twist": (w_le - w_te) / self.case.geometry.chord,
-            "midpoint_stress": _ddot(mid_y, eta),
-            "max_sigma2": s.max_sigma2,
-            "xi_max": self._xi_stats[1],
-            "xi_mean": self._xi_stats[2],
-            "lambda_bar": lam,
-            "lambda_fl": lam_fl,
-            "q_flutter": s.flutter.q_flutter,
-            "flutter_margin": 1.0 - lam / lam_fl,
-            "cycles": s.cycles,
-            "failed": s.failed,
-            "failure_mode": 0 if s.failure is None else failure.mode_code(self.failure_mode),
-        }
+        fl = s.flutter
+        lam_fl = fl.lam_fl
+        stats = self._xi_stats
+        if stats[0] is not s.xi:  # ξ changes only at updates (never in place)
+            stats = self._xi_stats = (s.xi, float(s.xi.max()), float(s.xi.mean()))
+        return (s.time, w_te, (_ddot(le, x) - w_te) / self.case.geometry.chord,
+                _ddot(mid_y, x), s.max_sigma2, stats[1], stats[2], lam, lam_fl,
+                fl.q_flutter, 1.0 - lam / lam_fl, float(s.cycles), s.failed,
+                0 if s.failure is None else failure.mode_code(self.failure_mode))
 
     def _output_rows(self, s: SimulatorState
                      ) -> tuple[int, FloatArray, FloatArray, FloatArray]:
