@@ -119,7 +119,7 @@ from scipy.linalg.blas import ddot as _ddot
 from ..case.loader import Case
 from ..case.schema import FLUTTER_UPDATE_INTERVAL_MIN, INITIAL_STATES, MAX_SUBSTEP_MIN
 from ..checks import InvalidValueError, check_choice, check_number, fail
-from ..kernels import aero, damage, dynamics, failure, flutter, modal_count, rainflow
+from ..kernels import aero, damage, dynamics, failure, flutter, modal_count, native_step, rainflow
 from ..kernels.damage import DamageLaw
 from ..kernels.damage_update import DamageUpdate
 from ..kernels.materials import xi_limit
@@ -221,6 +221,9 @@ _SPANS_MAX = 1024
 #: (SIGMA_LIMIT / 2)²: a state whose ||x||² max_i ||S_i||² is below it has every ply
 #: stress within the limit (the factor 2: far beyond the round-off of the stresses)
 _SIGMA_BOUND2 = 0.25 * SIGMA_LIMIT**2
+#: the held-q chunks (exact chunk operators) run in the compiled kernel
+#: (``kernels/native_step.py``) when it is loaded; False: the numpy twin (tests switch it)
+_NATIVE_STEP = native_step.available()
 
 
 @dataclass(frozen=True)
@@ -1021,11 +1024,18 @@ class Simulator:
         |σ_i| <= ||S_i|| ||x|| (:meth:`_stress_end`) and only where the bound cannot
         decide it, by the stresses themselves: the same decision.
 
+        With the compiled kernels (``_NATIVE_STEP``) and the exact operators (a held q∞:
+        not :meth:`_interpolating`), each chunk -- z, the product, the new state and, after
+        the last, σ2, its max and the SIGMA_LIMIT decision -- is one call of
+        ``native_step`` (:meth:`_native_chunk`): the same arithmetic up to the summation
+        order of the products (round-off); otherwise the numpy twin
+        (:meth:`_propagate_numpy`).
+
         A step like the last one (the same operators, sub-step and number of sub-steps,
-        and q∞) reuses the last one's sub-steps, stress matrix, growth check and gust
-        amplitude (the "plan" memo: all functions of that key) and its operator (the
-        memo of :meth:`_chunk_operator`), so that it costs little more than its two
-        GEMVs."""
+        and q∞) reuses the last one's sub-steps, stress matrix, growth check, gust
+        amplitude and compiled chunk (the "plan" memo: all functions of that key) and its
+        operator (the memo of :meth:`_chunk_operator`), so that it costs little more than
+        its two GEMVs."""
         lam = s.q * self._lam_per_q
         if lam >= s.flutter.lam_fl:
             return self._fail(s, f"q_inf: {s.q:.6g} Pa is at or beyond the flutter dynamic "
@@ -1041,29 +1051,85 @@ class Simulator:
             # one operator for steps equal to round-off
             sub = cache.remember_span(span, n_sub, float(f"{span / n_sub:.12e}"))
         n_sub, h = sub
-        x = s.x
-        n = x.shape[0] >> 1
-        n2 = 2 * n
         key = (s.token, h, n_sub)
         plan = cache.last.get("plan")
         if plan is None or plan[0] != key:  # a new sub-step or operators
+            n2 = s.x.shape[0]
             plan = (key, _chunk_rows(min(CHUNK, n_sub)), cache.scratch(n2 + 3),
-                    *self._stress_end(s), None, 0.0)
-        _, rows, z, sig2, bound2, q_plan, amp = plan
-        if q_plan != s.q:  # a new q∞ (or plan): the growth check and the gust amplitude
-            if self._grows(s, h, rows):
+                    *self._stress_end(s), None, 0.0, None)
+        if plan[5] != s.q:  # a new q∞ (or plan): the growth check and the gust amplitude
+            if self._grows(s, h, plan[1]):
+                n = s.plant.n
                 return self._fail(s, f"q_inf: {s.q:.6g} Pa gives the {n}-mode time-response "
                                   "system a growing root below q_flutter = "
                                   f"{s.flutter.q_flutter:.6g} Pa (lambda_bar = {lam:.6g}, "
                                   f"lambda_fl = {s.flutter.lam_fl:.6g}) at t = {ta:.6g} s: the "
                                   "response grows without bound, the plate has failed "
                                   "(flutter)")
-            amp = self._gust_amplitude(s.q)
-            plan = (key, rows, z, sig2, bound2, s.q, amp)
+            plan = (*plan[:5], s.q, self._gust_amplitude(s.q), None)
         cache.last["plan"] = plan
-        om = self.case.gust.omega
         u_held = s.gust_pressure + (self._velocity_pressure(s) if s.gust_velocity != 0.0
                                     else 0.0)  # _held_pressure
+        if not _NATIVE_STEP or (s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)):
+            return self._propagate_numpy(s, ta, n_sub, h, plan, u_held)
+        return self._propagate_native(s, ta, n_sub, h, plan, u_held)
+
+    def _propagate_native(self, s: SimulatorState, ta: float, n_sub: int, h: float,
+                          plan: tuple[Any, ...], u_held: float) -> bool:
+        """:meth:`_propagate`'s chunks by the compiled kernel (exact operators): the
+        arguments of :meth:`_propagate_numpy`, the same results up to round-off."""
+        cache = self._cache
+        rows, amp, one = plan[1], plan[6], plan[7]
+        # the compiled chunks (native_step): each writes the new state into the scratch x
+        # (copied here into a fresh array: states never share a written array) and its
+        # (k, n) block into the scratch y; the last also σ2 at the end, into the σ buffer
+        # the _sigma_end memo does not hold, its max and the SIGMA_LIMIT decision
+        om = self.case.gust.omega
+        x = s.x
+        done = 0
+        while True:
+            k = n_sub - done
+            if k >= n_sub and n_sub <= CHUNK:  # the segment's one chunk: memoised in plan
+                if one is None:
+                    one = self._native_chunk(s, h, rows, k)
+                    cache.last["plan"] = (*plan[:7], one)
+                pl = one
+            else:
+                k = min(k, CHUNK)
+                pl = self._native_chunk(s, h, _chunk_rows(k), k)
+            sc = pl.scratch
+            if sc.x_of is not x:
+                sc.x[:] = x
+            sc.x_of = None  # (if anything below raises, the scratch x is unknown)
+            tc = ta + done * h
+            done += k
+            sel = (1 if self._sigma_end[3] is sc.sigma[0] else 0) if done == n_sub else -1
+            refused = pl.fn(pl.block, u_held, amp, om * tc, sel)
+            x = sc.x.copy()
+            sc.x_of = x
+            s.buffer += (pl.y_block.copy(),)
+            s.n_buffered += k
+            if s.n_buffered > MAX_BUFFER:
+                self._count(s)
+            if sel >= 0:
+                break
+        if refused:
+            self._too_large(s)
+        s.x = x
+        self._sigma_end = (x, s.token, pl.res[0], sc.sigma[sel])  # σ2 at the end, its max
+        return True
+
+    def _propagate_numpy(self, s: SimulatorState, ta: float, n_sub: int, h: float,
+                         plan: tuple[Any, ...], u_held: float) -> bool:
+        """:meth:`_propagate`'s chunks in numpy (the reference twin of the compiled ones,
+        and the path of a changing q∞): n_sub sub-steps of h [s] from ta [s] with the
+        held pressure u_held [Pa] and the step's plan (its rows, z scratch, stress matrix
+        and bound, gust amplitude)."""
+        _, rows, z, sig2, bound2, _, amp, _ = plan
+        x = s.x
+        n = x.shape[0] >> 1
+        n2 = 2 * n
+        om = self.case.gust.omega
         interp = s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)
         done = 0
         while done < n_sub:
@@ -1131,6 +1197,43 @@ class Simulator:
                                                      full[k - 1, n:]]))
         self._cache.last["chunk"] = (key, op)
         return op
+
+    def _native_chunk(self, s: SimulatorState, h: float, rows: int, k: int
+                      ) -> native_step.HeldChunkPlan:
+        """The compiled chunk (``native_step.HeldChunkPlan``) of :meth:`_chunk_operator`'s
+        operator and :meth:`_stress_end`'s stress matrix: their transposed copies and the
+        kernel's plan, cached with the operator (one-entry memo in front, like it). The
+        stress matrix's transposed copy is made once per operator token and shared by the
+        token's chunks; the work arrays are the simulator's (:meth:`_step_scratch`)."""
+        key = (s.token, s.q, h, k)
+        cache = self._cache
+        m = cache.last.get("native-chunk")
+        if m is not None and m[0] == key:
+            return m[1]
+        ck = ("native-chunk", *key)
+        hit = cache.get(ck)
+        if hit is None:
+            op = self._chunk_operator(s, h, rows, k)
+            sig2, bound2 = self._stress_end(s)
+            st = cache.last.get("stress-t")
+            if st is None or st[0] != s.token:
+                st = (s.token, native_step.transposed(sig2))
+                cache.last["stress-t"] = st
+            pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2,
+                                           SIGMA_LIMIT, st[1])
+            hit = cache.put(ck, (pl.op_t, pl))  # (the bytes of the transposed operator)
+        cache.last["native-chunk"] = (key, hit[1])
+        return hit[1]
+
+    def _step_scratch(self, s: SimulatorState) -> native_step.StepScratch:
+        """The work arrays of the compiled chunks (one set per simulator and sizes; the
+        plans refer to them, so they live as long as any plan does)."""
+        n, n_sig = s.plant.n, self._stress_end(s)[0].shape[0]
+        m = self._cache.last.get("step-scratch")
+        if m is None or m[0] != (n, n_sig):
+            m = ((n, n_sig), native_step.StepScratch(n, n_sig, CHUNK))
+            self._cache.last["step-scratch"] = m
+        return m[1]
 
     def _too_large(self, s: SimulatorState) -> None:
         """InvalidValueError naming the input that drove the stresses beyond SIGMA_LIMIT."""

@@ -1,0 +1,191 @@
+"""The held-q step of :class:`~aerodamage.analysis.simulator.Simulator` in compiled code
+(``_native/step.c``): one chunk of sub-steps per call -- the chunk input
+z = [x_0; u; c_0; s_0], the product with the compact chunk operator, the new state and,
+after the last chunk of a segment, the transverse ply stresses σ2 at its end, their max and
+the SIGMA_LIMIT decision -- instead of the numpy calls of ``Simulator._propagate`` (the
+reference twin, which runs where the library is absent; :func:`held_chunk_reference` is the
+same arithmetic as one function, for the tests).
+
+Equations: the chunk operator is ``dynamics.held_harmonic_operator``'s (exact zero-order
+hold with the built-in harmonic gust, paper Eq. 3), cut to the η rows of the k sub-steps and
+the velocity rows of the last (``Simulator._chunk_operator``, shape (k n + n, 2n + 3)); σ2 is
+the stress operator of the current damage (``Simulator._ops``, (n_sig, n)) times η_k.
+
+Round-off: each entry of the products is the same dot product as numpy's GEMV with its
+terms summed in another order (and fused multiply-adds on x86-64-v3): the results differ
+from the twin's by a few units of round-off of |Op| |z| (|S| |η|) per entry
+(tests/test_native_step.py: 1e-13 relative to those), and the max of σ2 is exactly the
+max of the σ2 computed.
+
+Memory rules (the Simulator's states share arrays and never modify them): the kernel writes
+only into the scratch arrays of :class:`StepScratch` and :class:`HeldChunkPlan`, which no
+state holds; the caller copies what it keeps (:meth:`HeldChunkPlan.run`). Every size the C
+code uses comes from a plan built here, after the shapes, dtypes and contiguity are
+checked, so no input the wrapper accepts makes it read or write out of bounds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._native import library
+
+__all__ = ["HeldChunkPlan", "StepScratch", "available", "held_chunk_reference", "transposed"]
+
+FloatArray = NDArray[np.float64]
+
+_P_LEN = 11  # the plan block of step.c (enum P_*)
+
+
+def _load() -> Callable[..., int] | None:
+    lib = library()
+    if lib is None:
+        return None
+    fn = lib.ad_held_chunk
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_double,
+                   ctypes.c_int64]
+    fn.restype = ctypes.c_int64
+    return fn
+
+
+#: the C function (argtypes set once at import), or None without the library
+_HELD_CHUNK = _load()
+
+
+def available() -> bool:
+    """Whether the compiled held-q step is loaded (``_native.library()`` is not None)."""
+    return _HELD_CHUNK is not None
+
+
+def _address(a: NDArray[np.generic]) -> int:
+    return int(a.__array_interface__["data"][0])
+
+
+def transposed(a: FloatArray) -> FloatArray:
+    """A C-contiguous float64 copy of a.T (the column-major layout the kernel reads)."""
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64).T)
+
+
+def _is_transpose(at: FloatArray, a: FloatArray) -> bool:
+    """at is a C-contiguous float64 array of a.T's shape (the values are the caller's
+    promise: checked by shape only, which is what memory safety needs)."""
+    return (isinstance(at, np.ndarray) and at.dtype == np.float64
+            and at.flags.c_contiguous and at.shape == a.shape[::-1])
+
+
+class StepScratch:
+    """The work arrays of one Simulator's compiled steps (sizes fixed for its life).
+
+    x (2n,): the state read and written by each call; ``x_of``: the state array whose values
+    x holds (None: unknown, x must be loaded; :meth:`HeldChunkPlan.run`); z (2n + 3,); y
+    (CHUNK n + n,): the chunk's response; sigma: two (n_sig,) buffers for σ2 at the end,
+    written alternately so that the one a caller still refers to (the Simulator's
+    ``_sigma_end`` memo) is never overwritten (:meth:`HeldChunkPlan.run`'s ``sel``)."""
+
+    __slots__ = ("n", "n_sig", "rows_max", "x", "z", "y", "sigma", "x_of")
+
+    def __init__(self, n: int, n_sig: int, chunk: int) -> None:
+        if n < 1 or n_sig < 1 or chunk < 1:
+            raise ValueError(f"StepScratch: n = {n}, n_sig = {n_sig}, chunk = {chunk} "
+                             "must be >= 1")
+        self.n, self.n_sig, self.rows_max = n, n_sig, chunk * n + n
+        self.x = np.zeros(2 * n)
+        self.z = np.zeros(2 * n + 3)
+        self.y = np.zeros(self.rows_max)
+        self.sigma = (np.zeros(n_sig), np.zeros(n_sig))
+        self.x_of: object | None = None
+
+
+class HeldChunkPlan:
+    """The compiled chunk for one compact chunk operator op (R, 2n + 3) and one stress
+    matrix sig2 (n_sig, n) with bound2 = max_i ||S_i||² (their transposed copies, the
+    plan block of ``step.c`` and views of the scratch; built once per cached operator).
+
+    ``block`` (int): the plan's address, ``fn`` the C function: ``fn(block, u, amp, phase,
+    sel)`` runs one chunk (the hot path calls it directly; :meth:`run` is the checked,
+    copying form). ``y_block`` (k, n) and ``y`` (R,): views of the scratch response,
+    ``res[0]``: max σ2 after a call with sel >= 0."""
+
+    __slots__ = ("scratch", "op_t", "s_t", "res", "_block", "block", "fn", "rows", "k",
+                 "y", "y_block")
+
+    def __init__(self, scratch: StepScratch, op: FloatArray, sig2: FloatArray,
+                 bound2: float, sigma_limit: float, s_t: FloatArray | None = None) -> None:
+        if _HELD_CHUNK is None:
+            raise RuntimeError("the compiled kernels are not loaded")
+        n, n_sig = scratch.n, scratch.n_sig
+        n2 = 2 * n
+        op = np.asarray(op)
+        sig2 = np.asarray(sig2)
+        if op.dtype != np.float64 or op.ndim != 2 or op.shape[1] != n2 + 3:
+            raise ValueError(f"op: a float64 (R, {n2 + 3}) matrix, got {op.dtype} "
+                             f"{op.shape}")
+        rows = op.shape[0]
+        if rows % n or not n2 <= rows <= scratch.rows_max:
+            raise ValueError(f"op: k n + n rows (n = {n}, 1 <= k <= "
+                             f"{scratch.rows_max // n - 1}), got {rows}")
+        if sig2.dtype != np.float64 or sig2.shape != (n_sig, n):
+            raise ValueError(f"sig2: a float64 ({n_sig}, {n}) matrix, got {sig2.dtype} "
+                             f"{sig2.shape}")
+        self.scratch = scratch
+        self.rows, self.k = rows, rows // n - 1
+        self.op_t = np.ascontiguousarray(op.T)      # (m, R): column j of op contiguous
+        # (n, n_sig); a caller's copy (shared by the plans of one stress matrix) if it is one
+        self.s_t = transposed(sig2) if s_t is None or not _is_transpose(s_t, sig2) else s_t
+        self.res = (ctypes.c_double * 4)(0.0, float(bound2), 0.25 * sigma_limit**2,
+                                         float(sigma_limit))
+        b = np.array([rows, n2, _address(self.op_t), _address(scratch.x),
+                      _address(scratch.z), _address(scratch.y), n_sig, _address(self.s_t),
+                      _address(scratch.sigma[0]), _address(scratch.sigma[1]),
+                      ctypes.addressof(self.res)], dtype=np.int64)
+        assert b.size == _P_LEN
+        self._block = b
+        self.block = _address(b)
+        self.fn: Callable[..., int] = _HELD_CHUNK
+        self.y = scratch.y[:rows]
+        self.y_block = scratch.y[: rows - n].reshape(self.k, n)
+
+    def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1
+            ) -> tuple[FloatArray, FloatArray, FloatArray | None, float, bool]:
+        """One chunk from the state x (2n,): (y (R,), the new state (2n,), σ2 (n_sig,) or
+        None, max σ2 (nan without σ2), refused) -- fresh copies. sel: -1 no stresses,
+        0 / 1 the σ buffer to write."""
+        sc = self.scratch
+        xv = np.asarray(x, dtype=np.float64)
+        if xv.shape != (2 * sc.n,):
+            raise ValueError(f"x: shape ({2 * sc.n},), got {xv.shape}")
+        if sel not in (-1, 0, 1):
+            raise ValueError(f"sel: -1, 0 or 1, got {sel}")
+        sc.x[:] = xv
+        sc.x_of = None
+        refused = bool(self.fn(self.block, float(u), float(amp), float(phase), int(sel)))
+        sigma = sc.sigma[sel].copy() if sel >= 0 else None
+        return (self.y.copy(), sc.x.copy(), sigma, self.res[0] if sel >= 0 else math.nan,
+                refused)
+
+
+def held_chunk_reference(op: FloatArray, sig2: FloatArray, bound2: float,
+                         sigma_limit: float, x: FloatArray, u: float, amp: float,
+                         phase: float) -> tuple[FloatArray, FloatArray, FloatArray, float, bool]:
+    """The numpy twin of one chunk with stresses (the arithmetic of ``Simulator._propagate``'s
+    numpy branch): (y, the new state, σ2, max σ2, refused)."""
+    n2 = x.shape[0]
+    z = np.empty(n2 + 3)
+    z[:n2] = x
+    z[n2] = u
+    z[n2 + 1] = amp * math.sin(phase)
+    z[n2 + 2] = -amp * math.cos(phase)
+    y = np.dot(op, z)
+    xk = y[y.shape[0] - n2:]
+    sigma = np.dot(sig2, xk[: n2 // 2])
+    smax = float(sigma.max())
+    with np.errstate(over="ignore", invalid="ignore"):
+        xx = float(xk @ xk)
+        refused = not xx * bound2 <= 0.25 * sigma_limit**2 and not (
+            math.isfinite(float(xk.sum())) and max(smax, -float(sigma.min())) <= sigma_limit)
+    return y, xk.copy(), sigma, smax, refused
