@@ -29,6 +29,7 @@ from __future__ import annotations
 import ctypes
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -100,6 +101,34 @@ class StepScratch:
         self.sigma = (np.zeros(n_sig), np.zeros(n_sig))
         self.x_of: object | None = None
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # copies (deepcopy, pickle of a Simulator) get their own arrays, with the same
+        # identities among the copied objects (the σ buffer of a copied _sigma_end memo)
+        return (_rebuild_scratch, (self.n, self.n_sig, self.rows_max // self.n - 1, self.x,
+                                   self.z, self.y, self.sigma, self.x_of))
+
+
+def _rebuild_scratch(n: int, n_sig: int, chunk: int, x: Any, z: Any, y: Any, sigma: Any,
+                     x_of: object | None) -> StepScratch:
+    """A StepScratch from its copied arrays (any that do not fit are made new: a copy of a
+    plan never addresses memory of another size)."""
+    sc = StepScratch(n, n_sig, chunk)
+
+    def fits(a: Any, like: FloatArray) -> bool:
+        return (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == like.shape
+                and a.flags.c_contiguous and a.flags.writeable)
+
+    if fits(x, sc.x):
+        sc.x, sc.x_of = x, x_of
+    if fits(z, sc.z):
+        sc.z = z
+    if fits(y, sc.y):
+        sc.y = y
+    if isinstance(sigma, tuple) and len(sigma) == 2 and all(fits(a, sc.sigma[0])
+                                                             for a in sigma):
+        sc.sigma = sigma
+    return sc
+
 
 class HeldChunkPlan:
     """The compiled chunk for one compact chunk operator op (R, 2n + 3) and one stress
@@ -150,6 +179,12 @@ class HeldChunkPlan:
         self.y = scratch.y[:rows]
         self.y_block = scratch.y[: rows - n].reshape(self.k, n)
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # a copy is a new plan (new block: the addresses of the copied arrays), never a
+        # copy of the block, whose addresses are those of the original's arrays
+        return (HeldChunkPlan, (self.scratch, self.op_t.T, self.s_t.T, self.res[1],
+                                self.res[3], self.s_t))
+
     def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1
             ) -> tuple[FloatArray, FloatArray, FloatArray | None, float, bool]:
         """One chunk from the state x (2n,): (y (R,), the new state (2n,), σ2 (n_sig,) or
@@ -180,11 +215,11 @@ def held_chunk_reference(op: FloatArray, sig2: FloatArray, bound2: float,
     z[n2] = u
     z[n2 + 1] = amp * math.sin(phase)
     z[n2 + 2] = -amp * math.cos(phase)
-    y = np.dot(op, z)
-    xk = y[y.shape[0] - n2:]
-    sigma = np.dot(sig2, xk[: n2 // 2])
-    smax = float(sigma.max())
     with np.errstate(over="ignore", invalid="ignore"):
+        y = np.dot(op, z)
+        xk = y[y.shape[0] - n2:]
+        sigma = np.dot(sig2, xk[: n2 // 2])
+        smax = float(sigma.max())
         xx = float(xk @ xk)
         refused = not xx * bound2 <= 0.25 * sigma_limit**2 and not (
             math.isfinite(float(xk.sum())) and max(smax, -float(sigma.min())) <= sigma_limit)

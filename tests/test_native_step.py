@@ -1,0 +1,312 @@
+"""The compiled held-q step (``kernels/native_step.py``, ``kernels/_native/step.c``) against
+its numpy twin.
+
+Tolerance: each entry of the compiled products is the same dot product as numpy's GEMV with
+its terms summed in another order (and fused multiply-adds), so the two differ by a few
+units of round-off of the sum of the absolute terms: |y - y_ref| <= 1e-13 (|Op| |z|)
+entrywise (m eps with m = 35 terms is 8e-15: a margin of 10), the same for σ2 with
+(|S| |η|); the max of σ2 is exactly the max of the σ2 computed and the SIGMA_LIMIT
+decision is the numpy code's. Over a run of the Simulator the damped response keeps those
+differences at round-off: the states, stresses, damage and cycles of a run with damage
+growth agree with the twin's to 1e-9 relative (the response tolerance of the other
+tests), and every refusal and the transactional semantics are the same.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from aerodamage.analysis import simulator as simulator_module
+from aerodamage.analysis.simulator import CHUNK, SIGMA_LIMIT, Simulator, SimulatorSettings
+from aerodamage.case.loader import load_case
+from aerodamage.checks import InvalidValueError
+from aerodamage.kernels import _native, native_step
+from aerodamage.kernels.native_step import HeldChunkPlan, StepScratch, held_chunk_reference
+
+needs_lib = pytest.mark.skipif(not native_step.available(),
+                               reason=f"compiled kernels: {_native.disabled_reason()}")
+RTOL = 1e-13
+
+
+def test_the_kernel_is_loaded_when_the_library_is() -> None:
+    """The Simulator uses the compiled step exactly when the library is loaded (a missing
+    symbol would make every comparison below compare the twin with itself)."""
+    assert native_step.available() == (_native.library() is not None)
+    assert simulator_module._NATIVE_STEP == native_step.available()
+
+
+def _check_chunk(op: np.ndarray, sig2: np.ndarray, x: np.ndarray, u: float, amp: float,
+                 phase: float, sel: int = 0, chunk: int = CHUNK) -> None:
+    """The compiled chunk against the twin, within RTOL of the absolute terms."""
+    n_sig, n = sig2.shape
+    bound2 = float(np.max(np.einsum("ij,ij->i", sig2, sig2)))
+    plan = HeldChunkPlan(StepScratch(n, n_sig, chunk), op, sig2, bound2, SIGMA_LIMIT)
+    y, xk, sigma, smax, refused = plan.run(x, u, amp, phase, sel)
+    ry, rx, rsigma, rsmax, rrefused = held_chunk_reference(op, sig2, bound2, SIGMA_LIMIT,
+                                                           x, u, amp, phase)
+    assert refused == rrefused
+    if not np.all(np.isfinite(ry)):
+        assert refused
+        return
+    z = np.concatenate([x, [u, amp * math.sin(phase), -amp * math.cos(phase)]])
+    tol_y = RTOL * (np.abs(op) @ np.abs(z)) + 1e-300
+    assert np.all(np.abs(y - ry) <= tol_y)
+    assert np.array_equal(xk, y[y.size - 2 * n:])
+    assert sigma is not None
+    tol_s = RTOL * (np.abs(sig2) @ np.abs(xk[:n])) + RTOL * (np.abs(sig2) @ tol_y[-2 * n:-n])
+    with np.errstate(invalid="ignore"):
+        assert np.all(np.abs(sigma - rsigma) <= tol_s + 1e-300)
+    assert smax == float(sigma.max())  # exactly the max of its own σ2
+    assert abs(smax - rsmax) <= float(tol_s.max()) + 1e-300
+
+
+@pytest.fixture(scope="module")
+def held() -> Simulator:
+    case = load_case("paper-cantilever")
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    for _ in range(30):
+        sim.advance(0.002)
+    return sim
+
+
+@needs_lib
+@pytest.mark.parametrize("k", [1, 2, 3, 15, 16, 100, CHUNK])
+def test_chunk_matches_the_twin_on_the_simulators_operators(held: Simulator, k: int) -> None:
+    """The real compact chunk operators (k sub-steps of the default case's sub-step) and
+    σ2 matrix, from the real state and from random ones of its size."""
+    s = held._s
+    h = held._cache.last["plan"][0][1]
+    rows = simulator_module._chunk_rows(k)
+    op = held._chunk_operator(s, h, rows, k)
+    sig2 = held._ops(s)[1]
+    amp = held._gust_amplitude(s.q)
+    rng = np.random.default_rng(k)
+    _check_chunk(op, sig2, s.x.copy(), 0.0, amp, 0.7)
+    for _ in range(3):
+        x = rng.standard_normal(s.x.size) * np.abs(s.x).max()
+        _check_chunk(op, sig2, x, rng.standard_normal() * 1e3, amp, rng.uniform(0, 7), sel=1)
+
+
+@needs_lib
+@pytest.mark.parametrize("n, k, n_sig", [(1, 1, 1), (1, 3, 2), (2, 1, 5), (3, 2, 33),
+                                         (5, 7, 31), (16, 15, 1760), (7, 9, 64)])
+def test_chunk_matches_the_twin_on_synthetic_shapes(n: int, k: int, n_sig: int) -> None:
+    """Shapes that exercise every block of the column sweeps (32-row blocks, 4-row blocks,
+    single rows), plateaus (equal entries), zeros, and values of mixed scales."""
+    rng = np.random.default_rng(100 * n + k)
+    m, rows = 2 * n + 3, k * n + n
+    cases = [
+        (rng.standard_normal((rows, m)), rng.standard_normal((n_sig, n)),
+         rng.standard_normal(2 * n)),
+        (np.ones((rows, m)), np.ones((n_sig, n)), np.ones(2 * n)),        # plateaus
+        (np.zeros((rows, m)), np.zeros((n_sig, n)), np.zeros(2 * n)),     # all zero
+        (rng.standard_normal((rows, m)) * 10.0 ** rng.integers(-8, 8, (rows, m)),
+         rng.standard_normal((n_sig, n)) * 10.0 ** rng.integers(-5, 5, (n_sig, n)),
+         rng.standard_normal(2 * n) * 1e-3),                               # mixed scales
+    ]
+    for op, sig2, x in cases:
+        for u, amp, phase in ((0.0, 0.0, 0.0), (1.5, -2.0, 1e3), (-1e-9, 1e-3, -0.25)):
+            _check_chunk(op, sig2, x, u, amp, phase, chunk=k)
+
+
+@needs_lib
+def test_the_stress_limit_decision_is_the_twins_at_the_threshold() -> None:
+    """σ exactly at SIGMA_LIMIT is taken, one ulp beyond refused, NaN and inf refused; the
+    bound decides small states (the exact test is not reached) as in the twin."""
+    n, k = 2, 1
+    op = np.zeros((k * n + n, 2 * n + 3))
+    op[:, : 2 * n] = np.eye(2 * n)  # y = x: the state is carried unchanged
+    sig2 = np.array([[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]])
+    for eta0, refused in ((SIGMA_LIMIT, False), (np.nextafter(SIGMA_LIMIT, math.inf), True),
+                          (-SIGMA_LIMIT, False), (1e-3, False), (math.nan, True),
+                          (math.inf, True), (1e300, True)):
+        x = np.array([eta0, 0.0, 0.0, 0.0])
+        plan = HeldChunkPlan(StepScratch(n, 3, k), op, sig2, 1.0, SIGMA_LIMIT)
+        got = plan.run(x, 0.0, 0.0, 0.0, 0)[4]
+        ref = held_chunk_reference(op, sig2, 1.0, SIGMA_LIMIT, x, 0.0, 0.0, 0.0)[4]
+        assert got == ref == refused, eta0
+
+
+@needs_lib
+def test_the_wrapper_refuses_what_the_kernel_could_not_handle() -> None:
+    """Shapes, dtypes and sizes the scratch cannot hold are refused before any C call."""
+    sc = StepScratch(2, 3, 4)
+    good_op, good_sig = np.zeros((4, 7)), np.zeros((3, 2))
+    HeldChunkPlan(sc, good_op, good_sig, 0.0, SIGMA_LIMIT)
+    HeldChunkPlan(sc, np.zeros((10, 7)), good_sig, 0.0, SIGMA_LIMIT)  # k = 4: the largest
+    bad: list[tuple[Any, Any]] = [
+        (np.zeros((4, 6)), good_sig), (np.zeros((5, 7)), good_sig),   # columns, rows % n
+        (np.zeros((2, 7)), good_sig), (np.zeros((12, 7)), good_sig),  # k = 0, k > chunk
+        (good_op.astype(np.float32), good_sig), (np.zeros(28), good_sig),
+        (good_op, np.zeros((3, 3))), (good_op, np.zeros((4, 2))),
+        (good_op, good_sig.astype(np.int64)),
+    ]
+    for op, sig2 in bad:
+        with pytest.raises(ValueError):
+            HeldChunkPlan(sc, op, sig2, 0.0, SIGMA_LIMIT)
+    plan = HeldChunkPlan(sc, good_op, good_sig, 0.0, SIGMA_LIMIT)
+    with pytest.raises(ValueError):
+        plan.run(np.zeros(3), 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        plan.run(np.zeros(4), 0.0, 0.0, 0.0, 2)
+    with pytest.raises(ValueError):
+        StepScratch(0, 3, 4)
+    # a transposed σ2 copy of the wrong shape is not used (made again)
+    p2 = HeldChunkPlan(sc, good_op, good_sig, 0.0, SIGMA_LIMIT, s_t=np.zeros((3, 3)))
+    assert p2.s_t.shape == (2, 3)
+
+
+# ------------------------------------------------------------- the Simulator, both ways
+def _pair(monkeypatch: pytest.MonkeyPatch, **settings: Any) -> tuple[Simulator, Simulator]:
+    case = load_case("paper-cantilever")
+    sims = (Simulator(case, SimulatorSettings(**settings)),
+            Simulator(case, SimulatorSettings(**settings)))
+    for sim in sims:
+        sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    return sims
+
+
+def _twin_step(monkeypatch: pytest.MonkeyPatch, twin: Simulator, dt: float) -> bool:
+    with monkeypatch.context() as m:
+        m.setattr(simulator_module, "_NATIVE_STEP", False)
+        return twin.advance(dt)
+
+
+def _close(a: Any, b: Any, rtol: float = 1e-9) -> None:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = max(float(np.abs(b).max(initial=0.0)), 1e-300)
+    assert np.all(np.abs(a - b) <= rtol * scale), float(np.abs(a - b).max() / scale)
+
+
+@needs_lib
+def test_a_run_with_damage_growth_agrees_with_the_twin(monkeypatch: pytest.MonkeyPatch
+                                                       ) -> None:
+    """2 ms steps, a long step (several chunks, a remainder chunk, an update inside), tiny
+    steps and a step of one sub-step, with damage growing (time_scale 3e5: operator
+    refreshes): state, outputs, damage and fields agree with the twin to 1e-9."""
+    nat, twin = _pair(monkeypatch, time_scale=3e5)
+    steps = [0.002] * 60 + [1.37] + [1e-5] * 5 + [0.002] * 30 + [0.7311] + [0.002] * 40
+    for dt in steps:
+        assert nat.advance(dt) == _twin_step(monkeypatch, twin, dt)
+        _close(nat._s.x, twin._s.x)
+        assert nat._s.time == twin._s.time and nat._s.n_updates == twin._s.n_updates
+    assert nat._s.token > 0  # the operators were refreshed along the way
+    assert "native-chunk" in nat._cache.last and "native-chunk" not in twin._cache.last
+    a, b = nat.outputs, twin.outputs
+    for name, value in b.items():
+        if isinstance(value, float):
+            _close(a[name], value)
+        else:
+            assert a[name] == value, name
+    fa, fb = nat.field_arrays(), twin.field_arrays()
+    for name in fb:
+        _close(fa[name], fb[name])
+    assert a["max_sigma2"] == float(fa["peak_sigma2"].max())
+
+
+@needs_lib
+def test_a_changing_q_and_the_interpolated_path_still_agree(monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """A q∞ ramp (the Hermite path after KNOT_AFTER_MOVES new values: numpy chunks) after
+    held steps (compiled chunks), then held again: the same run as the twin's."""
+    nat, twin = _pair(monkeypatch)
+    case = nat.case
+    qs = [case.q_of_lambda(18.0)] * 20 + [case.q_of_lambda(18.0 + 0.01 * i)
+                                          for i in range(60)] + [case.q_of_lambda(18.6)] * 20
+    for q in qs:
+        for sim in (nat, twin):
+            sim.set_inputs(q_pa=q)
+        assert nat.advance(0.002) == _twin_step(monkeypatch, twin, 0.002)
+        _close(nat._s.x, twin._s.x)
+    _close(nat.outputs["max_sigma2"], twin.outputs["max_sigma2"])
+
+
+@needs_lib
+def test_refusals_and_the_transaction_are_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A gust driving the stresses beyond SIGMA_LIMIT is refused by both, naming the input,
+    the state (and the σ2 of field_arrays) untouched; q∞ beyond flutter fails both with the
+    same message; earlier snapshots' arrays are never written."""
+    nat, twin = _pair(monkeypatch)
+    for _ in range(10):
+        nat.advance(0.002)
+        _twin_step(monkeypatch, twin, 0.002)
+    snap = nat.get_state()
+    x0, buf0 = nat._s.x.copy(), [b.copy() for b in nat._s.buffer]
+    held_x, held_buf = nat._s.x, nat._s.buffer
+    peak0 = nat.field_arrays()["peak_sigma2"].copy()
+    for sim in (nat, twin):
+        sim.set_inputs(gust_pressure=1e12)
+    messages = []
+    for sim, step in ((nat, nat.advance),
+                      (twin, lambda dt: _twin_step(monkeypatch, twin, dt))):
+        with pytest.raises(InvalidValueError, match=r"^gust_pressure: a value for which") \
+                as err:
+            step(0.002)
+        messages.append(str(err.value))
+        assert sim._s.time == pytest.approx(0.02)
+    assert messages[0] == messages[1]
+    assert nat._s.x is held_x and np.array_equal(held_x, x0)
+    assert np.array_equal(nat.field_arrays()["peak_sigma2"], peak0)
+    nat.set_inputs(gust_pressure=0.0)
+    for _ in range(5):
+        assert nat.advance(0.002)
+    assert np.array_equal(held_x, x0)  # the old state's arrays were never written
+    assert all(np.array_equal(a, b) for a, b in zip(held_buf, buf0, strict=True))
+    assert np.array_equal(snap["state"].x, x0)
+    q_fl = nat._s.flutter.q_flutter
+    for sim in (nat, twin):
+        sim.set_state(snap)
+        sim.set_inputs(gust_pressure=0.0, q_pa=1.001 * q_fl)
+    assert not nat.advance(0.002) and not _twin_step(monkeypatch, twin, 0.002)
+    assert nat.failure == twin.failure and "flutter" in str(nat.failure)
+
+
+@needs_lib
+def test_a_restored_state_continues_as_the_twin(monkeypatch: pytest.MonkeyPatch) -> None:
+    """set_state to an earlier snapshot (the scratch state is then loaded from it, not
+    taken from the last step) continues as the twin does from the same snapshot."""
+    nat, twin = _pair(monkeypatch)
+    for _ in range(12):
+        nat.advance(0.002)
+    snap = nat.get_state()
+    for _ in range(7):
+        nat.advance(0.002)
+    nat.set_state(snap)
+    twin.set_state(snap)
+    for _ in range(20):
+        nat.advance(0.002)
+        _twin_step(monkeypatch, twin, 0.002)
+        _close(nat._s.x, twin._s.x)
+
+
+@needs_lib
+def test_a_copied_simulator_uses_its_own_work_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
+    """copy.deepcopy and pickle of a Simulator give plans addressing the copies' arrays (a
+    copied plan block would write into the original's), and both continue as the twin."""
+    import copy
+    import pickle
+
+    nat, twin = _pair(monkeypatch)
+    for _ in range(10):
+        nat.advance(0.002)
+        _twin_step(monkeypatch, twin, 0.002)
+    for other in (copy.deepcopy(nat), pickle.loads(pickle.dumps(nat))):
+        pl, opl = nat._cache.last["native-chunk"][1], other._cache.last["native-chunk"][1]
+        assert opl.block != pl.block and opl.scratch is not pl.scratch
+        assert opl.scratch.x_of is other._s.x
+        assert other._sigma_end[3] is opl.scratch.sigma[0] or \
+            other._sigma_end[3] is opl.scratch.sigma[1]
+        x0 = nat._s.x.copy()
+        for _ in range(5):
+            other.advance(0.002)
+        assert np.array_equal(nat._s.x, x0)
+    for _ in range(5):
+        nat.advance(0.002)
+        _twin_step(monkeypatch, twin, 0.002)
+    _close(nat._s.x, twin._s.x)
+    _close(other._s.x, nat._s.x)
