@@ -107,23 +107,39 @@ AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int6
     }
 }
 
-/* max_i s[i] (n >= 1), in 4 lanes (exact: a maximum does not depend on the order; the
- * caller only uses it for finite s, where the lanes' comparisons are the plain ones). */
+typedef int64_t v4i __attribute__((vector_size(32), aligned(8)));
+
+/* the larger of a and b in each lane (a comparison mask selects it, bit for bit) */
+static inline v4d max4(v4d a, v4d b)
+{
+    const v4i gt = a > b;  /* all ones where a is larger */
+    return (v4d)(((v4i)a & gt) | ((v4i)b & ~gt));
+}
+
+/* max_i s[i] (n >= 1): 4 vectors of running maxima over blocks of 16 (independent chains:
+ * the comparisons' latency overlaps), then blocks of 4, the lanes and the tail. Exact: a
+ * maximum does not depend on the order (the caller uses it for finite s only). */
 AD_CLONES static double max_lanes(const double *restrict s, int64_t n)
 {
-    double m0 = s[0], m1 = s[0], m2 = s[0], m3 = s[0];
+    double m = s[0];
     int64_t i = 0;
-    for (; i + 4 <= n; i += 4) {
-        m0 = s[i] > m0 ? s[i] : m0;
-        m1 = s[i + 1] > m1 ? s[i + 1] : m1;
-        m2 = s[i + 2] > m2 ? s[i + 2] : m2;
-        m3 = s[i + 3] > m3 ? s[i + 3] : m3;
+    if (n >= 4) {
+        v4d m0 = load4(s), m1 = m0, m2 = m0, m3 = m0;
+        for (; i + 16 <= n; i += 16) {
+            m0 = max4(load4(s + i), m0);
+            m1 = max4(load4(s + i + 4), m1);
+            m2 = max4(load4(s + i + 8), m2);
+            m3 = max4(load4(s + i + 12), m3);
+        }
+        for (; i + 4 <= n; i += 4)
+            m0 = max4(load4(s + i), m0);
+        m0 = max4(max4(m0, m1), max4(m2, m3));
+        for (int l = 0; l < 4; l++)
+            m = m0[l] > m ? m0[l] : m;
     }
     for (; i < n; i++)
-        m0 = s[i] > m0 ? s[i] : m0;
-    m0 = m1 > m0 ? m1 : m0;
-    m2 = m3 > m2 ? m3 : m2;
-    return m2 > m0 ? m2 : m0;
+        m = s[i] > m ? s[i] : m;
+    return m;
 }
 
 /* One chunk of the held-q step (see the top of this file). sigma_out: -1 = no stresses
