@@ -40,19 +40,22 @@ def test_the_kernel_is_loaded_when_the_library_is() -> None:
 
 
 def _check_chunk(op: np.ndarray, sig2: np.ndarray, x: np.ndarray, u: float, amp: float,
-                 phase: float, sel: int = 0, chunk: int = CHUNK) -> None:
+                 phase: float, sel: int = 0, chunk: int = CHUNK,
+                 weights: tuple[float, float, float, float] | None = None) -> None:
     """The compiled chunk against the twin, within RTOL of the absolute terms."""
     n_sig, n = sig2.shape
     bound2 = float(np.max(np.einsum("ij,ij->i", sig2, sig2)))
     plan = HeldChunkPlan(StepScratch(n, n_sig, chunk), op, sig2, bound2, SIGMA_LIMIT)
-    y, xk, sigma, smax, refused = plan.run(x, u, amp, phase, sel)
+    y, xk, sigma, smax, refused = plan.run(x, u, amp, phase, sel, weights)
     ry, rx, rsigma, rsmax, rrefused = held_chunk_reference(op, sig2, bound2, SIGMA_LIMIT,
-                                                           x, u, amp, phase)
+                                                           x, u, amp, phase, weights)
     assert refused == rrefused
     if not np.all(np.isfinite(ry)):
         assert refused
         return
     z = np.concatenate([x, [u, amp * math.sin(phase), -amp * math.cos(phase)]])
+    if weights is not None:
+        z = (np.asarray(weights)[:, None] * z).reshape(-1)
     tol_y = RTOL * (np.abs(op) @ np.abs(z)) + 1e-300
     assert np.all(np.abs(y - ry) <= tol_y)
     assert np.array_equal(xk, y[y.size - 2 * n:])
@@ -115,6 +118,28 @@ def test_chunk_matches_the_twin_on_synthetic_shapes(n: int, k: int, n_sig: int) 
 
 
 @needs_lib
+@pytest.mark.parametrize("n, k", [(1, 1), (3, 2), (16, 3), (16, 15)])
+def test_hermite_chunks_match_the_twin(held: Simulator, n: int, k: int) -> None:
+    """Four operators side by side with the Hermite weights (nc = 4): synthetic ones, and
+    the Simulator's own knot matrix at λ̄ = 18.3 against its numpy _interpolated_chunk."""
+    rng = np.random.default_rng(7 * n + k)
+    m, rows = 2 * n + 3, k * n + n
+    w = (0.3, -0.01, 0.7, 0.02)
+    _check_chunk(rng.standard_normal((rows, 4 * m)), rng.standard_normal((5, n)),
+                 rng.standard_normal(2 * n), 0.5, 0.1, 2.0, chunk=k, weights=w)
+    if n != held._s.plant.n:
+        return
+    s = simulator_module._shallow_copy(held._s)
+    s.q = held.case.q_of_lambda(18.3)
+    h = held._cache.last["plan"][0][1]
+    got = held._knot_side(s, h, simulator_module._chunk_rows(k), k)
+    assert got is not None
+    _, side, u, width = got
+    weights = tuple(float(c) for c in simulator_module.dynamics.hermite_weights(u, width))
+    _check_chunk(side, held._ops(s)[1], s.x.copy(), 0.0, 1e-3, 0.4, weights=weights)  # type: ignore[arg-type]
+
+
+@needs_lib
 def test_the_stress_limit_decision_is_the_twins_at_the_threshold() -> None:
     """σ exactly at SIGMA_LIMIT is taken, one ulp beyond refused, NaN and inf refused; the
     bound decides small states (the exact test is not reached) as in the twin."""
@@ -154,6 +179,12 @@ def test_the_wrapper_refuses_what_the_kernel_could_not_handle() -> None:
         plan.run(np.zeros(3), 0.0, 0.0, 0.0)
     with pytest.raises(ValueError):
         plan.run(np.zeros(4), 0.0, 0.0, 0.0, 2)
+    with pytest.raises(ValueError):
+        plan.run(np.zeros(4), 0.0, 0.0, 0.0, 0, (1.0, 0.0, 0.0, 0.0))  # not a Hermite plan
+    hermite = HeldChunkPlan(sc, np.zeros((4, 28)), good_sig, 0.0, SIGMA_LIMIT)
+    assert hermite.nc == 4
+    with pytest.raises(ValueError):
+        hermite.run(np.zeros(4), 0.0, 0.0, 0.0)  # weights missing
     with pytest.raises(ValueError):
         StepScratch(0, 3, 4)
     # a transposed σ2 copy of the wrong shape is not used (made again)
@@ -212,8 +243,8 @@ def test_a_run_with_damage_growth_agrees_with_the_twin(monkeypatch: pytest.Monke
 @needs_lib
 def test_a_changing_q_and_the_interpolated_path_still_agree(monkeypatch: pytest.MonkeyPatch
                                                             ) -> None:
-    """A q∞ ramp (the Hermite path after KNOT_AFTER_MOVES new values: numpy chunks) after
-    held steps (compiled chunks), then held again: the same run as the twin's."""
+    """A q∞ ramp (the Hermite path after KNOT_AFTER_MOVES new values, compiled with the
+    knots side by side) after held steps, then held again: the same run as the twin's."""
     nat, twin = _pair(monkeypatch)
     case = nat.case
     qs = [case.q_of_lambda(18.0)] * 20 + [case.q_of_lambda(18.0 + 0.01 * i)
@@ -223,6 +254,8 @@ def test_a_changing_q_and_the_interpolated_path_still_agree(monkeypatch: pytest.
             sim.set_inputs(q_pa=q)
         assert nat.advance(0.002) == _twin_step(monkeypatch, twin, 0.002)
         _close(nat._s.x, twin._s.x)
+        if q == qs[60]:  # the ramp's Hermite chunks ran compiled
+            assert "native-knot-chunk" in nat._cache.last
     _close(nat.outputs["max_sigma2"], twin.outputs["max_sigma2"])
 
 

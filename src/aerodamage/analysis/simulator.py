@@ -781,14 +781,29 @@ class Simulator:
         with the interpolated operator of :meth:`_interpolated_operator`, without forming
         it: the (k n + n,) vector [η_1 .. η_k, η'_k] (the η of the sub-steps, then the
         velocities of the last; :meth:`_propagate`), or None when no knot interval meets
-        operator_tolerance.
+        operator_tolerance: with the Hermite weights c (4,) of λ̄ in its interval, ONE
+        GEMV of :meth:`_knot_side`'s matrix with c ⊗ z: Σ_p c_p Φ_p z."""
+        got = self._knot_side(s, h, rows, k)
+        if got is None:
+            return None
+        _, side, u, w = got
+        coef, cz = self._cache.hermite_work(z.shape[0])
+        coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
+        np.multiply(coef, z, out=cz.reshape(4, -1))
+        return np.asarray(_dot(side, cz))
 
-        The knot data of the interval, cut to the chunk -- for each of Φ(a), dΦ/dλ̄(a),
-        Φ(b), dΦ/dλ̄(b) the η rows of the k sub-steps and the velocity rows of the last:
-        about a third of the knot data -- side by side in one (k n + n, 4 (2n + 3)) matrix
-        per interval and k (cached), so that with the Hermite weights c (4,) the chunk is
-        ONE GEMV with c ⊗ z: Σ_p c_p Φ_p z, no operator-size array per step, and a quarter
-        of the outputs (and their reductions) of the four products Φ_p z."""
+    def _knot_side(self, s: SimulatorState, h: float, rows: int, k: int
+                   ) -> tuple[tuple[Any, ...], FloatArray, float, float] | None:
+        """The knot data of s.q's interval (:meth:`_knot_within_tolerance`), cut to a chunk
+        of k sub-steps: (its key, the matrix, λ̄'s position u in the interval, its width w),
+        or None when no knot interval meets operator_tolerance.
+
+        The matrix -- for each of Φ(a), dΦ/dλ̄(a), Φ(b), dΦ/dλ̄(b) the η rows of the k
+        sub-steps and the velocity rows of the last: about a third of the knot data -- side
+        by side in one (k n + n, 4 (2n + 3)) matrix per interval and k (cached), so that a
+        chunk is one GEMV with c ⊗ z (:meth:`_interpolated_chunk`, and the compiled
+        :meth:`_native_knot_chunk`), no operator-size array per step, and a quarter of the
+        outputs (and their reductions) of the four products Φ_p z."""
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
@@ -811,10 +826,7 @@ class Simulator:
                     side3[k * n:, p] = op[k - 1, n:]
                 side = cache.put(ck, side3.reshape(k * n + n, 4 * m3))
             cache.last["knot-chunk"] = (key, side)
-        coef, cz = cache.hermite_work(z.shape[0])
-        coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
-        np.multiply(coef, z, out=cz.reshape(4, -1))
-        return np.asarray(_dot(side, cz))
+        return key, side, u, w
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float, w: float
                        ) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]:
@@ -1070,16 +1082,18 @@ class Simulator:
         cache.last["plan"] = plan
         u_held = s.gust_pressure + (self._velocity_pressure(s) if s.gust_velocity != 0.0
                                     else 0.0)  # _held_pressure
-        if not _NATIVE_STEP or (s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)):
+        if not _NATIVE_STEP:
             return self._propagate_numpy(s, ta, n_sub, h, plan, u_held)
         return self._propagate_native(s, ta, n_sub, h, plan, u_held)
 
     def _propagate_native(self, s: SimulatorState, ta: float, n_sub: int, h: float,
                           plan: tuple[Any, ...], u_held: float) -> bool:
-        """:meth:`_propagate`'s chunks by the compiled kernel (exact operators): the
-        arguments of :meth:`_propagate_numpy`, the same results up to round-off."""
+        """:meth:`_propagate`'s chunks by the compiled kernel (the exact operators, or for
+        a changing q∞ the Hermite knots', :meth:`_native_any_chunk`): the arguments of
+        :meth:`_propagate_numpy`, the same results up to round-off."""
         cache = self._cache
         rows, amp, one = plan[1], plan[6], plan[7]
+        interp = s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)
         # the compiled chunks (native_step): each writes the new state into the scratch x
         # (copied here into a fresh array: states never share a written array) and its
         # (k, n) block into the scratch y; the last also σ2 at the end, into the σ buffer
@@ -1089,7 +1103,10 @@ class Simulator:
         done = 0
         while True:
             k = n_sub - done
-            if k >= n_sub and n_sub <= CHUNK:  # the segment's one chunk: memoised in plan
+            if interp:
+                k = min(k, CHUNK)
+                pl = self._native_any_chunk(s, h, rows if k == n_sub else _chunk_rows(k), k)
+            elif k >= n_sub and n_sub <= CHUNK:  # the segment's one chunk: memoised in plan
                 if one is None:
                     one = self._native_chunk(s, h, rows, k)
                     cache.last["plan"] = (*plan[:7], one)
@@ -1213,17 +1230,47 @@ class Simulator:
         ck = ("native-chunk", *key)
         hit = cache.get(ck)
         if hit is None:
-            op = self._chunk_operator(s, h, rows, k)
-            sig2, bound2 = self._stress_end(s)
-            st = cache.last.get("stress-t")
-            if st is None or st[0] != s.token:
-                st = (s.token, native_step.transposed(sig2))
-                cache.last["stress-t"] = st
-            pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2,
-                                           SIGMA_LIMIT, st[1])
-            hit = cache.put(ck, (pl.op_t, pl))  # (the bytes of the transposed operator)
+            hit = cache.put(ck, self._new_native_plan(s, self._chunk_operator(s, h, rows, k)))
         cache.last["native-chunk"] = (key, hit[1])
         return hit[1]
+
+    def _native_any_chunk(self, s: SimulatorState, h: float, rows: int, k: int
+                          ) -> native_step.HeldChunkPlan:
+        """The compiled chunk for a changing q∞: the Hermite knots' (rows <=
+        INTERP_ROWS_MAX and a knot interval within the tolerance, with the weights of
+        s.q set), else the exact operator's -- the choice of :meth:`_propagate_numpy`."""
+        if rows <= INTERP_ROWS_MAX:
+            got = self._knot_side(s, h, rows, k)
+            if got is not None:
+                key, side, u, w = got
+                cache = self._cache
+                m = cache.last.get("native-knot-chunk")
+                if m is not None and m[0] == key:
+                    pl = m[1]
+                else:
+                    ck = ("native-knot-chunk", *key)
+                    hit = cache.get(ck)
+                    if hit is None:
+                        hit = cache.put(ck, self._new_native_plan(s, side))
+                    pl = hit[1]
+                    cache.last["native-knot-chunk"] = (key, pl)
+                pl.res[4], pl.res[5], pl.res[6], pl.res[7] = dynamics.hermite_weights(u, w)
+                return pl
+        return self._native_chunk(s, h, rows, k)
+
+    def _new_native_plan(self, s: SimulatorState, op: FloatArray
+                         ) -> tuple[FloatArray, native_step.HeldChunkPlan]:
+        """A compiled chunk plan of the operator op (exact or Hermite side by side) and the
+        token's stress matrix, as a cache entry (its transposed operator first: the bytes
+        the LRU counts)."""
+        sig2, bound2 = self._stress_end(s)
+        st = self._cache.last.get("stress-t")
+        if st is None or st[0] != s.token:
+            st = (s.token, native_step.transposed(sig2))
+            self._cache.last["stress-t"] = st
+        pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2, SIGMA_LIMIT,
+                                       st[1])
+        return pl.op_t, pl
 
     def _step_scratch(self, s: SimulatorState) -> native_step.StepScratch:
         """The work arrays of the compiled chunks (one set per simulator and sizes; the

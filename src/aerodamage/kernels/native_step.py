@@ -40,7 +40,7 @@ __all__ = ["HeldChunkPlan", "StepScratch", "available", "held_chunk_reference", 
 
 FloatArray = NDArray[np.float64]
 
-_P_LEN = 11  # the plan block of step.c (enum P_*)
+_P_LEN = 12  # the plan block of step.c (enum P_*)
 
 
 def _load() -> Callable[..., int] | None:
@@ -96,7 +96,7 @@ class StepScratch:
                              "must be >= 1")
         self.n, self.n_sig, self.rows_max = n, n_sig, chunk * n + n
         self.x = np.zeros(2 * n)
-        self.z = np.zeros(2 * n + 3)
+        self.z = np.zeros(4 * (2 * n + 3))  # w ⊗ z of a Hermite chunk (nc = 4)
         self.y = np.zeros(self.rows_max)
         self.sigma = (np.zeros(n_sig), np.zeros(n_sig))
         self.x_of: object | None = None
@@ -131,9 +131,11 @@ def _rebuild_scratch(n: int, n_sig: int, chunk: int, x: Any, z: Any, y: Any, sig
 
 
 class HeldChunkPlan:
-    """The compiled chunk for one compact chunk operator op (R, 2n + 3) and one stress
-    matrix sig2 (n_sig, n) with bound2 = max_i ||S_i||² (their transposed copies, the
-    plan block of ``step.c`` and views of the scratch; built once per cached operator).
+    """The compiled chunk for one compact chunk operator op (R, 2n + 3) -- or the four
+    Hermite knot operators side by side (R, 4 (2n + 3)) (``Simulator._knot_side``, then the
+    weights go to ``res[4:8]`` before each call) -- and one stress matrix sig2 (n_sig, n)
+    with bound2 = max_i ||S_i||² (their transposed copies, the plan block of ``step.c`` and
+    views of the scratch; built once per cached operator).
 
     ``block`` (int): the plan's address, ``fn`` the C function: ``fn(block, u, amp, phase,
     sel)`` runs one chunk (the hot path calls it directly; :meth:`run` is the checked,
@@ -141,7 +143,7 @@ class HeldChunkPlan:
     ``res[0]``: max σ2 after a call with sel >= 0."""
 
     __slots__ = ("scratch", "op_t", "s_t", "res", "_block", "block", "fn", "rows", "k",
-                 "y", "y_block")
+                 "nc", "y", "y_block")
 
     def __init__(self, scratch: StepScratch, op: FloatArray, sig2: FloatArray,
                  bound2: float, sigma_limit: float, s_t: FloatArray | None = None) -> None:
@@ -151,9 +153,11 @@ class HeldChunkPlan:
         n2 = 2 * n
         op = np.asarray(op)
         sig2 = np.asarray(sig2)
-        if op.dtype != np.float64 or op.ndim != 2 or op.shape[1] != n2 + 3:
-            raise ValueError(f"op: a float64 (R, {n2 + 3}) matrix, got {op.dtype} "
-                             f"{op.shape}")
+        if (op.dtype != np.float64 or op.ndim != 2
+                or op.shape[1] not in (n2 + 3, 4 * (n2 + 3))):
+            raise ValueError(f"op: a float64 (R, {n2 + 3}) or (R, {4 * (n2 + 3)}) matrix, "
+                             f"got {op.dtype} {op.shape}")
+        self.nc = op.shape[1] // (n2 + 3)
         rows = op.shape[0]
         if rows % n or not n2 <= rows <= scratch.rows_max:
             raise ValueError(f"op: k n + n rows (n = {n}, 1 <= k <= "
@@ -166,12 +170,12 @@ class HeldChunkPlan:
         self.op_t = np.ascontiguousarray(op.T)      # (m, R): column j of op contiguous
         # (n, n_sig); a caller's copy (shared by the plans of one stress matrix) if it is one
         self.s_t = transposed(sig2) if s_t is None or not _is_transpose(s_t, sig2) else s_t
-        self.res = (ctypes.c_double * 4)(0.0, float(bound2), 0.25 * sigma_limit**2,
-                                         float(sigma_limit))
+        self.res = (ctypes.c_double * 8)(0.0, float(bound2), 0.25 * sigma_limit**2,
+                                         float(sigma_limit), 0.0, 0.0, 0.0, 0.0)
         b = np.array([rows, n2, _address(self.op_t), _address(scratch.x),
                       _address(scratch.z), _address(scratch.y), n_sig, _address(self.s_t),
                       _address(scratch.sigma[0]), _address(scratch.sigma[1]),
-                      ctypes.addressof(self.res)], dtype=np.int64)
+                      ctypes.addressof(self.res), self.nc], dtype=np.int64)
         assert b.size == _P_LEN
         self._block = b
         self.block = _address(b)
@@ -185,12 +189,18 @@ class HeldChunkPlan:
         return (HeldChunkPlan, (self.scratch, self.op_t.T, self.s_t.T, self.res[1],
                                 self.res[3], self.s_t))
 
-    def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1
+    def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1,
+            weights: tuple[float, float, float, float] | None = None
             ) -> tuple[FloatArray, FloatArray, FloatArray | None, float, bool]:
         """One chunk from the state x (2n,): (y (R,), the new state (2n,), σ2 (n_sig,) or
         None, max σ2 (nan without σ2), refused) -- fresh copies. sel: -1 no stresses,
-        0 / 1 the σ buffer to write."""
+        0 / 1 the σ buffer to write; weights: the Hermite weights (nc = 4 only)."""
         sc = self.scratch
+        if (weights is None) != (self.nc == 1):
+            raise ValueError("weights: four Hermite weights for a Hermite plan (nc = 4), "
+                             "none otherwise")
+        if weights is not None:
+            self.res[4:8] = [float(w) for w in weights]
         xv = np.asarray(x, dtype=np.float64)
         if xv.shape != (2 * sc.n,):
             raise ValueError(f"x: shape ({2 * sc.n},), got {xv.shape}")
@@ -206,15 +216,19 @@ class HeldChunkPlan:
 
 def held_chunk_reference(op: FloatArray, sig2: FloatArray, bound2: float,
                          sigma_limit: float, x: FloatArray, u: float, amp: float,
-                         phase: float) -> tuple[FloatArray, FloatArray, FloatArray, float, bool]:
+                         phase: float, weights: tuple[float, float, float, float] | None = None
+                         ) -> tuple[FloatArray, FloatArray, FloatArray, float, bool]:
     """The numpy twin of one chunk with stresses (the arithmetic of ``Simulator._propagate``'s
-    numpy branch): (y, the new state, σ2, max σ2, refused)."""
+    numpy branch, and of ``_interpolated_chunk`` with the Hermite ``weights``): (y, the new
+    state, σ2, max σ2, refused)."""
     n2 = x.shape[0]
     z = np.empty(n2 + 3)
     z[:n2] = x
     z[n2] = u
     z[n2 + 1] = amp * math.sin(phase)
     z[n2 + 2] = -amp * math.cos(phase)
+    if weights is not None:
+        z = (np.asarray(weights, dtype=float)[:, None] * z).reshape(-1)
     with np.errstate(over="ignore", invalid="ignore"):
         y = np.dot(op, z)
         xk = y[y.shape[0] - n2:]

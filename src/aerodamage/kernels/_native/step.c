@@ -7,6 +7,8 @@
  *
  *   z      = [x_0; u; amp sin(phase); -amp cos(phase)]          (m,)  the chunk's input
  *   y      = Op z                                                 (R,)  [η_1 .. η_k, η'_k]
+ *            (a Hermite-interpolated operator, nc = 4: Op = [Φ_0 .. Φ_3] (R, 4m) and
+ *            y = Op (w ⊗ z) = Σ_p w_p Φ_p z with the weights w of the plan's res)
  *   x_k    = y[R - n2 : R]                                        (n2,) the state at its end
  * and, when asked (the last chunk of a segment):
  *   σ      = S η_k                     (n_sig,) the transverse ply stresses at the end
@@ -43,8 +45,9 @@ enum {
     P_ST,         /* double[n * n_sig]: S transposed */
     P_SIG0,       /* double[n_sig]: σ buffer 0 */
     P_SIG1,       /* double[n_sig]: σ buffer 1 */
-    P_RES,        /* double[4]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
-                     [3] SIGMA_LIMIT; out: [0] max σ */
+    P_RES,        /* double[8]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
+                     [3] SIGMA_LIMIT, [4 .. 3 + nc] the weights w_p (nc = 4); out: [0] max σ */
+    P_NC,         /* nc: 1 (an exact operator), 4 (Hermite: Op = [Φ_0 .. Φ_3] side by side) */
     P_LEN
 };
 
@@ -153,6 +156,7 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan, double u, double amp, doubl
     double *z = (double *)(intptr_t)plan[P_Z];
     double *y = (double *)(intptr_t)plan[P_Y];
     double *res = (double *)(intptr_t)plan[P_RES];
+    const int64_t nc = plan[P_NC];
 
     /* z = [x_0; u; c_0; s_0], c_0 = amp sin(ω t_0), s_0 = -amp cos(ω t_0): the same
      * expressions (and libm) as the numpy branch, so z is bit for bit its z */
@@ -160,8 +164,19 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan, double u, double amp, doubl
     z[n2] = u;
     z[n2 + 1] = amp * sin(phase);
     z[n2 + 2] = -amp * cos(phase);
+    /* Hermite operators (Simulator._interpolated_chunk): Op = [Φ_0 | .. | Φ_3] and the input
+     * w ⊗ z, so that Op (w ⊗ z) = Σ_p w_p Φ_p z: block p of z holds w_p z_j (the same
+     * products as numpy's multiply), the blocks written from the last so that z's own
+     * entries are read before block 0 overwrites them */
+    if (nc > 1) {
+        for (int64_t p = nc - 1; p >= 0; p--) {
+            const double wp = res[4 + p];
+            for (int64_t j = 0; j < m; j++)
+                z[p * m + j] = wp * z[j];
+        }
+    }
 
-    gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, m, z, y);
+    gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, nc > 1 ? nc * m : m, z, y);
     memcpy(x, y + (rows - n2), (size_t)n2 * sizeof(double));  /* x_k = [η_k; η'_k] */
     if (sigma_out < 0)
         return 0;
