@@ -224,6 +224,9 @@ _SIGMA_BOUND2 = 0.25 * SIGMA_LIMIT**2
 #: the held-q chunks (exact chunk operators) run in the compiled kernel
 #: (``kernels/native_step.py``) when it is loaded; False: the numpy twin (tests switch it)
 _NATIVE_STEP = native_step.available()
+#: where a compiled chunk's scalars go (its res and plan blocks, ``native_step``)
+_R_U, _R_AMP, _R_PHASE, _P_SEL = (native_step.R_U, native_step.R_AMP, native_step.R_PHASE,
+                                  native_step.P_SEL)
 
 
 @dataclass(frozen=True)
@@ -1121,7 +1124,12 @@ class Simulator:
             tc = ta + done * h
             done += k
             sel = (1 if self._sigma_end[3] is sc.sigma[0] else 0) if done == n_sub else -1
-            refused = pl.fn(pl.block, u_held, amp, om * tc, sel)
+            r = pl.res  # the call's scalars
+            r[_R_U] = u_held
+            r[_R_AMP] = amp
+            r[_R_PHASE] = om * tc
+            pl.plan[_P_SEL] = sel
+            refused = pl.fn(pl.block)
             x = sc.x.copy()
             sc.x_of = x
             s.buffer += (pl.y_block.copy(),)

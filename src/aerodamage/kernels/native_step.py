@@ -40,7 +40,9 @@ __all__ = ["HeldChunkPlan", "StepScratch", "available", "held_chunk_reference", 
 
 FloatArray = NDArray[np.float64]
 
-_P_LEN = 12  # the plan block of step.c (enum P_*)
+_P_LEN = 13  # the plan block of step.c (enum P_*)
+#: the plan block's P_SEL, res's u, amp, phase (step.c)
+P_SEL, R_U, R_AMP, R_PHASE = 12, 8, 9, 10
 
 
 def _load() -> Callable[..., int] | None:
@@ -48,8 +50,7 @@ def _load() -> Callable[..., int] | None:
     if lib is None:
         return None
     fn = lib.ad_held_chunk
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_double,
-                   ctypes.c_int64]
+    fn.argtypes = [ctypes.c_void_p]
     fn.restype = ctypes.c_int64
     return fn
 
@@ -137,12 +138,14 @@ class HeldChunkPlan:
     with bound2 = max_i ||S_i||² (their transposed copies, the plan block of ``step.c`` and
     views of the scratch; built once per cached operator).
 
-    ``block`` (int): the plan's address, ``fn`` the C function: ``fn(block, u, amp, phase,
-    sel)`` runs one chunk (the hot path calls it directly; :meth:`run` is the checked,
-    copying form). ``y_block`` (k, n) and ``y`` (R,): views of the scratch response,
-    ``res[0]``: max σ2 after a call with sel >= 0."""
+    ``plan`` (a ctypes int64 array) and ``res`` (ctypes doubles): the blocks of ``step.c``;
+    ``block`` (int): the plan's address, ``fn`` the C function: with ``res[R_U]``,
+    ``res[R_AMP]``, ``res[R_PHASE]`` and ``plan[P_SEL]`` set, ``fn(block)`` runs one chunk
+    (the hot path does that directly; :meth:`run` is the checked, copying form).
+    ``y_block`` (k, n) and ``y`` (R,): views of the scratch response, ``res[0]``: max σ2
+    after a call with sel >= 0."""
 
-    __slots__ = ("scratch", "op_t", "s_t", "res", "_block", "block", "fn", "rows", "k",
+    __slots__ = ("scratch", "op_t", "s_t", "res", "plan", "block", "fn", "rows", "k",
                  "nc", "y", "y_block")
 
     def __init__(self, scratch: StepScratch, op: FloatArray, sig2: FloatArray,
@@ -170,15 +173,13 @@ class HeldChunkPlan:
         self.op_t = np.ascontiguousarray(op.T)      # (m, R): column j of op contiguous
         # (n, n_sig); a caller's copy (shared by the plans of one stress matrix) if it is one
         self.s_t = transposed(sig2) if s_t is None or not _is_transpose(s_t, sig2) else s_t
-        self.res = (ctypes.c_double * 8)(0.0, float(bound2), 0.25 * sigma_limit**2,
-                                         float(sigma_limit), 0.0, 0.0, 0.0, 0.0)
-        b = np.array([rows, n2, _address(self.op_t), _address(scratch.x),
-                      _address(scratch.z), _address(scratch.y), n_sig, _address(self.s_t),
-                      _address(scratch.sigma[0]), _address(scratch.sigma[1]),
-                      ctypes.addressof(self.res), self.nc], dtype=np.int64)
-        assert b.size == _P_LEN
-        self._block = b
-        self.block = _address(b)
+        self.res = (ctypes.c_double * 11)(0.0, float(bound2), 0.25 * sigma_limit**2,
+                                          float(sigma_limit))
+        self.plan = (ctypes.c_int64 * _P_LEN)(
+            rows, n2, _address(self.op_t), _address(scratch.x), _address(scratch.z),
+            _address(scratch.y), n_sig, _address(self.s_t), _address(scratch.sigma[0]),
+            _address(scratch.sigma[1]), ctypes.addressof(self.res), self.nc, -1)
+        self.block = ctypes.addressof(self.plan)
         self.fn: Callable[..., int] = _HELD_CHUNK
         self.y = scratch.y[:rows]
         self.y_block = scratch.y[: rows - n].reshape(self.k, n)
@@ -208,7 +209,10 @@ class HeldChunkPlan:
             raise ValueError(f"sel: -1, 0 or 1, got {sel}")
         sc.x[:] = xv
         sc.x_of = None
-        refused = bool(self.fn(self.block, float(u), float(amp), float(phase), int(sel)))
+        res = self.res
+        res[R_U], res[R_AMP], res[R_PHASE] = float(u), float(amp), float(phase)
+        self.plan[P_SEL] = int(sel)
+        refused = bool(self.fn(self.block))
         sigma = sc.sigma[sel].copy() if sel >= 0 else None
         return (self.y.copy(), sc.x.copy(), sigma, self.res[0] if sel >= 0 else math.nan,
                 refused)

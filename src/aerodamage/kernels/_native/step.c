@@ -45,9 +45,12 @@ enum {
     P_ST,         /* double[n * n_sig]: S transposed */
     P_SIG0,       /* double[n_sig]: σ buffer 0 */
     P_SIG1,       /* double[n_sig]: σ buffer 1 */
-    P_RES,        /* double[8]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
-                     [3] SIGMA_LIMIT, [4 .. 3 + nc] the weights w_p (nc = 4); out: [0] max σ */
+    P_RES,        /* double[11]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
+                     [3] SIGMA_LIMIT, [4 .. 3 + nc] the weights w_p (nc = 4), [8] u,
+                     [9] amp, [10] phase (of this call); out: [0] max σ */
     P_NC,         /* nc: 1 (an exact operator), 4 (Hermite: Op = [Φ_0 .. Φ_3] side by side) */
+    P_SEL,        /* (of this call) -1: no stresses (not the last chunk of its segment);
+                     0 / 1: σ into buffer P_SIG0 / P_SIG1 */
     P_LEN
 };
 
@@ -145,18 +148,19 @@ AD_CLONES static double max_lanes(const double *restrict s, int64_t n)
     return m;
 }
 
-/* One chunk of the held-q step (see the top of this file). sigma_out: -1 = no stresses
- * (not the last chunk of its segment), 0 / 1 = compute σ into buffer P_SIG0 / P_SIG1.
- * Returns 0, or 1 when the stresses are refused (beyond SIGMA_LIMIT, NaN or inf). */
-AD_EXPORT int64_t ad_held_chunk(const int64_t *plan, double u, double amp, double phase,
-                                int64_t sigma_out)
+/* One chunk of the held-q step (see the top of this file), its scalars in the plan (u,
+ * amp, phase in res[8..10], sel in plan[P_SEL]: ctypes converts a Python float argument at
+ * ~0.1-0.3 us, a store into a ctypes array costs less). Returns 0, or 1 when the stresses
+ * are refused (beyond SIGMA_LIMIT, NaN or inf). */
+AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
 {
     const int64_t rows = plan[P_ROWS], n2 = plan[P_N2], m = n2 + 3;
     double *x = (double *)(intptr_t)plan[P_X];
     double *z = (double *)(intptr_t)plan[P_Z];
     double *y = (double *)(intptr_t)plan[P_Y];
     double *res = (double *)(intptr_t)plan[P_RES];
-    const int64_t nc = plan[P_NC];
+    const int64_t nc = plan[P_NC], sigma_out = plan[P_SEL];
+    const double u = res[8], amp = res[9], phase = res[10];
 
     /* z = [x_0; u; c_0; s_0], c_0 = amp sin(ω t_0), s_0 = -amp cos(ω t_0): the same
      * expressions (and libm) as the numpy branch, so z is bit for bit its z */
