@@ -334,7 +334,7 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None,
                   mt, "const"),
                  ("multi-threaded BLAS host, q_inf every step", mt, "sine")]
     if tw is not None:
-        rows += [(f"numpy twins ({tw['kernels']}), start values", tw, "const"),
+        rows += [(f"{tw['kernels']}, start values", tw, "const"),
                  ("numpy twins, q_inf every step", tw, "sine")]
     for name, d, regime in rows:
         e, p = d[f"empty_{regime}"], d[f"plate_{regime}"]
