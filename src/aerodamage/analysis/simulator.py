@@ -1327,24 +1327,32 @@ class Simulator:
         cycles = s.cycles
         top = s.top
         envelope = np.zeros(eta.shape[1])
+        # the compiled count (kernels/_native/count.c) where present, bound to the
+        # operator (cached with it); else numpy's twin
+        native = modal_count.native_available()
+        counter = self._counter(s) if native else None
         i = 0
         while i < n_t - 1:  # pieces sharing their boundary row
             j = min(n_t - 1, i + rows)
             piece = eta[i:j + 1]
-            bounds = modal_count.block_bounds(piece) if piece.shape[0] >= 3 else None
+            bounds: modal_count.BlockBounds | modal_count.NativeBounds | None = None
+            if counter is not None:
+                bounds = counter.bounds(piece)
+            elif piece.shape[0] >= 3:
+                bounds = modal_count.block_bounds(piece)
             env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
             np.maximum(envelope, env_mode, out=envelope)
             subset, env = self._counted(s, piece.shape[0], env_mode, total)
             carried = rising
             added, rising = modal_count.count_block(
                 piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
-                bounds=bounds, subset=subset)
+                bounds=bounds, subset=subset, native=native, counter=counter)
             if subset is not None and env is not None:  # a posteriori: the skipped signals
                 late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
                 if late.size:
                     more, r2 = modal_count.count_block(
                         piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
-                        bounds=bounds, subset=late)
+                        bounds=bounds, subset=late, native=native, counter=counter)
                     added = added + more
                     rising[late] = r2[late]
             total = total + added
@@ -1353,8 +1361,13 @@ class Simulator:
                 if top < 0 or peak > (1.0 + TOP_SWITCH) * total[top]:
                     # the first of those within TOP_TIE of the most (ties: mirror points)
                     top = int(np.argmax(total >= (1.0 - TOP_TIE) * peak))
-                turns, rising[top] = modal_count.count_reversals(piece @ sig2[top],
-                                                                 bool(carried[top]))
+                if counter is not None:  # compiled: σ as the count sums it
+                    turns, rising[top] = counter.reversals(
+                        piece, top, bool(carried[top]),
+                        bounds if isinstance(bounds, modal_count.NativeBounds) else None)
+                else:
+                    turns, rising[top] = modal_count.count_reversals(piece @ sig2[top],
+                                                                     bool(carried[top]))
                 cycles += self.settings.time_scale * 0.5 * turns
             s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share
             i = j
@@ -1414,6 +1427,15 @@ class Simulator:
         if hit is None:
             sig2, joint = self._ops(s)[1:]
             hit = self._cache.put(key, joint[:, sig2.shape[1]:].max(axis=0))
+        return hit
+
+    def _counter(self, s: SimulatorState) -> modal_count.NativeCounter:
+        """The compiled count bound to the count's operator [σ2 | |σ2|] (its transpose and
+        addresses; ``modal_count.NativeCounter``), cached with the operators."""
+        key = ("native-counter", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache.put(key, modal_count.NativeCounter(self._ops(s)[2]))
         return hit
 
     def _late(self, n_t: int, env: FloatArray, subset: NDArray[np.intp],

@@ -48,20 +48,36 @@ The bounds carry a relative margin far above round-off (``MARGIN`` of the envelo
 proof never depends on the last bits; a signal with a plateau (two equal consecutive
 samples) in an evaluated interval is counted from its whole block (exact kernel semantics).
 The answer does not depend on ``stride`` (only the cost does), which the tests check.
+
+The compiled count
+------------------
+Where the compiled library is present (``kernels/_native``, ``count.c``), :func:`count_block`
+and :func:`count_signal_reversals` run in C, one call per block (:func:`native_bounds` computes
+the bounds in C beforehand when the caller needs the envelope first): the same method per
+signal with early exits (envelope screen, coarse stresses, the interval bounds only where
+the coarse values come near p_min, every row only of the intervals that signal needs), on
+the stresses σ_t = Σ_m η_t,m S_m summed in the mode order, so that every decision is the
+dense kernel's on those numbers. The numpy functions here are its reference twin (``native
+=False``, or ``AERODAMAGE_NATIVE=0``): the two agree to round-off (the stresses are summed
+in another order), ``tests/test_native_count.py``.
 """
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _native
 from .rainflow import peak_damage
 
-__all__ = ["MARGIN", "STRIDE", "BlockBounds", "block_bounds", "count_block", "count_reversals",
-           "damage_threshold", "joint_operator"]
+__all__ = ["MARGIN", "STRIDE", "BlockBounds", "NativeBounds", "NativeCounter", "block_bounds",
+           "count_block", "count_reversals", "count_signal_reversals", "damage_threshold",
+           "joint_operator", "native_available", "native_bounds"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -235,8 +251,9 @@ def _peaks(eta: FloatArray, s: FloatArray, c: NDArray[np.intp], need: BoolArray,
 
 def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent: float,
                 sigma_ref: float, endurance: float, *, stride: int = STRIDE,
-                bounds: BlockBounds | None = None, subset: NDArray[np.intp] | None = None
-                ) -> tuple[FloatArray, BoolArray]:
+                bounds: BlockBounds | NativeBounds | None = None,
+                subset: NDArray[np.intp] | None = None, native: bool | None = None,
+                counter: NativeCounter | None = None) -> tuple[FloatArray, BoolArray]:
     """One block of the streaming count of the signals σ = η @ Sᵀ (module docstring).
 
     eta : (n_t, n) modal amplitudes, row 0 the last sample of the previous block (or the
@@ -245,17 +262,30 @@ def count_block(eta: FloatArray, joint: FloatArray, rising: BoolArray, exponent:
         whether each signal rose into row 0 (its last non-zero difference before it was
         > 0); exponent m, sigma_ref σ_ref [Pa], endurance [Pa]: the law (``DamageLaw``);
         stride >= 1: coarse sample spacing (cost only); bounds: :func:`block_bounds` of
-        eta with this stride, if already computed; subset: the signals to count (None:
-        all); the others add 0 and keep ``rising``.
+        eta with this stride, if already computed (a :class:`NativeBounds` for the compiled
+        count, a :class:`BlockBounds` for numpy's; the other kind is recomputed); subset:
+        the signals to count (None: all); the others add 0 and keep ``rising``; native: the
+        compiled count (None: where the library is present; False: numpy's); counter: a
+        :class:`NativeCounter` of this ``joint`` for the compiled count (build it once per
+        operator: it caches the float32 screen; else one without it is made per call).
 
     Returns (n_sig,) the damage sum the block adds (Σ f, as ``rainflow.stream_count_dense``)
     and whether each signal rises into the last row (carry it to the next block).
     """
     n_t, n = eta.shape
     n_sig = joint.shape[0]
-    added = np.zeros(n_sig)
     if n_t < 2 or n_sig == 0:
-        return added, rising.copy()
+        return np.zeros(n_sig), rising.copy()
+    if native is not False and _count_lib() is not None:
+        if counter is not None and counter.joint.shape == joint.shape:
+            return counter.count(eta, rising, exponent, sigma_ref, endurance, stride=stride,
+                                 bounds=bounds if isinstance(bounds, NativeBounds) else None,
+                                 subset=subset)
+        return _count_native(eta, joint, rising, (exponent, sigma_ref, endurance), stride,
+                             bounds if isinstance(bounds, NativeBounds) else None, subset)
+    if isinstance(bounds, NativeBounds):
+        bounds = None
+    added = np.zeros(n_sig)
     law = (exponent, sigma_ref, endurance)
     p_min = damage_threshold(sigma_ref, endurance)
     strict = endurance <= sigma_ref  # f(p) > 0 iff p > σ_ref, else iff p >= endurance
@@ -332,3 +362,272 @@ def joint_operator(sig2: FloatArray) -> FloatArray:
     """[S | |S|] (n_sig, 2n): a stress operator and its absolute values side by side, the
     operator argument of :func:`count_block` (cache it with the operator)."""
     return np.ascontiguousarray(np.hstack([sig2, np.abs(sig2)]))
+
+
+# -------------------------------------------------------------------- the compiled count --
+
+_I64, _F64, _PTR, _U8 = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p, ctypes.c_uint8
+_LIB: dict[str, Any] = {}
+
+
+def _count_lib() -> Any:
+    """The library with count.c's functions typed (argtypes set once), or None."""
+    if "lib" not in _LIB:
+        lib = _native.library()
+        if lib is not None and not hasattr(lib, "ad_count_block"):
+            lib = None
+        if lib is not None:
+            lib.ad_count_work_size.argtypes = [_I64, _I64, _I64]
+            lib.ad_count_work_size.restype = _I64
+            lib.ad_count_bounds.argtypes = [_I64, _I64, _PTR, _I64, _PTR, _I64, _PTR]
+            lib.ad_count_bounds.restype = _I64
+            lib.ad_count_block.argtypes = [
+                _I64, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64, _PTR,  # block, screen
+                _F64, _F64, _F64, _I64, _PTR, _I64, _I64, _PTR, _PTR]  # law, work, outputs
+            lib.ad_count_block.restype = _I64
+            lib.ad_count_reversals.argtypes = [_I64, _I64, _PTR, _PTR, _U8, _PTR, _PTR, _I64,
+                                               _I64]
+            lib.ad_count_reversals.restype = _I64
+        _LIB["lib"] = lib
+    return _LIB["lib"]
+
+
+def native_available() -> bool:
+    """Whether :func:`count_block` and :func:`count_signal_reversals` run compiled."""
+    return _count_lib() is not None
+
+
+def _addr(a: NDArray[Any]) -> int:
+    return int(a.__array_interface__["data"][0])
+
+
+def _f64(a: NDArray[Any], shape: tuple[int, ...], what: str) -> FloatArray:
+    """``a`` as a C-contiguous float64 array of ``shape`` (a copy only if needed)."""
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    if out.shape != shape:
+        raise ValueError(f"{what}: shape {out.shape}, expected {shape}")
+    return out
+
+
+@dataclass(slots=True)
+class NativeBounds:
+    """The compiled count's bounds of one block (n_t >= 3, n) with coarse rows every
+    ``stride``: ``work`` (the C layout, count.c; also the count's scratch), ``envelope``
+    (n,) max_t |η_m(t)| <= it (as :attr:`BlockBounds.envelope`, to round-off). Valid only
+    for the block it was made from: ``source`` (the caller's array), ``eta`` (its C-contiguous
+    float64 data, ``source`` itself unless a copy was needed) at ``eta_addr``."""
+
+    n_t: int
+    n: int
+    stride: int
+    work: FloatArray
+    envelope: FloatArray
+    source: FloatArray
+    eta: FloatArray
+    eta_addr: int
+    work_addr: int
+
+
+def _make_bounds(lib: Any, eta: FloatArray, stride: int) -> NativeBounds | None:
+    """:class:`NativeBounds` of ``eta`` (n_t, n) by ``ad_count_bounds`` (None: n_t < 3)."""
+    source = eta
+    if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
+        eta = np.ascontiguousarray(eta, dtype=np.float64)
+    if eta.ndim != 2 or eta.shape[1] < 1:
+        raise ValueError(f"eta: shape {eta.shape}, expected (n_t, n)")
+    n_t, n = eta.shape
+    if n_t < 3:
+        return None
+    size = int(lib.ad_count_work_size(n_t, n, int(stride)))
+    if size <= 0:
+        raise ValueError(f"bad block {eta.shape} or stride {stride}")
+    buf = np.empty(size + n)  # the work, then the envelope
+    addr, eta_addr = _addr(buf), _addr(eta)
+    code = lib.ad_count_bounds(n_t, n, eta_addr, int(stride), addr, size, addr + 8 * size)
+    if code < 0:  # pragma: no cover - sizes were checked above
+        raise RuntimeError(f"ad_count_bounds failed ({code})")
+    return NativeBounds(n_t, n, int(stride), buf[:size], buf[size:], source, eta, eta_addr,
+                        addr)
+
+
+class NativeCounter:
+    """The compiled count (count.c) bound to one stress operator: ``joint`` [S | |S|]
+    (n_sig, 2n) and its transpose, their addresses cached (build one per operator and keep
+    it with it: a call then costs a few us of ctypes on top of the C).
+
+    Every method checks the shapes, dtypes and contiguity of what it is given (or copies),
+    and count.c checks the sizes and indices again, so no input reaches memory outside its
+    arrays."""
+
+    def __init__(self, joint: FloatArray, *, screen: bool = True) -> None:
+        """joint (n_sig, 2n); screen: build the float32 screen (``screen32``: S rounded to
+        nearest and |S| rounded up, transposed (2n, n_sig), and ``s_max`` >= max |S|; half
+        the memory the screen of every signal reads per block), else the screen runs on the
+        doubles per signal (slower, the same results)."""
+        lib = _count_lib()
+        if lib is None:
+            raise RuntimeError(f"no compiled library: {_native.disabled_reason()}")
+        if joint.ndim != 2 or joint.shape[1] % 2 or joint.shape[1] == 0:
+            raise ValueError(f"joint: shape {joint.shape}, expected (n_sig, 2n)")
+        self._lib = lib
+        self.joint = _f64(joint, joint.shape, "joint")
+        self.n_sig, self.n = self.joint.shape[0], self.joint.shape[1] // 2
+        self.screen32: NDArray[np.float32] | None = None
+        self.s_max = -1.0
+        if screen and self.n_sig:
+            sig = self.joint[:, :self.n]
+            with np.errstate(over="ignore"):
+                s32 = sig.astype(np.float32)
+                a = np.abs(sig)
+                a32 = a.astype(np.float32)
+            a32 = np.where(a32.astype(np.float64) < a, np.nextafter(a32, np.float32(np.inf)),
+                           a32)
+            self.screen32 = np.ascontiguousarray(np.vstack([s32.T, a32.T]))
+            self.s_max = float(a32.max(initial=0.0))
+        self._j = _addr(self.joint)
+        self._sc = _addr(self.screen32) if self.screen32 is not None else 0
+        # the last directions returned and their address: passed back as the next block's
+        # (the streaming case), they need no new address look-up
+        self._last: tuple[BoolArray, int] | None = None
+
+    def bounds(self, eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
+        """:class:`NativeBounds` of ``eta`` (n_t, n); None for n_t < 3 (no bounds)."""
+        if eta.ndim != 2 or eta.shape[1] != self.n:
+            raise ValueError(f"eta: shape {eta.shape}, expected (n_t, {self.n})")
+        return _make_bounds(self._lib, eta, stride)
+
+    def _block(self, eta: FloatArray, stride: int, bounds: NativeBounds | None
+               ) -> tuple[int, int, FloatArray, int, int]:
+        """(n_t, the address of eta's data, the work, its address, whether it holds the
+        bounds): from ``bounds`` when it was made from this very ``eta``, else checked (eta
+        copied if not C-contiguous float64; then ``work`` keeps the copy alive) and a
+        fresh work."""
+        n = self.n
+        if bounds is not None and bounds.source is eta and bounds.n == n \
+                and bounds.stride == stride:
+            return bounds.n_t, bounds.eta_addr, bounds.work, bounds.work_addr, 1
+        if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
+            eta = np.ascontiguousarray(eta, dtype=np.float64)
+        if eta.ndim != 2 or eta.shape[1] != n or eta.shape[0] < 1:
+            raise ValueError(f"eta: shape {eta.shape}, expected (n_t, {n})")
+        n_t = eta.shape[0]
+        size = int(self._lib.ad_count_work_size(n_t, n, stride)) if n_t >= 2 else 0
+        if size < 0:
+            raise ValueError(f"bad block {eta.shape} or stride {stride}")
+        work = np.empty(max(size, 1) + eta.size)  # the work, then a copy of eta
+        work[size:size + eta.size] = eta.reshape(-1)
+        addr = _addr(work)
+        return n_t, addr + 8 * size, work[:max(size, 1)], addr, 0
+
+    def _pool(self, subset: NDArray[np.intp]) -> tuple[NDArray[np.int64], int]:
+        """The subset as int64 indices (checked) and its size (an empty one: a dummy
+        index, size 0)."""
+        pool = np.ascontiguousarray(subset, dtype=np.int64).reshape(-1)
+        if pool.size and (int(pool.min()) < 0 or int(pool.max()) >= self.n_sig):
+            raise IndexError("subset: index out of range")
+        if pool.size == 0:
+            return np.zeros(1, dtype=np.int64), 0
+        return pool, pool.size
+
+    def count(self, eta: FloatArray, rising: BoolArray, exponent: float, sigma_ref: float,
+              endurance: float, *, stride: int = STRIDE, bounds: NativeBounds | None = None,
+              subset: NDArray[np.intp] | None = None) -> tuple[FloatArray, BoolArray]:
+        """:func:`count_block` of ``eta`` (n_t, n) through this operator -> (added (n_sig,),
+        rising out (n_sig,)). ``bounds``: :meth:`bounds` of this eta and stride (used when
+        made from this very array, else computed here)."""
+        n, n_sig = self.n, self.n_sig
+        stride = int(stride)
+        if stride < 1:
+            raise ValueError(f"stride {stride} < 1")
+        n_t, eta_addr, work, work_addr, have = self._block(eta, stride, bounds)
+        rise_in = rising
+        if not (rise_in.dtype == np.bool_ and rise_in.flags.c_contiguous):
+            rise_in = np.ascontiguousarray(rising, dtype=np.bool_)
+        if rise_in.shape != (n_sig,):
+            raise ValueError(f"rising: shape {rise_in.shape}, expected ({n_sig},)")
+        if n_t < 2 or n_sig == 0:
+            return np.zeros(n_sig), rise_in.copy()
+        last = self._last
+        rise_addr = last[1] if last is not None and last[0] is rise_in else _addr(rise_in)
+        pool, k = (None, 0) if subset is None else self._pool(subset)
+        sub = 0 if pool is None else _addr(pool)
+        # one buffer for the outputs, added (n_sig doubles) then the directions (n_sig
+        # bytes), both views of it; ad_count_block writes all of them (0 and rising[i] for
+        # the signals not counted)
+        out = np.empty(9 * n_sig, dtype=np.uint8)
+        o = _addr(out)
+        added = out[:8 * n_sig].view(np.float64)
+        rise_out = out[8 * n_sig:].view(np.bool_)
+        code = self._lib.ad_count_block(
+            n_t, n, eta_addr, n_sig, self._j, self._sc, self.s_max, rise_addr, k, sub,
+            float(exponent), float(sigma_ref), float(endurance), stride, work_addr,
+            work.size, have, o, o + 8 * n_sig)
+        if code < 0:  # pragma: no cover - the arguments were checked above
+            raise RuntimeError(f"ad_count_block failed ({code})")
+        self._last = (rise_out, o + 8 * n_sig)
+        return added, rise_out
+
+    def reversals(self, eta: FloatArray, i: int, rising: bool,
+                  bounds: NativeBounds | None = None) -> tuple[int, bool]:
+        """:func:`count_reversals` of signal ``i``'s stresses σ = η Sᵢ over the block ``eta``
+        (n_t, n) from the carried direction ``rising`` -> (reversals, rising into the last
+        row); σ summed as :meth:`count` sums it (from the bounds' transposed η when
+        ``bounds`` were made from this very array)."""
+        if not 0 <= int(i) < self.n_sig:
+            raise IndexError(f"signal {i} of {self.n_sig}")
+        row = self.joint[int(i), :self.n]
+        out = np.zeros(1, dtype=np.uint8)
+        if bounds is not None and bounds.source is eta and bounds.n == self.n:
+            turns = self._lib.ad_count_reversals(
+                bounds.n_t, self.n, bounds.eta_addr, _addr(row), int(bool(rising)),
+                _addr(out), bounds.work_addr, bounds.work.size, bounds.stride)
+        else:
+            e = _f64(eta, (eta.shape[0], self.n), "eta") if eta.ndim == 2 else _f64(
+                eta, (0, self.n), "eta")
+            if e.shape[0] < 1:
+                return 0, bool(rising)
+            turns = self._lib.ad_count_reversals(e.shape[0], self.n, _addr(e), _addr(row),
+                                                 int(bool(rising)), _addr(out), 0, 0, 1)
+        if turns < 0:  # pragma: no cover - the arguments were checked above
+            raise RuntimeError(f"ad_count_reversals failed ({turns})")
+        return int(turns), bool(out[0])
+
+
+def native_bounds(eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
+    """:class:`NativeBounds` of ``eta`` (n_t >= 3, n) (None: no compiled library, or
+    n_t < 3)."""
+    lib = _count_lib()
+    if lib is None or eta.ndim != 2 or eta.shape[0] < 3 or eta.shape[1] < 1:
+        return None
+    return _make_bounds(lib, eta, stride)
+
+
+def _count_native(eta: FloatArray, joint: FloatArray, rising: BoolArray,
+                  law: tuple[float, float, float], stride: int, bounds: NativeBounds | None,
+                  subset: NDArray[np.intp] | None) -> tuple[FloatArray, BoolArray]:
+    """:func:`count_block` by ``ad_count_block`` (count.c) through a :class:`NativeCounter`
+    of ``joint`` (without the float32 screen: not worth building for one block)."""
+    if joint.ndim != 2 or joint.shape[1] != 2 * eta.shape[1]:
+        raise ValueError(f"joint: shape {joint.shape}, expected (n_sig, {2 * eta.shape[1]})")
+    counter = NativeCounter(joint, screen=False)
+    return counter.count(eta, rising, *law, stride=stride, bounds=bounds, subset=subset)
+
+
+def count_signal_reversals(eta: FloatArray, s: FloatArray, rising: bool,
+                           native: bool | None = None) -> tuple[int, bool]:
+    """:func:`count_reversals` of the signal σ = η @ s (eta (n_t, n), s (n,)): compiled where
+    the library is present (σ summed as the compiled count sums it, so its direction agrees
+    with :func:`count_block`'s bit for bit), else numpy's. (:meth:`NativeCounter.reversals`
+    does the same for a signal of the counter's operator, faster with the block's bounds.)"""
+    lib = None if native is False else _count_lib()
+    if lib is None or eta.ndim != 2 or eta.shape[0] < 1 or eta.shape[1] < 1:
+        return count_reversals(eta @ s, rising)
+    n_t, n = eta.shape
+    eta = _f64(eta, (n_t, n), "eta")
+    s = _f64(s, (n,), "s")
+    out = np.zeros(1, dtype=np.uint8)
+    turns = int(lib.ad_count_reversals(n_t, n, _addr(eta), _addr(s), int(bool(rising)),
+                                       _addr(out), 0, 0, 1))
+    if turns < 0:  # pragma: no cover - the shapes were checked above
+        raise RuntimeError(f"ad_count_reversals failed ({turns})")
+    return turns, bool(out[0])
