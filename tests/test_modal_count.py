@@ -27,10 +27,11 @@ def _reference(hist: np.ndarray, law: DamageLaw) -> tuple[np.ndarray, np.ndarray
 
 
 def _stream(eta: np.ndarray, sig2: np.ndarray, cuts: np.ndarray, law: DamageLaw,
-            stride: int) -> tuple[np.ndarray, np.ndarray]:
+            stride: int, native: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Count σ = η sig2ᵀ block by block as the Simulator does (blocks share one row, the
-    directions carried): the damage by ``count_block``, the cycles as half the reversals of
-    ``count_reversals``; the history starts falling into its first row."""
+    directions carried): the damage by ``count_block`` (compiled where present, or numpy's
+    with native=False), the cycles as half the reversals of ``count_reversals``; the history
+    starts falling into its first row."""
     rising = np.zeros(sig2.shape[0], dtype=bool)
     rev_dir = rising.copy()
     damage = np.zeros(sig2.shape[0])
@@ -41,7 +42,8 @@ def _stream(eta: np.ndarray, sig2: np.ndarray, cuts: np.ndarray, law: DamageLaw,
         if j <= i:
             continue
         a, rising = modal_count.count_block(eta[i:j + 1], joint, rising, law.exponent,
-                                            law.sigma_ref, law.endurance, stride=stride)
+                                            law.sigma_ref, law.endurance, stride=stride,
+                                            native=native)
         sigma = eta[i:j + 1] @ sig2.T
         for k in range(sig2.shape[0]):
             turns, rev_dir[k] = modal_count.count_reversals(sigma[:, k], bool(rev_dir[k]))
@@ -70,13 +72,15 @@ def _histories(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(valley, sig2), (ties, np.eye(12))]
 
 
+@pytest.mark.parametrize("native", [None, False])
 @pytest.mark.parametrize("seed", range(6))
-def test_streamed_count_equals_the_count_of_the_whole_history(seed: int) -> None:
+def test_streamed_count_equals_the_count_of_the_whole_history(seed: int,
+                                                              native: bool | None) -> None:
     """However the history is cut into blocks and whatever the coarse stride, the increments
     add up to the rainflow damage of the whole history, and half the reversals to its
     rainflow cycles: nothing straddling a cut is lost or counted twice, no peak between
     coarse rows is missed. (The history starts at a trough entered falling: its first range
-    counts as the first reversal's.)"""
+    counts as the first reversal's.) Both the compiled count (where present) and numpy's."""
     rng = np.random.default_rng(seed)
     law = DamageLaw(sigma_ref=0.5 if seed % 2 else 0.0, endurance=0.0 if seed < 3 else 1.0)
     for eta, sig2 in _histories(rng):
@@ -86,7 +90,7 @@ def test_streamed_count_equals_the_count_of_the_whole_history(seed: int) -> None
         n_t = hist.shape[0]
         for cuts, stride in ((rng.integers(1, n_t - 1, 30), 16), (np.arange(1, n_t - 1), 4),
                              (np.array([n_t // 2]), 1), (np.array([7, 300]), 37)):
-            total, cycles = _stream(eta, sig2, cuts, law, stride)
+            total, cycles = _stream(eta, sig2, cuts, law, stride, native)
             np.testing.assert_allclose(total, whole, rtol=1e-11, atol=1e-12 * whole.max())
             np.testing.assert_allclose(cycles, counts, rtol=0.0, atol=1e-9)
 
