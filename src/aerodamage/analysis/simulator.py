@@ -1407,8 +1407,7 @@ class Simulator:
         hi = float(self._abs_col_max(s) @ env_mode) - law.sigma_ref  # >= the largest - σ_ref
         if hi <= 0.0 or (lo / hi) ** law.exponent >= 0.25 * eps:
             return None, None  # every signal that can add damage stays
-        sig2, joint = self._ops(s)[1:]
-        env = joint[:, sig2.shape[1]:] @ env_mode
+        env = self._abs_sig2(s) @ env_mode
         bound = self._damage_bound(n_t, env)
         top = float(bound.max(initial=0.0))
         if top == 0.0:
@@ -1425,8 +1424,17 @@ class Simulator:
         key = ("abs-col-max", s.token)
         hit = self._cache.get(key)
         if hit is None:
+            hit = self._cache.put(key, self._abs_sig2(s).max(axis=0))
+        return hit
+
+    def _abs_sig2(self, s: SimulatorState) -> FloatArray:
+        """(n_sig, n) |σ2|, C-contiguous (cached: :meth:`_counted`'s envelopes are one
+        contiguous GEMV with it, half the memory of the joint operator's strided half)."""
+        key = ("abs-sig2", s.token)
+        hit = self._cache.get(key)
+        if hit is None:
             sig2, joint = self._ops(s)[1:]
-            hit = self._cache.put(key, joint[:, sig2.shape[1]:].max(axis=0))
+            hit = self._cache.put(key, np.ascontiguousarray(joint[:, sig2.shape[1]:]))
         return hit
 
     def _counter(self, s: SimulatorState) -> modal_count.NativeCounter:

@@ -415,7 +415,9 @@ class NativeBounds:
     ``stride``: ``work`` (the C layout, count.c; also the count's scratch), ``envelope``
     (n,) max_t |η_m(t)| <= it (as :attr:`BlockBounds.envelope`, to round-off). Valid only
     for the block it was made from: ``source`` (the caller's array), ``eta`` (its C-contiguous
-    float64 data, ``source`` itself unless a copy was needed) at ``eta_addr``."""
+    float64 data, ``source`` itself unless a copy was needed) at ``eta_addr``; made by a
+    :class:`NativeCounter` (``owner``, generation ``gen``), its work is the counter's and
+    valid until the counter's next :meth:`NativeCounter.bounds` (the counter checks)."""
 
     n_t: int
     n: int
@@ -426,10 +428,16 @@ class NativeBounds:
     eta: FloatArray
     eta_addr: int
     work_addr: int
+    owner: object = None
+    gen: int = 0
 
 
-def _make_bounds(lib: Any, eta: FloatArray, stride: int) -> NativeBounds | None:
-    """:class:`NativeBounds` of ``eta`` (n_t, n) by ``ad_count_bounds`` (None: n_t < 3)."""
+def _make_bounds(lib: Any, eta: FloatArray, stride: int,
+                 reuse: tuple[FloatArray, int] | None = None
+                 ) -> tuple[NativeBounds | None, tuple[FloatArray, int] | None]:
+    """:class:`NativeBounds` of ``eta`` (n_t, n) by ``ad_count_bounds`` (None: n_t < 3), in
+    the work buffer ``reuse`` (array, address) if it is large enough, else a new one; ->
+    (the bounds, the buffer used)."""
     source = eta
     if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
         eta = np.ascontiguousarray(eta, dtype=np.float64)
@@ -437,17 +445,20 @@ def _make_bounds(lib: Any, eta: FloatArray, stride: int) -> NativeBounds | None:
         raise ValueError(f"eta: shape {eta.shape}, expected (n_t, n)")
     n_t, n = eta.shape
     if n_t < 3:
-        return None
+        return None, reuse
     size = int(lib.ad_count_work_size(n_t, n, int(stride)))
     if size <= 0:
         raise ValueError(f"bad block {eta.shape} or stride {stride}")
-    buf = np.empty(size + n)  # the work, then the envelope
-    addr, eta_addr = _addr(buf), _addr(eta)
+    if reuse is None or reuse[0].size < size + n:
+        buf = np.empty(size + n)  # the work, then the envelope
+        reuse = (buf, _addr(buf))
+    buf, addr = reuse
+    eta_addr = _addr(eta)
     code = lib.ad_count_bounds(n_t, n, eta_addr, int(stride), addr, size, addr + 8 * size)
     if code < 0:  # pragma: no cover - sizes were checked above
         raise RuntimeError(f"ad_count_bounds failed ({code})")
-    return NativeBounds(n_t, n, int(stride), buf[:size], buf[size:], source, eta, eta_addr,
-                        addr)
+    return NativeBounds(n_t, n, int(stride), buf[:size], buf[size:size + n].copy(), source,
+                        eta, eta_addr, addr), reuse
 
 
 class NativeCounter:
@@ -489,12 +500,29 @@ class NativeCounter:
         # the last directions returned and their address: passed back as the next block's
         # (the streaming case), they need no new address look-up
         self._last: tuple[BoolArray, int] | None = None
+        self._buf: tuple[FloatArray, int] | None = None  # the bounds' work (reused)
+        self._gen = 0  # bounds made so far
+        self._rev = np.zeros(1, dtype=np.uint8)  # reversals: the direction out
+        self._rev_addr = _addr(self._rev)
 
     def bounds(self, eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
-        """:class:`NativeBounds` of ``eta`` (n_t, n); None for n_t < 3 (no bounds)."""
+        """:class:`NativeBounds` of ``eta`` (n_t, n); None for n_t < 3 (no bounds). Its work
+        is this counter's buffer (reused: a fresh one per block costs page faults), valid
+        until the next call (:meth:`count` and :meth:`reversals` check, and recompute
+        otherwise)."""
         if eta.ndim != 2 or eta.shape[1] != self.n:
             raise ValueError(f"eta: shape {eta.shape}, expected (n_t, {self.n})")
-        return _make_bounds(self._lib, eta, stride)
+        self._gen += 1
+        b, self._buf = _make_bounds(self._lib, eta, stride, self._buf)
+        if b is not None:
+            b.owner, b.gen = self, self._gen
+        return b
+
+    def _valid(self, bounds: NativeBounds | None, eta: FloatArray, stride: int) -> bool:
+        """Whether ``bounds`` hold for this ``eta`` (the very array) and stride (and, if made
+        by this counter, are its latest)."""
+        return bounds is not None and bounds.source is eta and bounds.n == self.n \
+            and bounds.stride == stride and (bounds.owner is not self or bounds.gen == self._gen)
 
     def _block(self, eta: FloatArray, stride: int, bounds: NativeBounds | None
                ) -> tuple[int, int, FloatArray, int, int]:
@@ -503,8 +531,7 @@ class NativeCounter:
         copied if not C-contiguous float64; then ``work`` keeps the copy alive) and a
         fresh work."""
         n = self.n
-        if bounds is not None and bounds.source is eta and bounds.n == n \
-                and bounds.stride == stride:
+        if bounds is not None and self._valid(bounds, eta, stride):
             return bounds.n_t, bounds.eta_addr, bounds.work, bounds.work_addr, 1
         if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
             eta = np.ascontiguousarray(eta, dtype=np.float64)
@@ -573,21 +600,22 @@ class NativeCounter:
         (n_t, n) from the carried direction ``rising`` -> (reversals, rising into the last
         row); σ summed as :meth:`count` sums it (from the bounds' transposed η when
         ``bounds`` were made from this very array)."""
-        if not 0 <= int(i) < self.n_sig:
+        i = int(i)
+        if not 0 <= i < self.n_sig:
             raise IndexError(f"signal {i} of {self.n_sig}")
-        row = self.joint[int(i), :self.n]
-        out = np.zeros(1, dtype=np.uint8)
-        if bounds is not None and bounds.source is eta and bounds.n == self.n:
+        row = self._j + 16 * self.n * i  # S_i: row i of joint (2n doubles), its first half
+        out = self._rev
+        if bounds is not None and self._valid(bounds, eta, bounds.stride):
             turns = self._lib.ad_count_reversals(
-                bounds.n_t, self.n, bounds.eta_addr, _addr(row), int(bool(rising)),
-                _addr(out), bounds.work_addr, bounds.work.size, bounds.stride)
+                bounds.n_t, self.n, bounds.eta_addr, row, int(bool(rising)), self._rev_addr,
+                bounds.work_addr, bounds.work.size, bounds.stride)
         else:
             e = _f64(eta, (eta.shape[0], self.n), "eta") if eta.ndim == 2 else _f64(
                 eta, (0, self.n), "eta")
             if e.shape[0] < 1:
                 return 0, bool(rising)
-            turns = self._lib.ad_count_reversals(e.shape[0], self.n, _addr(e), _addr(row),
-                                                 int(bool(rising)), _addr(out), 0, 0, 1)
+            turns = self._lib.ad_count_reversals(e.shape[0], self.n, _addr(e), row,
+                                                 int(bool(rising)), self._rev_addr, 0, 0, 1)
         if turns < 0:  # pragma: no cover - the arguments were checked above
             raise RuntimeError(f"ad_count_reversals failed ({turns})")
         return int(turns), bool(out[0])
@@ -599,7 +627,7 @@ def native_bounds(eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
     lib = _count_lib()
     if lib is None or eta.ndim != 2 or eta.shape[0] < 3 or eta.shape[1] < 1:
         return None
-    return _make_bounds(lib, eta, stride)
+    return _make_bounds(lib, eta, stride)[0]
 
 
 def _count_native(eta: FloatArray, joint: FloatArray, rising: BoolArray,

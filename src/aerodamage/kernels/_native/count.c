@@ -493,11 +493,10 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
         for (int64_t q = 0; q < k; q++)
             if (subset[q] < 0 || subset[q] >= n_sig) return CNT_EINDEX;
     const int64_t count = subset ? k : n_sig;
-    /* the outputs of the signals not counted: 0 added, the direction kept */
-    if (subset) {
-        memset(added, 0, (size_t)n_sig * sizeof(double));
-        memcpy(rise_out, rising, (size_t)n_sig);
-    }
+    /* the outputs of the signals not counted: 0 added, the direction kept (the counted
+     * ones' directions are all written below, their damage where they pass the screen) */
+    memset(added, 0, (size_t)n_sig * sizeof(double));
+    if (subset) memcpy(rise_out, rising, (size_t)n_sig);
     law_t law = {exponent, sigma_ref, endurance, sigma_ref > endurance ? sigma_ref : endurance,
                  endurance <= sigma_ref, exponent == (double)(int)exponent && exponent >= 1.0
                                              && exponent <= 64.0};
@@ -578,34 +577,37 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
                 ev[q] = bound_dot(s + n, b.env, n);
             }
         }
+        /* The direction into the last row: the sign of sigma_last - sigma_prev (this file's
+         * sums), else (exactly 0) the last non-zero difference before. Each computed
+         * sigma_t is within n u |S| . |eta_t| <= n u env_i of S . eta_t (u the unit
+         * round-off; env bounds every |eta_m(t)|), and dl within ~2 (n + 1) u env_i of
+         * S . (eta_last - eta_prev) (the float32 screen: the bounds above): where |dl| >
+         * tol the two differences have dl's sign; else (rare) both sums are computed. The
+         * signals whose sign is unclear and those that pass the envelope screen (below
+         * p_min a signal adds exactly 0) are listed without a branch, then handled. */
+        int64_t unclear[CNT_CHUNK], pass[CNT_CHUNK], n_unclear = 0, n_pass = 0;
         for (int64_t q = 0; q < cnt; q++) {
             const int64_t i = subset ? subset[q0 + q] : q0 + q;
-            const double *s = joint + i * n2;
-            /* The direction into the last row: the sign of sigma_last - sigma_prev (this
-             * file's sums), else (exactly 0) the last non-zero difference before. Each
-             * computed sigma_t is within n u |S| . |eta_t| <= n u env_i of S . eta_t (u the
-             * unit round-off; env bounds every |eta_m(t)|), and dl within ~2 (n + 1) u env_i
-             * of S . (eta_last - eta_prev): where |dl| > MARGIN env_i (far above ~4 (n + 1)
-             * u env_i) the two differences have dl's sign. Else both sums are computed. */
             const double tol = use32 ? dl_rel * ev[q] + 2.0 * ev_abs : CNT_MARGIN * ev[q];
-            uint8_t r_end;
-            if (dl[q] > tol) {
-                r_end = 1;
-            } else if (dl[q] < -tol) {
-                r_end = 0;
-            } else {
-                const double sl = row_sigma(s, e_last, n), sp = row_sigma(s, e_prev, n);
-                r_end = sl > sp ? 1 : sl < sp ? 0 : back_scan(s, eta, n_t, n, rising[i], sp);
-            }
-            rise_out[i] = r_end;
-            /* the envelope screen: below p_min the signal adds exactly 0 */
-            if (!law_reach(&law, ev[q] * (1.0 + CNT_MARGIN))) {
-                added[i] = 0.0;
-                continue;
-            }
-            passed++;
-            added[i] = count_signal(&b, s, s + n, ev[q], &law, rising[i], r_end);
+            const int rises = dl[q] > tol, falls = dl[q] < -tol;
+            rise_out[i] = (uint8_t)rises;
+            unclear[n_unclear] = q;
+            n_unclear += !(rises | falls);
+            pass[n_pass] = q;
+            n_pass += law_reach(&law, ev[q] * (1.0 + CNT_MARGIN));
         }
+        for (int64_t u = 0; u < n_unclear; u++) {
+            const int64_t i = subset ? subset[q0 + unclear[u]] : q0 + unclear[u];
+            const double *s = joint + i * n2;
+            const double sl = row_sigma(s, e_last, n), sp = row_sigma(s, e_prev, n);
+            rise_out[i] = sl > sp ? 1 : sl < sp ? 0 : back_scan(s, eta, n_t, n, rising[i], sp);
+        }
+        for (int64_t u = 0; u < n_pass; u++) {
+            const int64_t q = pass[u], i = subset ? subset[q0 + q] : q0 + q;
+            const double *s = joint + i * n2;
+            added[i] = count_signal(&b, s, s + n, ev[q], &law, rising[i], rise_out[i]);
+        }
+        passed += n_pass;
     }
     return passed;
 }
