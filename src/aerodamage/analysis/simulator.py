@@ -1335,26 +1335,31 @@ class Simulator:
         while i < n_t - 1:  # pieces sharing their boundary row
             j = min(n_t - 1, i + rows)
             piece = eta[i:j + 1]
-            bounds: modal_count.BlockBounds | modal_count.NativeBounds | None = None
-            if counter is not None:
-                bounds = counter.bounds(piece)
-            elif piece.shape[0] >= 3:
-                bounds = modal_count.block_bounds(piece)
-            env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
-            np.maximum(envelope, env_mode, out=envelope)
-            subset, env = self._counted(s, piece.shape[0], env_mode, total)
             carried = rising
-            added, rising = modal_count.count_block(
-                piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
-                bounds=bounds, subset=subset, native=native, counter=counter)
-            if subset is not None and env is not None:  # a posteriori: the skipped signals
-                late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
-                if late.size:
-                    more, r2 = modal_count.count_block(
-                        piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
-                        bounds=bounds, subset=late, native=native, counter=counter)
-                    added = added + more
-                    rising[late] = r2[late]
+            bounds: modal_count.BlockBounds | modal_count.NativeBounds | None
+            if counter is not None and not self.__dict__.get("_count_subsets", False):
+                # one compiled call: the bounds, every signal's count, the top's reversals;
+                # then count_tolerance's screen: the subset's results are those of the full
+                # count (each signal is counted on its own), so skipping is masking (once a
+                # subset was needed, the subset is chosen first: fewer signals to count)
+                added, rising = modal_count.count_block(
+                    piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
+                    native=native, counter=counter)
+                bounds = counter.last
+                env_mode = counter.envelope
+                np.maximum(envelope, env_mode, out=envelope)
+                subset, env = self._counted(s, piece.shape[0], env_mode, total)
+                if subset is not None and env is not None:
+                    self._count_subsets = True
+                    keep = np.zeros(added.size, dtype=bool)
+                    keep[subset] = True
+                    largest = float(added[keep].max(initial=0.0))
+                    keep[self._late(piece.shape[0], env, subset, largest)] = True
+                    added = np.where(keep, added, 0.0)
+                    rising = np.where(keep, rising, carried)
+            else:
+                added, rising, bounds = self._count_screened(s, piece, carried, total,
+                                                             envelope, counter)
             total = total + added
             peak = float(total.max())
             if peak > 0.0:  # the cycles of the most damaged signal, from its stresses
@@ -1378,6 +1383,39 @@ class Simulator:
         s.buffer = (eta[-1:].copy(),)
         s.n_buffered = 1
         return envelope
+
+    def _count_screened(self, s: SimulatorState, piece: FloatArray, carried: NDArray[np.bool_],
+                        total: FloatArray, envelope: FloatArray,
+                        counter: modal_count.NativeCounter | None
+                        ) -> tuple[FloatArray, NDArray[np.bool_],
+                                   modal_count.BlockBounds | modal_count.NativeBounds | None]:
+        """One piece (n_t, n) of :meth:`_count` with count_tolerance's screen first
+        (:meth:`_counted`: the signals to count, then :meth:`_late`'s): numpy's count, or the
+        compiled one once a subset was needed (``counter``); its modal envelope into
+        ``envelope`` (max, in place). -> (added, rising out, the bounds)."""
+        law = self.law
+        joint = self._ops(s)[2]
+        bounds: modal_count.BlockBounds | modal_count.NativeBounds | None = None
+        if counter is not None:
+            bounds = counter.bounds(piece)
+        elif piece.shape[0] >= 3:
+            bounds = modal_count.block_bounds(piece)
+        env_mode = np.abs(piece).max(axis=0) if bounds is None else bounds.envelope
+        np.maximum(envelope, env_mode, out=envelope)
+        subset, env = self._counted(s, piece.shape[0], env_mode, total)
+        native = counter is not None
+        added, rising = modal_count.count_block(
+            piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
+            bounds=bounds, subset=subset, native=native, counter=counter)
+        if subset is not None and env is not None:  # a posteriori: the skipped signals
+            late = self._late(piece.shape[0], env, subset, float(added.max(initial=0.0)))
+            if late.size:
+                more, r2 = modal_count.count_block(
+                    piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
+                    bounds=bounds, subset=late, native=native, counter=counter)
+                added = added + more
+                rising[late] = r2[late]
+        return added, rising, bounds
 
     def _damage_bound(self, n_t: int, env: FloatArray) -> FloatArray:
         """(n_sig,) a bound of the damage each signal can add over a block of n_t samples

@@ -383,7 +383,8 @@ def _count_lib() -> Any:
             lib.ad_count_bounds.restype = _I64
             lib.ad_count_block.argtypes = [
                 _I64, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64, _PTR,  # block, screen
-                _F64, _F64, _F64, _I64, _PTR, _I64, _I64, _PTR, _PTR]  # law, work, outputs
+                _F64, _F64, _F64, _I64, _PTR, _I64, _I64, _PTR, _PTR,  # law, work, outputs
+                _PTR, _I64, _PTR]  # envelope, top
             lib.ad_count_block.restype = _I64
             lib.ad_count_reversals.argtypes = [_I64, _I64, _PTR, _PTR, _U8, _PTR, _PTR, _I64,
                                                _I64]
@@ -504,6 +505,11 @@ class NativeCounter:
         self._gen = 0  # bounds made so far
         self._rev = np.zeros(1, dtype=np.uint8)  # reversals: the direction out
         self._rev_addr = _addr(self._rev)
+        self._hint = -1  # the signal last asked of reversals(): count() does it too
+        self._memo: tuple[Any, ...] | None = None  # (block, signal, rising, turns, rise)
+        #: the bounds the last count() used or made (None for n_t < 3), its envelope (n,)
+        self.last: NativeBounds | None = None
+        self.envelope: FloatArray = np.zeros(self.n)
 
     def bounds(self, eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
         """:class:`NativeBounds` of ``eta`` (n_t, n); None for n_t < 3 (no bounds). Its work
@@ -525,26 +531,27 @@ class NativeCounter:
             and bounds.stride == stride and (bounds.owner is not self or bounds.gen == self._gen)
 
     def _block(self, eta: FloatArray, stride: int, bounds: NativeBounds | None
-               ) -> tuple[int, int, FloatArray, int, int]:
-        """(n_t, the address of eta's data, the work, its address, whether it holds the
-        bounds): from ``bounds`` when it was made from this very ``eta``, else checked (eta
-        copied if not C-contiguous float64; then ``work`` keeps the copy alive) and a
-        fresh work."""
+               ) -> tuple[FloatArray, int, FloatArray, int, int]:
+        """(eta's C-contiguous float64 data (eta itself unless a copy was needed), its
+        address, the work, its address, whether it holds the bounds already): ``bounds``'
+        when they were made from this very ``eta``, else this counter's work buffer (reused;
+        the count fills the bounds in)."""
         n = self.n
         if bounds is not None and self._valid(bounds, eta, stride):
-            return bounds.n_t, bounds.eta_addr, bounds.work, bounds.work_addr, 1
+            return bounds.eta, bounds.eta_addr, bounds.work, bounds.work_addr, 1
         if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
             eta = np.ascontiguousarray(eta, dtype=np.float64)
         if eta.ndim != 2 or eta.shape[1] != n or eta.shape[0] < 1:
             raise ValueError(f"eta: shape {eta.shape}, expected (n_t, {n})")
-        n_t = eta.shape[0]
-        size = int(self._lib.ad_count_work_size(n_t, n, stride)) if n_t >= 2 else 0
+        size = int(self._lib.ad_count_work_size(eta.shape[0], n, stride)) \
+            if eta.shape[0] >= 2 else 0
         if size < 0:
             raise ValueError(f"bad block {eta.shape} or stride {stride}")
-        work = np.empty(max(size, 1) + eta.size)  # the work, then a copy of eta
-        work[size:size + eta.size] = eta.reshape(-1)
-        addr = _addr(work)
-        return n_t, addr + 8 * size, work[:max(size, 1)], addr, 0
+        if self._buf is None or self._buf[0].size < size + n:
+            buf = np.empty(max(size + n, 1))
+            self._buf = (buf, _addr(buf))
+        self._gen += 1  # earlier bounds in the buffer are overwritten
+        return eta, _addr(eta), self._buf[0][:max(size, 1)], self._buf[1], 0
 
     def _pool(self, subset: NDArray[np.intp]) -> tuple[NDArray[np.int64], int]:
         """The subset as int64 indices (checked) and its size (an empty one: a dummy
@@ -561,37 +568,59 @@ class NativeCounter:
               subset: NDArray[np.intp] | None = None) -> tuple[FloatArray, BoolArray]:
         """:func:`count_block` of ``eta`` (n_t, n) through this operator -> (added (n_sig,),
         rising out (n_sig,)). ``bounds``: :meth:`bounds` of this eta and stride (used when
-        made from this very array, else computed here)."""
+        made from this very array), else the count computes them in the same call: then
+        :attr:`last` holds them (None for n_t < 3) and :attr:`envelope` the block's modal
+        envelope (n,) either way. The reversals of the signal last asked of
+        :meth:`reversals` are computed in the same call (and returned by it when asked for
+        the same signal of this block with the same carried direction)."""
         n, n_sig = self.n, self.n_sig
         stride = int(stride)
         if stride < 1:
             raise ValueError(f"stride {stride} < 1")
-        n_t, eta_addr, work, work_addr, have = self._block(eta, stride, bounds)
+        source = eta
+        eta, eta_addr, work, work_addr, have = self._block(eta, stride, bounds)
+        n_t = eta.shape[0]
         rise_in = rising
         if not (rise_in.dtype == np.bool_ and rise_in.flags.c_contiguous):
             rise_in = np.ascontiguousarray(rising, dtype=np.bool_)
         if rise_in.shape != (n_sig,):
             raise ValueError(f"rising: shape {rise_in.shape}, expected ({n_sig},)")
         if n_t < 2 or n_sig == 0:
+            self.last, self.envelope = None, np.abs(eta).max(axis=0, initial=0.0)
             return np.zeros(n_sig), rise_in.copy()
         last = self._last
         rise_addr = last[1] if last is not None and last[0] is rise_in else _addr(rise_in)
         pool, k = (None, 0) if subset is None else self._pool(subset)
         sub = 0 if pool is None else _addr(pool)
-        # one buffer for the outputs, added (n_sig doubles) then the directions (n_sig
-        # bytes), both views of it; ad_count_block writes all of them (0 and rising[i] for
+        top = self._hint if self._hint < n_sig else -1
+        # one buffer for the outputs: added (n_sig doubles), the envelope (n doubles), the
+        # top's reversals and direction (2 int64), the directions (n_sig bytes); the arrays
+        # returned are views of it; ad_count_block writes all of them (0 and rising[i] for
         # the signals not counted)
-        out = np.empty(9 * n_sig, dtype=np.uint8)
+        nb = 8 * (n_sig + n + 2)
+        out = np.empty(nb + n_sig, dtype=np.uint8)
         o = _addr(out)
         added = out[:8 * n_sig].view(np.float64)
-        rise_out = out[8 * n_sig:].view(np.bool_)
+        envelope = out[8 * n_sig: 8 * (n_sig + n)].view(np.float64)
+        tail = out[8 * (n_sig + n): nb].view(np.int64)
+        rise_out = out[nb:].view(np.bool_)
         code = self._lib.ad_count_block(
             n_t, n, eta_addr, n_sig, self._j, self._sc, self.s_max, rise_addr, k, sub,
             float(exponent), float(sigma_ref), float(endurance), stride, work_addr,
-            work.size, have, o, o + 8 * n_sig)
+            work.size, have, o, o + nb, o + 8 * n_sig, top, o + 8 * (n_sig + n))
         if code < 0:  # pragma: no cover - the arguments were checked above
             raise RuntimeError(f"ad_count_block failed ({code})")
-        self._last = (rise_out, o + 8 * n_sig)
+        self._last = (rise_out, o + nb)
+        self.envelope = envelope
+        if have:
+            self.last = bounds
+        elif n_t >= 3:
+            self.last = NativeBounds(n_t, n, stride, work, envelope, source, eta, eta_addr,
+                                     work_addr, self, self._gen)
+        else:
+            self.last = None
+        self._memo = (source, top, bool(rise_in[top]), int(tail[0]), bool(tail[1])) \
+            if top >= 0 else None
         return added, rise_out
 
     def reversals(self, eta: FloatArray, i: int, rising: bool,
@@ -603,6 +632,9 @@ class NativeCounter:
         i = int(i)
         if not 0 <= i < self.n_sig:
             raise IndexError(f"signal {i} of {self.n_sig}")
+        memo, self._hint = self._memo, i
+        if memo is not None and memo[0] is eta and memo[1] == i and memo[2] == bool(rising):
+            return memo[3], memo[4]  # computed by the count of this block
         row = self._j + 16 * self.n * i  # S_i: row i of joint (2n doubles), its first half
         out = self._rev
         if bounds is not None and self._valid(bounds, eta, bounds.stride):

@@ -479,13 +479,17 @@ ALWAYS_INLINE double count_pair(double s0, double s1, const law_t *law, uint8_t 
  * into row 0; subset (k,) the signals to count or NULL (all; k ignored); the law; stride >= 1;
  * work (work_len doubles): the bounds of this eta and stride from ad_count_bounds when
  * have_bounds, else filled here (n_t >= 3). Writes added (n_sig,) and rise_out (n_sig,):
- * the counted signals' damage and direction, 0 and rising[i] for the others. Returns the number of signals that passed the envelope screen (>= 0), or a
+ * the counted signals' damage and direction, 0 and rising[i] for the others; envelope (n,
+ * or NULL): the block's modal envelope (the bounds' env; max_t |eta_m| for n_t = 2); with
+ * 0 <= top < n_sig and top_out (2 int64) non-NULL: the reversals of signal top (as
+ * ad_count_reversals, from rising[top]) and its direction into the last row. Returns the number of signals that passed the envelope screen (>= 0), or a
  * negative error code. */
 AD_EXPORT AD_CLONES int64_t ad_count_block(
     int64_t n_t, int64_t n, const double *eta, int64_t n_sig, const double *joint,
     const float *screen, double s_max, const uint8_t *rising, int64_t k, const int64_t *subset,
     double exponent, double sigma_ref, double endurance, int64_t stride, double *work,
-    int64_t work_len, int64_t have_bounds, double *added, uint8_t *rise_out) {
+    int64_t work_len, int64_t have_bounds, double *added, uint8_t *rise_out,
+    double *envelope, int64_t top, int64_t *top_out) {
     int64_t need = ad_count_work_size(n_t, n, stride);
     if (need < 0 || n_sig < 0 || (subset && (k < 0 || k > (INT64_C(1) << 40)))) return CNT_EARG;
     if (work_len < need) return CNT_EWORK;
@@ -508,11 +512,24 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
             added[i] = count_pair(row_sigma(s, eta, n), row_sigma(s, eta + n, n), &law,
                                   rising[i], &rise_out[i]);
         }
+        if (envelope)
+            for (int64_t m = 0; m < n; m++) {
+                const double a0 = fabs(eta[m]), a1 = fabs(eta[n + m]);
+                envelope[m] = a0 > a1 ? a0 : a1;  /* max_t |eta_m| of the two rows */
+            }
+        if (top >= 0 && top < n_sig && top_out) {
+            const double *s = joint + top * n2;
+            const double d = row_sigma(s, eta + n, n) - row_sigma(s, eta, n);
+            const uint8_t r = rising[top], up = d > 0.0 ? 1 : d < 0.0 ? 0 : r;
+            top_out[0] = up != r;
+            top_out[1] = up;
+        }
         return count;
     }
     bounds_t b;
     layout(&b, work, n_t, n, stride);
     if (!have_bounds) bounds_fill(&b, eta);
+    if (envelope) memcpy(envelope, b.env, (size_t)n * sizeof(double));
     const double *e_last = eta + (n_t - 1) * n, *e_prev = eta + (n_t - 2) * n;
     double *dlt = b.dlt;
     double e_max = 0.0;
@@ -608,6 +625,27 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
             added[i] = count_signal(&b, s, s + n, ev[q], &law, rising[i], rise_out[i]);
         }
         passed += n_pass;
+    }
+    if (top >= 0 && top < n_sig && top_out) {
+        /* the reversals of signal top (ad_count_reversals' walk, from etaT) */
+        const double *s = joint + top * n2;
+        double buf[16], prev = 0.0;
+        int64_t turns = 0;
+        uint8_t dir = rising[top] ? 1 : 0;
+        for (int64_t t0 = 0; t0 < n_t; t0 += 16) {
+            const int64_t cnt = n_t - t0 < 16 ? n_t - t0 : 16;
+            rows_sigma(s, b.etaT, n_t, n, t0, cnt, buf);
+            for (int64_t q = 0; q < cnt; q++) {
+                if (t0 + q > 0 && buf[q] != prev) {
+                    const uint8_t up = buf[q] > prev;
+                    turns += up != dir;
+                    dir = up;
+                }
+                prev = buf[q];
+            }
+        }
+        top_out[0] = turns;
+        top_out[1] = dir;
     }
     return passed;
 }
