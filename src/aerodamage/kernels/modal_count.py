@@ -370,26 +370,32 @@ _I64, _F64, _PTR, _U8 = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p, ctypes
 _LIB: dict[str, Any] = {}
 
 
+class _Lib:
+    """count.c's functions, bound as PYFUNCTYPE (called with the GIL held: releasing and
+    taking it back costs about as much as a short kernel; the FMU is single-threaded)."""
+
+    def __init__(self, lib: Any) -> None:
+        def bind(name: str, res: Any, *args: Any) -> Any:
+            return ctypes.PYFUNCTYPE(res, *args)((name, lib))
+
+        self.ad_count_work_size = bind("ad_count_work_size", _I64, _I64, _I64, _I64)
+        self.ad_count_bounds = bind("ad_count_bounds", _I64, _I64, _I64, _PTR, _I64, _PTR,
+                                    _I64, _PTR)
+        self.ad_count_block = bind(
+            "ad_count_block", _I64,
+            _I64, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64, _PTR,  # block, screen
+            _F64, _F64, _F64, _I64, _PTR, _I64, _I64, _PTR, _PTR,  # law, work, outputs
+            _PTR, _I64, _PTR)  # envelope, top
+        self.ad_count_reversals = bind("ad_count_reversals", _I64, _I64, _I64, _PTR, _PTR,
+                                       _U8, _PTR, _PTR, _I64, _I64)
+
+
 def _count_lib() -> Any:
-    """The library with count.c's functions typed (argtypes set once), or None."""
+    """count.c's functions (:class:`_Lib`), or None (no library, or one without them)."""
     if "lib" not in _LIB:
         lib = _native.library()
-        if lib is not None and not hasattr(lib, "ad_count_block"):
-            lib = None
-        if lib is not None:
-            lib.ad_count_work_size.argtypes = [_I64, _I64, _I64]
-            lib.ad_count_work_size.restype = _I64
-            lib.ad_count_bounds.argtypes = [_I64, _I64, _PTR, _I64, _PTR, _I64, _PTR]
-            lib.ad_count_bounds.restype = _I64
-            lib.ad_count_block.argtypes = [
-                _I64, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64, _PTR,  # block, screen
-                _F64, _F64, _F64, _I64, _PTR, _I64, _I64, _PTR, _PTR,  # law, work, outputs
-                _PTR, _I64, _PTR]  # envelope, top
-            lib.ad_count_block.restype = _I64
-            lib.ad_count_reversals.argtypes = [_I64, _I64, _PTR, _PTR, _U8, _PTR, _PTR, _I64,
-                                               _I64]
-            lib.ad_count_reversals.restype = _I64
-        _LIB["lib"] = lib
+        _LIB["lib"] = _Lib(lib) if lib is not None and hasattr(lib, "ad_count_block") \
+            else None
     return _LIB["lib"]
 
 
@@ -398,7 +404,15 @@ def native_available() -> bool:
     return _count_lib() is not None
 
 
+_char_at = ctypes.c_char.from_buffer
+_address = ctypes.addressof
+
+
 def _addr(a: NDArray[Any]) -> int:
+    """The address of a C-contiguous array's data: through the buffer protocol (~0.2 us)
+    for a writable non-empty one, else ``__array_interface__`` (~1 us: it builds a dict)."""
+    if a.flags.writeable and a.size:
+        return int(_address(_char_at(a)))  # type: ignore[arg-type]
     return int(a.__array_interface__["data"][0])
 
 
