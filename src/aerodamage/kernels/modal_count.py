@@ -72,7 +72,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _native
+from ._native import disabled_reason, library
 from .rainflow import peak_damage
 
 __all__ = ["MARGIN", "STRIDE", "BlockBounds", "NativeBounds", "NativeCounter", "block_bounds",
@@ -393,7 +393,7 @@ class _Lib:
 def _count_lib() -> Any:
     """count.c's functions (:class:`_Lib`), or None (no library, or one without them)."""
     if "lib" not in _LIB:
-        lib = _native.library()
+        lib = library()
         _LIB["lib"] = _Lib(lib) if lib is not None and hasattr(lib, "ad_count_block") \
             else None
     return _LIB["lib"]
@@ -492,7 +492,7 @@ class NativeCounter:
         doubles per signal (slower, the same results)."""
         lib = _count_lib()
         if lib is None:
-            raise RuntimeError(f"no compiled library: {_native.disabled_reason()}")
+            raise RuntimeError(f"no compiled library: {disabled_reason()}")
         if joint.ndim != 2 or joint.shape[1] % 2 or joint.shape[1] == 0:
             raise ValueError(f"joint: shape {joint.shape}, expected (n_sig, 2n)")
         self._lib = lib

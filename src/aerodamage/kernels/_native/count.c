@@ -474,16 +474,16 @@ ALWAYS_INLINE double count_pair(double s0, double s1, const law_t *law, uint8_t 
  * eta (n_t, n) the block's modal amplitudes (row 0: the previous block's last); joint
  * (n_sig, 2n) [S | |S|]; screen (2n, n_sig) float32: S rounded to nearest and |S| rounded
  * up (>= |S|), transposed, with s_max >= max |S| (modal_count.NativeCounter), or NULL (the
- * screen over all
- * signals then runs per signal: slower, the same numbers); rising (n_sig,) the directions
- * into row 0; subset (k,) the signals to count or NULL (all; k ignored); the law; stride >= 1;
- * work (work_len doubles): the bounds of this eta and stride from ad_count_bounds when
- * have_bounds, else filled here (n_t >= 3). Writes added (n_sig,) and rise_out (n_sig,):
- * the counted signals' damage and direction, 0 and rising[i] for the others; envelope (n,
- * or NULL): the block's modal envelope (the bounds' env; max_t |eta_m| for n_t = 2); with
- * 0 <= top < n_sig and top_out (2 int64) non-NULL: the reversals of signal top (as
- * ad_count_reversals, from rising[top]) and its direction into the last row. Returns the number of signals that passed the envelope screen (>= 0), or a
- * negative error code. */
+ * screen of all signals then runs per signal on the doubles: slower, the same results);
+ * rising (n_sig,) the directions into row 0; subset (k,) the signals to count or NULL
+ * (all; k ignored); the law; stride >= 1; work (work_len doubles): the bounds of this eta
+ * and stride from ad_count_bounds when have_bounds, else filled here (n_t >= 3).
+ * Writes added (n_sig,) and rise_out (n_sig,): the counted signals' damage and direction,
+ * 0 and rising[i] for the others; envelope (n, or NULL): the block's modal envelope (the
+ * bounds' env; max_t |eta_m| for n_t = 2); with 0 <= top < n_sig and top_out (2 int64)
+ * non-NULL: the reversals of signal top (as ad_count_reversals, from rising[top]) and its
+ * direction into the last row. Returns the number of signals that passed the envelope
+ * screen (>= 0), or a negative error code. */
 AD_EXPORT AD_CLONES int64_t ad_count_block(
     int64_t n_t, int64_t n, const double *eta, int64_t n_sig, const double *joint,
     const float *screen, double s_max, const uint8_t *rising, int64_t k, const int64_t *subset,
