@@ -38,6 +38,7 @@ from typing import Any
 from aerodamage.analysis.simulator import OUTPUT_NAMES, Simulator, SimulatorSettings
 from aerodamage.case import schema
 from aerodamage.case.loader import case_from_dict
+from aerodamage.kernels._native import disabled_reason
 from fmu_common import InputError, ParameterError, check_range
 
 __all__ = ["INPUTS", "OUTPUTS", "PAPER_LAMBDA", "PRESET", "OutputsLost", "PlateCore",
@@ -234,7 +235,9 @@ class PlateCore:
     # ------------------------------------------------------------------ life cycle
     def initialize(self, values: Mapping[str, Any]) -> tuple[dict[str, Any], str | None]:
         """Build the simulator for the parameters (ParameterError / InvalidValueError naming
-        a bad one); -> (the initial outputs, why the initial inputs were not used or None).
+        a bad one); -> (the initial outputs, a warning for the host or None: why the initial
+        inputs were not used, and that the compiled kernels are not loaded (unless
+        AERODAMAGE_NATIVE=0 says so)).
         """
         self.sim = None
         self.key = None
@@ -249,6 +252,11 @@ class PlateCore:
             unused = f"initial input not used (the first step will refuse it): {exc}"
         else:
             self._set_held(inputs)
+        why = disabled_reason()
+        if why and not why.startswith("disabled by"):  # (AERODAMAGE_NATIVE=0: on purpose)
+            slow = (f"the compiled kernels are not loaded ({why}): their numpy twins run, with "
+                    "the same results, ~1.4x slower per step")
+            unused = slow if unused is None else f"{unused}; {slow}"
         return self.outputs(values), unused
 
     def advance(self, values: Mapping[str, Any], dt: float) -> tuple[bool, dict[str, Any]]:

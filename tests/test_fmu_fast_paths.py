@@ -348,3 +348,20 @@ def test_a_step_that_writes_then_raises_is_undone_unless_it_commits_last(
             assert s.values["tip_displacement"] == 99.0
         else:
             assert s.values == before
+
+
+@pytest.mark.parametrize("why, warned", [
+    ("", False), ("disabled by AERODAMAGE_NATIVE=0", False),
+    ("no compiled library in /somewhere (pip install compiles it ...)", True),
+])
+def test_initialisation_warns_when_the_compiled_kernels_are_missing(
+        slave: Any, core_module: ModuleType, monkeypatch: pytest.MonkeyPatch, why: str,
+        warned: bool) -> None:
+    """The host learns at initialisation that the FMU runs its numpy twins (slower), unless
+    AERODAMAGE_NATIVE=0 asked for them; the same results either way."""
+    monkeypatch.setattr(core_module, "disabled_reason", lambda: why)
+    _, note = slave.core.initialize(dict(slave.values))
+    if warned:
+        assert note is not None and "compiled kernels are not loaded" in note and why in note
+    else:
+        assert note is None
