@@ -1,5 +1,5 @@
-/* aerodamage's compiled kernels: shared declarations (kernels/native.py loads the library
- * with ctypes; no Python C API is used, so one build serves any CPython of the platform).
+/* aerodamage's compiled kernels: shared declarations (kernels/_native/__init__.py loads the
+ * library with ctypes; no Python C API is used, so one build serves any CPython of the platform).
  *
  * Conventions: every array is C-contiguous float64 (row-major) unless named otherwise;
  * sizes are int64; booleans are uint8 (0/1). A kernel never allocates memory the caller
