@@ -17,7 +17,9 @@ What it does:
    instances (lowest mean). Regimes: the start values (default mesh ``paper-cantilever``
    10x11, 16 dynamic modes, q_inf held at lambda_bar = 18, the built-in paper gust, damage
    growing, counted every 0.05 s); q_inf changing every step (lambda_bar = 18 + sin(2 pi k /
-   500), a slow sine over 17..19, as from a flight-trajectory FMU upstream); both again in a
+   500), a slow sine over 17..19, as from a flight-trajectory FMU upstream; and, no target,
+   its second period, N_STEPS steps after N_WARM + one period: the interpolation's knots of
+   17..19, built in the first period, then exist); both again in a
    child process with the BLAS thread variables unset (a multi-threaded BLAS host), and
    in one with the compiled kernels disabled (``AERODAMAGE_NATIVE=0``: the numpy twins that
    run where the FMU's library cannot load; no target). The output says whether the plate
@@ -225,14 +227,15 @@ def step_loop(fmu: Any, vr_in: list[int], vr_out: list[int], u: Inputs,
     return times[n_warm:]
 
 
-def best_loop(f: Fmu, u: Inputs) -> dict[str, float]:
+def best_loop(f: Fmu, u: Inputs, n_warm: int = N_WARM) -> dict[str, float]:
     """Best (lowest mean) of REPEAT fresh instances: mean and median us per step of the
-    full interface (the 3 inputs set, the 11 outputs got)."""
+    full interface (the 3 inputs set, the 11 outputs got) over N_STEPS steps after
+    ``n_warm``."""
     best: list[float] | None = None
     for _ in range(REPEAT):
         fmu = f.instance()
         try:
-            times = step_loop(fmu, f.vrs(INPUT_NAMES), f.vrs(OUTPUT_NAMES), u)
+            times = step_loop(fmu, f.vrs(INPUT_NAMES), f.vrs(OUTPUT_NAMES), u, n_warm=n_warm)
         finally:
             fmu.terminate()
             fmu.freeInstance()
@@ -266,6 +269,9 @@ def loops(empty: Fmu, plate: Fmu) -> dict[str, dict[str, float]]:
     for regime, u in (("const", q_constant), ("sine", q_sine)):
         out[f"empty_{regime}"] = best_loop(empty, u(q18))
         out[f"plate_{regime}"] = best_loop(plate, u(q18))
+    # the second sine period: the knots of lambda_bar 17..19 were built in the first
+    out["empty_sine2"] = best_loop(empty, q_sine(q18), n_warm=N_WARM + SINE_STEPS)
+    out["plate_sine2"] = best_loop(plate, q_sine(q18), n_warm=N_WARM + SINE_STEPS)
     return out
 
 
@@ -328,7 +334,9 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None,
           "floor | plate / held-q plate | target |")
     print("|---|---|---|---|---|---|")
     rows = [("start values (built-in gust, q held, damage growing)", st, "const"),
-            ("q_inf every step (lambda_bar = 18 + sin, 17..19)", st, "sine")]
+            ("q_inf every step (lambda_bar = 18 + sin, 17..19)", st, "sine"),
+            ("q_inf every step, the second sine period (knots built in the first)", st,
+             "sine2")]
     if mt is not None:
         rows += [(f"multi-threaded BLAS host ({mt['blas_threads']} threads), start values",
                   mt, "const"),
@@ -341,6 +349,8 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None,
         ratio, rel = p["mean"] / e["mean"], p["mean"] / held
         if d is tw:
             target, ok = "none (what runs where the library cannot load)", None
+        elif regime == "sine2":
+            target, ok = "none (the steady cost of a trajectory once its knots exist)", None
         elif d is mt:
             target = "no slower than single-threaded"
             ok = p["mean"] <= 1.1 * st[f"plate_{regime}"]["mean"]  # 10 %: timing noise
@@ -357,7 +367,9 @@ def print_loops(st: dict[str, Any], mt: dict[str, Any] | None,
         "step_ratio_sine": st["plate_sine"]["mean"] / st["empty_sine"]["mean"],
         "step_sine_over_held": st["plate_sine"]["mean"] / held,
         "step_us_const": held, "step_us_sine": st["plate_sine"]["mean"],
-        "empty_us_const": st["empty_const"]["mean"], "empty_us_sine": st["empty_sine"]["mean"]}
+        "empty_us_const": st["empty_const"]["mean"], "empty_us_sine": st["empty_sine"]["mean"],
+        "step_us_sine2": st["plate_sine2"]["mean"],
+        "step_sine2_over_held": st["plate_sine2"]["mean"] / held}
     if mt is not None:
         out.update(step_us_mt_const=mt["plate_const"]["mean"],
                    step_us_mt_sine=mt["plate_sine"]["mean"],
