@@ -45,6 +45,12 @@ Steps
   default case instead of 1760 over all; the same damage to round-off, tested against the
   dense count). ``cycles`` add the rainflow cycles of the signal with the most damage in
   each block (from its own stresses at every sample).
+* Compiled kernels (``kernels/_native``, where the library is loaded): each chunk is one call
+  of ``kernels/native_step`` (the held-q and the interpolated operators alike, with σ2 and
+  its max at a segment's end), each counted piece one call of the compiled count
+  (``modal_count.NativeCounter``) and the update's growth one pass of
+  ``kernels/damage_update``; their numpy twins give the same answers to round-off
+  (docs/ARCHITECTURE.md) and run where the library is absent or ``AERODAMAGE_NATIVE=0``.
 
 Fast paths (controlled approximations)
 --------------------------------------
