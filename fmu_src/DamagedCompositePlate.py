@@ -123,6 +123,11 @@ class DamagedCompositePlate(Fmi2Slave):
             self.log_warning(f"fmi2ExitInitializationMode: {unused}")
         self.values.update(outputs)
 
+    def blas_free_step(self, step_size: float) -> bool:
+        """A step with the held inputs that the compiled kernels take whole calls no
+        threadable BLAS routine (:meth:`PlateCore.blas_free_step`)."""
+        return self.core.blas_free_step(self.values, step_size)
+
     def step(self, current_time: float, step_size: float) -> bool:
         """Advance the simulator by ``step_size`` with the inputs held over the step
         (:meth:`PlateCore.advance`, transactional); the outputs are committed only when the

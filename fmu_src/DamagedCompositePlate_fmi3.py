@@ -196,6 +196,11 @@ class DamagedCompositePlate(Fmi3Slave):
                              f"(FMPy's simulate_fmu) must not record them")
         self.values.update(outputs)
 
+    def blas_free_step(self, step_size: float) -> bool:
+        """A step with the held inputs that the compiled kernels take whole calls no
+        threadable BLAS routine (:meth:`PlateCore.blas_free_step`)."""
+        return self.core.blas_free_step(self.values, step_size)
+
     def step(self, current_time: float, step_size: float) -> Fmi3Status:
         """Advance the simulator by ``step_size`` (:meth:`PlateCore.advance`,
         transactional); a failure beyond flutter commits the outputs with ``failed = true``,

@@ -48,7 +48,8 @@ terms, over pythonfmu3 0.3.4. :class:`GuardedSlave` adds
   the start time (every later one must match the FMU's time).
 * **FMU state** (get/set/serialize): a deep copy of the *whole* Python state (values, state
   machine, time, model), pickled: a restored state continues bit-identically.
-* **its own BLAS threads** (:data:`fmu_common.BLAS`), as the FMI 2.0 FMUs;
+* **its own BLAS threads** (:data:`fmu_common.BLAS`), as the FMI 2.0 FMUs (a step the slave
+  proves BLAS-free, :meth:`GuardedSlave.blas_free_step`, skips the guard);
 * **no exit-time abort**: pythonfmu3 0.3.4's stock binary has pythonfmu's exit-time read of
   freed memory; the FMU's patched binary does not (patch 0002), and in Python hosts the
   slave still has the interpreter's exit release it first
@@ -82,6 +83,7 @@ from fmu_common import (
     InputError,
     release_binary_at_exit,
     release_freed_heap,
+    step_guard,
 )
 
 __all__ = [
@@ -452,9 +454,15 @@ class GuardedSlave(Fmi3Slave):
             return Fmi3Status.error
         return None
 
+    def blas_free_step(self, step_size: float) -> bool:
+        """Whether the next :meth:`step` of ``step_size`` [s] calls no BLAS routine that can
+        run threaded (then fmi3DoStep skips its BLAS thread guard, ``fmu_common.step_guard``).
+        False here: a slave that knows better overrides it; False is always safe."""
+        return False
+
     def do_step(self, current_time: float, step_size: float) -> Fmi3StepResult:
         """fmi3DoStep: guarded, transactional call of :meth:`step` -> its status."""
-        with BLAS:
+        with step_guard(self.blas_free_step, step_size):
             try:
                 status = self._do_step(float(current_time), float(step_size))
             except BaseException as exc:

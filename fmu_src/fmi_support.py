@@ -54,7 +54,10 @@ from :class:`GuardedSlave`. It adds
 * **its own BLAS threads** (:data:`BLAS`): the BLAS libraries (OpenBLAS of numpy and scipy)
   run single-threaded during initialisation, fmi2DoStep and the FMU-state calls
   (threadpoolctl), and the host's setting is restored after each call, so that the results
-  do not depend on the host's threading or on what ran before in the process.
+  do not depend on the host's threading or on what ran before in the process. A step that
+  calls no BLAS routine able to run threaded (the slave's :meth:`GuardedSlave.blas_free_step`
+  says so: the plate's held-input steps that the compiled kernels take whole) skips the
+  guard's reads and sets of the thread counts.
 * sub-stepping helpers that use ``round(dt / h)`` (masters pass steps such as
   0.010000000000000009, for which ``ceil`` would take an extra tiny step).
 
@@ -91,6 +94,7 @@ from fmu_common import (
     release_binary_at_exit,
     release_freed_heap,
     split_step,
+    step_guard,
 )
 
 __all__ = [
@@ -710,9 +714,15 @@ class GuardedSlave(Fmi2Slave):
                           f"the FMU")
             self._log_exception("fmi2ExitInitializationMode: invalid parameter", exc)
 
+    def blas_free_step(self, step_size: float) -> bool:
+        """Whether the next :meth:`step` of ``step_size`` [s] calls no BLAS routine that can
+        run threaded (then fmi2DoStep skips its BLAS thread guard, ``fmu_common.step_guard``).
+        False here: a slave that knows better overrides it; False is always safe."""
+        return False
+
     def do_step(self, current_time: float, step_size: float) -> bool:
         """fmi2DoStep: guarded, transactional call of :meth:`step`; False = fmi2Discard."""
-        with BLAS:
+        with step_guard(self.blas_free_step, step_size):
             try:
                 return self._do_step(float(current_time), float(step_size))
             except BaseException as exc:

@@ -20,12 +20,14 @@ adapter core ``plate_core``.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import gc
 import math
 import os
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any
 
 __all__ = [
@@ -39,6 +41,7 @@ __all__ = [
     "release_binary_at_exit",
     "release_freed_heap",
     "split_step",
+    "step_guard",
 ]
 
 # Units used by the project's FMUs: name -> (SI base-unit exponents, factor, offset).
@@ -265,6 +268,22 @@ class _BlasThreads:
 
 #: the process-wide BLAS thread control shared by every instance
 BLAS = _BlasThreads()
+#: the guard of a step that calls no BLAS routine that can run threaded (:func:`step_guard`)
+_NO_GUARD = contextlib.nullcontext()
+
+
+def step_guard(blas_free: Callable[[float], bool],
+               step_size: float) -> contextlib.AbstractContextManager[Any]:
+    """The thread guard of one step: :data:`BLAS`, or nothing when ``blas_free(step_size)``
+    is True -- the slave knows the step calls no BLAS routine that can run threaded, so the
+    guard's reads and sets of the thread counts (~1.5 us in a multi-threaded host, more than
+    the rest of such a step's overhead) are skipped. Any doubt (False, an error) gives the
+    guard."""
+    try:
+        free = blas_free(float(step_size)) is True
+    except BaseException:
+        free = False
+    return _NO_GUARD if free else BLAS
 
 
 #: binaries whose pythonfmu state this module releases at interpreter exit (their paths)

@@ -227,6 +227,16 @@ class PlateCore:
                 check_range(n1, values[n1], lo1, hi1, unit=u1, error=InputError),
                 check_range(n2, values[n2], lo2, hi2, unit=u2, error=InputError))
 
+    def blas_free_step(self, values: Mapping[str, Any], dt: float) -> bool:
+        """Whether :meth:`advance` (values, dt) will call no BLAS routine that can run
+        threaded: the inputs of ``values`` are the held ones (no new q∞ to set up) and the
+        Simulator says so for dt (:meth:`Simulator.blas_free`); the slaves' fmi2DoStep /
+        fmi3DoStep then skip the BLAS thread guard."""
+        sim, held = self.sim, self.held
+        (n0, _, _, _), (n1, _, _, _), (n2, _, _, _) = _INPUT_CHECKS
+        return (sim is not None and held is not None
+                and (values[n0], values[n1], values[n2]) == held and sim.blas_free(dt))
+
     def _set_held(self, inputs: tuple[float, float, float]) -> None:
         q, wg, pg = inputs
         self.sim.set_inputs(q_pa=q, gust_velocity=wg, gust_pressure=pg)

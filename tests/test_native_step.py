@@ -343,3 +343,44 @@ def test_a_copied_simulator_uses_its_own_work_arrays(monkeypatch: pytest.MonkeyP
         _twin_step(monkeypatch, twin, 0.002)
     _close(nat._s.x, twin._s.x)
     _close(other._s.x, nat._s.x)
+
+
+#: the Simulator methods a step that Simulator.blas_free admits must not reach: everything
+#: that can call a BLAS routine able to run threaded (operators, knots, the count and the
+#: update, the growth check, the stress operators, numpy's chunk)
+_HEAVY = ("_update", "_count", "_operator", "_knot", "_knot_interval", "_native_chunk",
+          "_native_any_chunk", "_grows", "_ops", "_propagate_numpy", "_refresh_operators")
+
+
+@needs_lib
+def test_a_step_said_blas_free_reaches_no_blas_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Over held q, a q ramp, a hold again, damage updates and operator refreshes, every step
+    for which ``blas_free`` says True reaches none of :data:`_HEAVY` (the FMU then skips its
+    BLAS thread guard), and most held steps between updates are such steps (else the
+    shortcut would be dead code)."""
+    case = load_case("paper-cantilever")
+    sim = Simulator(case, SimulatorSettings(time_scale=1e5))
+    q18 = case.q_of_lambda(18.0)
+    calls: list[str] = []
+    for name in _HEAVY:
+        fn = getattr(sim, name)
+
+        def spy(*a: Any, _fn: Any = fn, _name: str = name, **k: Any) -> Any:
+            calls.append(_name)
+            return _fn(*a, **k)
+        monkeypatch.setattr(sim, name, spy)
+    free = held_steps = 0
+    for k in range(700):
+        q = q18 * (1.0 + 0.02 * math.sin(k / 20.0)) if 200 <= k < 400 else q18
+        sim.set_inputs(q_pa=q)
+        said = sim.blas_free(0.002)
+        calls.clear()
+        assert sim.advance(0.002)
+        if said:
+            free += 1
+            assert not calls, (k, calls)
+        if not (200 <= k < 400) and "_update" not in calls:
+            held_steps += 1
+    assert free >= 0.8 * held_steps, (free, held_steps)
+    assert sim.outputs["xi_max"] > case.xi_uniform  # the damage grew: updates ran
+    assert not sim.blas_free(math.nan) and not sim.blas_free(-1.0)

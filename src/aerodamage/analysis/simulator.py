@@ -981,6 +981,29 @@ class Simulator:
         s.max_sigma2 = float((sig2 @ x[:n]).max())
 
     # --------------------------------------------------------------------- stepping
+    def blas_free(self, dt: float) -> bool:
+        """Whether :meth:`advance` (dt) [s] will call no BLAS routine that can run
+        multi-threaded: True only for a step like the last one that the compiled kernels
+        take whole -- the same operators, q∞, span and sub-steps (the plan memo holds its
+        compiled chunk), the exact operators (no knot to build), no damage update due
+        within it and no early count. Such a step runs the compiled chunk and the outputs'
+        dot products of n entries, never threaded. (The FMU skips its BLAS thread guard
+        then; False is always safe, and any doubt answers False.)"""
+        s = self._s
+        if not _NATIVE_STEP or s.failed or s.q != s.q_last or not 0.0 < dt < math.inf:
+            return False
+        t1 = s.time + dt
+        interval = self.settings.flutter_update_interval
+        if (s.n_updates + 1) * interval <= t1 + _UPDATE_RTOL * interval:
+            return False  # an update is due: the count, the growth, maybe a refresh
+        sub = self._cache.spans.get(t1 - s.time)  # the span _run hands to _propagate
+        plan = self._cache.last.get("plan")
+        if sub is None or plan is None or plan[7] is None or sub[0] > CHUNK:
+            return False
+        return (plan[0] == (s.token, sub[1], sub[0]) and plan[5] == s.q
+                and s.n_buffered + sub[0] <= MAX_BUFFER and self._sigma_end[1] == s.token
+                and not (s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)))
+
     def advance(self, dt: float) -> bool:
         """Advance the simulated time by ``dt`` [s] with the inputs held.
 
