@@ -279,6 +279,21 @@ ALWAYS_INLINE double row_sigma(const double *s, const double *eta_row, int64_t n
     return acc;
 }
 
+/* The reversal walk of modal_count.count_reversals over cnt stresses buf of rows t0 ..
+ * t0 + cnt - 1: a change of direction (a plateau keeping the one before it) adds a turn;
+ * prev is the stress of the row before (none before row 0), dir the direction carried. */
+ALWAYS_INLINE void reversal_walk(const double *buf, int64_t cnt, int64_t t0, double *prev,
+                                 uint8_t *dir, int64_t *turns) {
+    for (int64_t q = 0; q < cnt; q++) {
+        if (t0 + q > 0 && buf[q] != *prev) {
+            const uint8_t up = buf[q] > *prev;
+            *turns += up != *dir;
+            *dir = up;
+        }
+        *prev = buf[q];
+    }
+}
+
 /* sigma at rows t0 .. t0 + cnt - 1 from the transposed eta (rows of one mode contiguous,
  * leading dimension ld): each out[q] is the same left-to-right sum as row_sigma, element by
  * element. The rows go 16 / 8 / 4 at a time held in vector registers over the mode loop (four
@@ -635,14 +650,7 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
         for (int64_t t0 = 0; t0 < n_t; t0 += 16) {
             const int64_t cnt = n_t - t0 < 16 ? n_t - t0 : 16;
             rows_sigma(s, b.etaT, n_t, n, t0, cnt, buf);
-            for (int64_t q = 0; q < cnt; q++) {
-                if (t0 + q > 0 && buf[q] != prev) {
-                    const uint8_t up = buf[q] > prev;
-                    turns += up != dir;
-                    dir = up;
-                }
-                prev = buf[q];
-            }
+            reversal_walk(buf, cnt, t0, &prev, &dir, &turns);
         }
         top_out[0] = turns;
         top_out[1] = dir;
@@ -685,14 +693,7 @@ AD_EXPORT AD_CLONES int64_t ad_count_reversals(int64_t n_t, int64_t n, const dou
             }
             for (; q < cnt; q++) buf[q] = row_sigma(s, eta + (t0 + q) * n, n);
         }
-        for (int64_t q = 0; q < cnt; q++) {
-            if (t0 + q > 0 && buf[q] != prev) {
-                const uint8_t up = buf[q] > prev;
-                turns += up != dir;
-                dir = up;
-            }
-            prev = buf[q];
-        }
+        reversal_walk(buf, cnt, t0, &prev, &dir, &turns);
     }
     *rise_out = dir;
     return turns;
