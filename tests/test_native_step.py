@@ -329,7 +329,8 @@ def test_a_copied_simulator_uses_its_own_work_arrays(monkeypatch: pytest.MonkeyP
         nat.advance(0.002)
         _twin_step(monkeypatch, twin, 0.002)
     for other in (copy.deepcopy(nat), pickle.loads(pickle.dumps(nat))):
-        pl, opl = nat._cache.last["native-chunk"][1], other._cache.last["native-chunk"][1]
+        # the memo holds the cache entry (the transposed operator, the plan)
+        pl, opl = nat._cache.last["native-chunk"][1][1], other._cache.last["native-chunk"][1][1]
         assert opl.block != pl.block and opl.scratch is not pl.scratch
         assert opl.scratch.x_of is other._s.x
         assert other._sigma_end[3] is opl.scratch.sigma[0] or \

@@ -114,6 +114,7 @@ import contextlib
 import copy
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -411,6 +412,21 @@ class _Cache:
             self._z = np.empty(size)
         return self._z
 
+    def memo(self, slot: str, key: tuple[Any, ...], build: Callable[..., Any],
+             *args: Any) -> Any:
+        """The value of ``key``: from the one-entry memo ``last[slot]`` (a step like the
+        last one costs one tuple comparison), else from the LRU entry (slot, *key), else
+        ``build(*args)`` put there; the memo then holds it."""
+        m = self.last.get(slot)
+        if m is not None and m[0] == key:
+            return m[1]
+        ck = (slot, *key)
+        hit = self.get(ck)
+        if hit is None:
+            hit = self.put(ck, build(*args))
+        self.last[slot] = (key, hit)
+        return hit
+
     def get(self, key: tuple[Any, ...]) -> Any:
         hit = self._items.get(key)
         if hit is None:
@@ -438,6 +454,20 @@ class _Cache:
 
     def __len__(self) -> int:
         return len(self._items)
+
+
+def _knot_chunk_matrix(data: tuple[Any, ...], k: int) -> FloatArray:
+    """The (k n + n, 4 (2n + 3)) matrix of :meth:`Simulator._knot_side` from a knot
+    interval's data (:meth:`Simulator._knot_interval`): for each of Φ(a), dΦ/dλ̄(a), Φ(b),
+    dΦ/dλ̄(b) the η rows of k sub-steps and the velocity rows of the last, side by side."""
+    ka, kb = data[0], data[1]
+    n2, m3 = ka[0].shape[1], ka[0].shape[2]
+    n = n2 // 2
+    side3 = np.empty((k * n + n, 4, m3))  # rows x (Φ(a), Φ'(a), Φ(b), Φ'(b))
+    for p, op in enumerate((ka[0], ka[1], kb[0], kb[1])):
+        side3[: k * n, p] = op[:k, :n].reshape(k * n, m3)
+        side3[k * n:, p] = op[k - 1, n:]
+    return side3.reshape(k * n + n, 4 * m3)
 
 
 def _chunk_rows(n: int) -> int:
@@ -811,31 +841,14 @@ class Simulator:
         sub-steps and the velocity rows of the last: about a third of the knot data -- side
         by side in one (k n + n, 4 (2n + 3)) matrix per interval and k (cached), so that a
         chunk is one GEMV with c ⊗ z (:meth:`_interpolated_chunk`, and the compiled
-        :meth:`_native_knot_chunk`), no operator-size array per step, and a quarter of the
+        :meth:`_native_any_chunk`), no operator-size array per step, and a quarter of the
         outputs (and their reductions) of the four products Φ_p z."""
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
         a, w, u, data = knot
-        cache = self._cache
         key = (s.token, h, rows, a, w, k)
-        m = cache.last.get("knot-chunk")
-        if m is not None and m[0] == key:
-            side = m[1]
-        else:
-            ck = ("knot-chunk", *key)
-            side = cache.get(ck)
-            if side is None:
-                ka, kb = data[0], data[1]
-                n2, m3 = ka[0].shape[1], ka[0].shape[2]
-                n = n2 // 2
-                side3 = np.empty((k * n + n, 4, m3))  # rows x (Φ(a), Φ'(a), Φ(b), Φ'(b))
-                for p, op in enumerate((ka[0], ka[1], kb[0], kb[1])):
-                    side3[: k * n, p] = op[:k, :n].reshape(k * n, m3)
-                    side3[k * n:, p] = op[k - 1, n:]
-                side = cache.put(ck, side3.reshape(k * n + n, 4 * m3))
-            cache.last["knot-chunk"] = (key, side)
-        return key, side, u, w
+        return key, self._cache.memo("knot-chunk", key, _knot_chunk_matrix, data, k), u, w
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float, w: float
                        ) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]:
@@ -1238,19 +1251,15 @@ class Simulator:
         last, so that ``op @ z`` = [η_1 .. η_k, η'_k] (half the rows of the full operator:
         the other velocities are never used). Row for row the product equals the full
         operator's (the same dot products; checked bit for bit in the tests)."""
-        key = (s.token, s.q, h, k)
-        m = self._cache.last.get("chunk")
-        if m is not None and m[0] == key:
-            return m[1]
-        ck = ("chunk", *key)
-        op = self._cache.get(ck)
-        if op is None:
-            full = self._operator(s, h, rows, exact=True)
-            n = s.plant.n
-            op = self._cache.put(ck, np.concatenate([full[:k, :n].reshape(k * n, -1),
-                                                     full[k - 1, n:]]))
-        self._cache.last["chunk"] = (key, op)
-        return op
+        return self._cache.memo("chunk", (s.token, s.q, h, k), self._compact_operator, s, h,
+                                rows, k)
+
+    def _compact_operator(self, s: SimulatorState, h: float, rows: int, k: int
+                          ) -> FloatArray:
+        """:meth:`_chunk_operator`'s matrix, built from the exact operator of ``rows``."""
+        full = self._operator(s, h, rows, exact=True)
+        n = s.plant.n
+        return np.concatenate([full[:k, :n].reshape(k * n, -1), full[k - 1, n:]])
 
     def _native_chunk(self, s: SimulatorState, h: float, rows: int, k: int
                       ) -> native_step.HeldChunkPlan:
@@ -1259,17 +1268,13 @@ class Simulator:
         kernel's plan, cached with the operator (one-entry memo in front, like it). The
         stress matrix's transposed copy is made once per operator token and shared by the
         token's chunks; the work arrays are the simulator's (:meth:`_step_scratch`)."""
-        key = (s.token, s.q, h, k)
-        cache = self._cache
-        m = cache.last.get("native-chunk")
-        if m is not None and m[0] == key:
-            return m[1]
-        ck = ("native-chunk", *key)
-        hit = cache.get(ck)
-        if hit is None:
-            hit = cache.put(ck, self._new_native_plan(s, self._chunk_operator(s, h, rows, k)))
-        cache.last["native-chunk"] = (key, hit[1])
-        return hit[1]
+        return self._cache.memo("native-chunk", (s.token, s.q, h, k), self._exact_native_plan,
+                                s, h, rows, k)[1]
+
+    def _exact_native_plan(self, s: SimulatorState, h: float, rows: int, k: int
+                           ) -> tuple[FloatArray, native_step.HeldChunkPlan]:
+        """:meth:`_new_native_plan` of :meth:`_chunk_operator`'s operator."""
+        return self._new_native_plan(s, self._chunk_operator(s, h, rows, k))
 
     def _native_any_chunk(self, s: SimulatorState, h: float, rows: int, k: int
                           ) -> native_step.HeldChunkPlan:
@@ -1280,17 +1285,8 @@ class Simulator:
             got = self._knot_side(s, h, rows, k)
             if got is not None:
                 key, side, u, w = got
-                cache = self._cache
-                m = cache.last.get("native-knot-chunk")
-                if m is not None and m[0] == key:
-                    pl = m[1]
-                else:
-                    ck = ("native-knot-chunk", *key)
-                    hit = cache.get(ck)
-                    if hit is None:
-                        hit = cache.put(ck, self._new_native_plan(s, side))
-                    pl = hit[1]
-                    cache.last["native-knot-chunk"] = (key, pl)
+                pl = self._cache.memo("native-knot-chunk", key, self._new_native_plan, s,
+                                      side)[1]
                 pl.res[4], pl.res[5], pl.res[6], pl.res[7] = dynamics.hermite_weights(u, w)
                 return pl
         return self._native_chunk(s, h, rows, k)
