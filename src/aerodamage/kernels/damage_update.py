@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import damage, failure
-from ._native import library
+from ._native import address as _addr
+from ._native import bind
 from .damage import DamageLaw
 
 __all__ = ["DamageUpdate", "UpdateResult"]
@@ -49,16 +50,10 @@ class _Params(ctypes.Structure):
 def _bind() -> tuple[Any, Any] | None:
     """(ad_update_expo, ad_update_apply) of the library with their ctypes signatures, or
     None (no library, or one without these kernels)."""
-    lib = library()
-    if lib is None or not hasattr(lib, "ad_update_apply"):
-        return None
-    # PYFUNCTYPE: called with the GIL held (the kernels take ~1 us: releasing and taking
-    # it back again would cost about as much); pointers only (addresses as ints): ctypes
-    # converts a double or int64 argument at ~0.15 us, the constants are in the _Params
-    expo = ctypes.PYFUNCTYPE(_c_i64, _c_ptr, _c_ptr)(("ad_update_expo", lib))
-    apply = ctypes.PYFUNCTYPE(_c_i64, _c_ptr, _c_ptr, _c_ptr, _c_ptr, _c_ptr)(
-        ("ad_update_apply", lib))
-    return expo, apply
+    # pointers only (addresses as ints): the constants are in the _Params
+    expo = bind("ad_update_expo", _c_i64, _c_ptr, _c_ptr)
+    apply = bind("ad_update_apply", _c_i64, _c_ptr, _c_ptr, _c_ptr, _c_ptr, _c_ptr)
+    return None if expo is None or apply is None else (expo, apply)
 
 
 _BOUND: list[tuple[Any, Any] | None] = []
@@ -71,18 +66,6 @@ def _kernels() -> tuple[Any, Any] | None:
 
 
 _F64 = np.dtype(np.float64)
-
-
-_char_at = ctypes.c_char.from_buffer
-_address = ctypes.addressof
-
-
-def _addr(a: np.ndarray) -> int:
-    """The address of a C-contiguous array's data: through the buffer protocol (~0.2 us)
-    for a writable non-empty one, else ``__array_interface__`` (~1 us: it builds a dict)."""
-    if a.flags.writeable and a.size:
-        return _address(_char_at(a))  # type: ignore[arg-type]
-    return int(a.__array_interface__["data"][0])
 
 
 class UpdateResult(NamedTuple):

@@ -72,7 +72,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._native import disabled_reason, library
+from ._native import address as _addr
+from ._native import bind, disabled_reason
 from .rainflow import peak_damage
 
 __all__ = ["MARGIN", "STRIDE", "BlockBounds", "NativeBounds", "NativeCounter", "block_bounds",
@@ -374,10 +375,7 @@ class _Lib:
     """count.c's functions, bound as PYFUNCTYPE (called with the GIL held: releasing and
     taking it back costs about as much as a short kernel; the FMU is single-threaded)."""
 
-    def __init__(self, lib: Any) -> None:
-        def bind(name: str, res: Any, *args: Any) -> Any:
-            return ctypes.PYFUNCTYPE(res, *args)((name, lib))
-
+    def __init__(self) -> None:
         self.ad_count_work_size = bind("ad_count_work_size", _I64, _I64, _I64, _I64)
         self.ad_count_bounds = bind("ad_count_bounds", _I64, _I64, _I64, _PTR, _I64, _PTR,
                                     _I64, _PTR)
@@ -393,27 +391,14 @@ class _Lib:
 def _count_lib() -> Any:
     """count.c's functions (:class:`_Lib`), or None (no library, or one without them)."""
     if "lib" not in _LIB:
-        lib = library()
-        _LIB["lib"] = _Lib(lib) if lib is not None and hasattr(lib, "ad_count_block") \
-            else None
+        lib = _Lib()
+        _LIB["lib"] = lib if all(f is not None for f in vars(lib).values()) else None
     return _LIB["lib"]
 
 
 def native_available() -> bool:
     """Whether :func:`count_block` and :func:`count_signal_reversals` run compiled."""
     return _count_lib() is not None
-
-
-_char_at = ctypes.c_char.from_buffer
-_address = ctypes.addressof
-
-
-def _addr(a: NDArray[Any]) -> int:
-    """The address of a C-contiguous array's data: through the buffer protocol (~0.2 us)
-    for a writable non-empty one, else ``__array_interface__`` (~1 us: it builds a dict)."""
-    if a.flags.writeable and a.size:
-        return int(_address(_char_at(a)))  # type: ignore[arg-type]
-    return int(a.__array_interface__["data"][0])
 
 
 def _f64(a: NDArray[Any], shape: tuple[int, ...], what: str) -> FloatArray:

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._native import library
+from ._native import address as _address
+from ._native import bind
 
 __all__ = ["HeldChunkPlan", "StepScratch", "available", "held_chunk_reference", "transposed"]
 
@@ -45,27 +46,13 @@ _P_LEN = 13  # the plan block of step.c (enum P_*)
 P_SEL, R_U, R_AMP, R_PHASE = 12, 8, 9, 10
 
 
-def _load() -> Callable[..., int] | None:
-    lib = library()
-    if lib is None:
-        return None
-    fn = lib.ad_held_chunk
-    fn.argtypes = [ctypes.c_void_p]
-    fn.restype = ctypes.c_int64
-    return fn
-
-
-#: the C function (argtypes set once at import), or None without the library
-_HELD_CHUNK = _load()
+#: the C function (its one argument the address of a plan block), or None without the library
+_HELD_CHUNK: Callable[..., int] | None = bind("ad_held_chunk", ctypes.c_int64, ctypes.c_void_p)
 
 
 def available() -> bool:
     """Whether the compiled held-q step is loaded (``_native.library()`` is not None)."""
     return _HELD_CHUNK is not None
-
-
-def _address(a: NDArray[np.generic]) -> int:
-    return int(a.__array_interface__["data"][0])
 
 
 def transposed(a: FloatArray) -> FloatArray:

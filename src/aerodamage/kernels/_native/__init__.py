@@ -23,8 +23,9 @@ import ctypes
 import hashlib
 import os
 from pathlib import Path
+from typing import Any
 
-__all__ = ["HERE", "disabled_reason", "library", "source_hash"]
+__all__ = ["HERE", "address", "bind", "disabled_reason", "library", "source_hash"]
 
 #: this folder: the C sources and the built library
 HERE = Path(__file__).resolve().parent
@@ -73,3 +74,28 @@ def disabled_reason() -> str:
     """Why :func:`library` is None ("" when it is loaded)."""
     library()
     return str(_state["why"])
+
+
+def bind(name: str, restype: Any, *argtypes: Any) -> Any:
+    """The library's function ``name`` with that ctypes signature, bound as PYFUNCTYPE:
+    called with the GIL held (releasing and taking it back costs about as much as a short
+    kernel; the FMU's host calls it from one thread). None without the library or without
+    that function. Pass pointers (addresses as ints, :func:`address`) rather than doubles or
+    int64s where a call is hot: ctypes converts each of those at ~0.15 us."""
+    lib = library()
+    if lib is None or not hasattr(lib, name):
+        return None
+    return ctypes.PYFUNCTYPE(restype, *argtypes)((name, lib))
+
+
+_char_at = ctypes.c_char.from_buffer
+_addressof = ctypes.addressof
+
+
+def address(a: Any) -> int:
+    """The address of a C-contiguous numpy array's data: through the buffer protocol
+    (~0.2 us) for a writable non-empty one, else ``__array_interface__`` (~1 us: it builds
+    a dict)."""
+    if a.flags.writeable and a.size:
+        return int(_addressof(_char_at(a)))
+    return int(a.__array_interface__["data"][0])
