@@ -72,6 +72,17 @@ def _histories(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(valley, sig2), (ties, np.eye(12))]
 
 
+def last_direction(sigma: np.ndarray, rising: np.ndarray) -> np.ndarray:
+    """(k,) whether each column of sigma (n_t, k) rises into its last row, written out by
+    hand: the sign of its last non-zero difference, else the carried ``rising``."""
+    expected = rising.copy()
+    for j in range(sigma.shape[1]):
+        moves = np.flatnonzero(np.diff(sigma[:, j]))
+        if moves.size:
+            expected[j] = sigma[moves[-1] + 1, j] > sigma[moves[-1], j]
+    return expected
+
+
 @pytest.mark.parametrize("native", [None, False])
 @pytest.mark.parametrize("seed", range(6))
 def test_streamed_count_equals_the_count_of_the_whole_history(seed: int,
@@ -134,11 +145,7 @@ def test_the_carried_direction_is_that_of_the_last_non_zero_difference() -> None
         added, out = modal_count.count_block(sigma, modal_count.joint_operator(np.eye(k)),
                                              rising, law.exponent, law.sigma_ref,
                                              law.endurance, stride=int(rng.integers(1, 9)))
-        expected = rising.copy()
-        for j in range(k):
-            moves = np.flatnonzero(np.diff(sigma[:, j]))
-            if moves.size:
-                expected[j] = sigma[moves[-1] + 1, j] > sigma[moves[-1], j]
+        expected = last_direction(sigma, rising)
         assert np.array_equal(out, expected), trial
         carried = np.where(rising, sigma[0] - 1.0, sigma[0] + 1.0)
         dense = rainflow.stream_count_dense(np.vstack([carried[None], sigma]), law.exponent,

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from test_modal_count import last_direction
 
 from aerodamage.analysis.simulator import Simulator, SimulatorSettings
 from aerodamage.case.loader import load_case
@@ -128,11 +129,7 @@ def test_integer_signals_with_plateaus_everywhere() -> None:
         rising = rng.random(k) < 0.5
         stride = int(rng.choice([1, 2, 3, 5, 9, 64]))
         (a0, r0), (a1, r1) = _both(eta, joint, rising, law, stride)
-        expected = rising.copy()
-        for j in range(k):
-            moves = np.flatnonzero(np.diff(sigma[:, j]))
-            if moves.size:
-                expected[j] = sigma[moves[-1] + 1, j] > sigma[moves[-1], j]
+        expected = last_direction(sigma, rising)
         assert np.array_equal(r1, expected), trial
         assert np.array_equal(r0, expected), trial
         np.testing.assert_allclose(a1, _dense(sigma, rising, law), rtol=1e-12, atol=1e-12,
