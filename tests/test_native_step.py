@@ -117,26 +117,69 @@ def test_chunk_matches_the_twin_on_synthetic_shapes(n: int, k: int, n_sig: int) 
             _check_chunk(op, sig2, x, u, amp, phase, chunk=k)
 
 
+def _check_stack_chunk(stack: np.ndarray, sig2: np.ndarray, x: np.ndarray, u: float,
+                       amp: float, phase: float, weights: tuple[float, float, float, float],
+                       k: int, sel: int = 0) -> None:
+    """The compiled chunk of a knot stack (k sub-steps of Ẽ = Σ w_p K_p) against the twin
+    (``power_orbit``: the same sub-steps grouped by doubling): sub-step j within
+    j RTOL (|Ẽ|^j |z|) per entry, |Ẽ| = Σ |w_p| |K_p| (the round-off of j products of m
+    terms and of the two orders of the combination, carried by |Ẽ|)."""
+    n_sig, n = sig2.shape
+    bound2 = float(np.max(np.einsum("ij,ij->i", sig2, sig2)))
+    plan = HeldChunkPlan(StepScratch(n, n_sig, CHUNK), stack, sig2, bound2, SIGMA_LIMIT,
+                         k=k)
+    y, xk, sigma, smax, refused = plan.run(x, u, amp, phase, sel, weights)
+    ry, rx, rsigma, rsmax, rrefused = held_chunk_reference(stack, sig2, bound2, SIGMA_LIMIT,
+                                                           x, u, amp, phase, weights, k=k)
+    assert refused == rrefused and y.shape == ry.shape == (k * n + n,)
+    z = np.abs(np.concatenate([x, [u, amp * math.sin(phase), -amp * math.cos(phase)]]))
+    e_abs = np.tensordot(np.abs(weights), np.abs(stack), axes=1)
+    bounds = []
+    for j in range(1, k + 1):
+        z = e_abs @ z
+        bounds.append(j * RTOL * z)
+    tol_y = np.concatenate([np.array([b[:n] for b in bounds]).reshape(-1), bounds[-1][n:2 * n]])
+    assert np.all(np.abs(y - ry) <= tol_y + 1e-300)
+    assert np.array_equal(xk, np.concatenate([y[(k - 1) * n:k * n], y[k * n:]]))
+    assert np.all(np.abs(xk - rx) <= np.concatenate([tol_y[(k - 1) * n:k * n], tol_y[k * n:]])
+                  + 1e-300)
+    assert sigma is not None
+    tol_s = RTOL * (np.abs(sig2) @ np.abs(xk[:n])) + (np.abs(sig2) @ tol_y[(k - 1) * n:k * n])
+    assert np.all(np.abs(sigma - rsigma) <= tol_s + 1e-300)
+    assert smax == float(sigma.max())
+
+
 @needs_lib
-@pytest.mark.parametrize("n, k", [(1, 1), (3, 2), (16, 3), (16, 15)])
-def test_hermite_chunks_match_the_twin(held: Simulator, n: int, k: int) -> None:
-    """Four operators side by side with the Hermite weights (nc = 4): synthetic ones, and
-    the Simulator's own knot matrix at λ̄ = 18.3 against its numpy _interpolated_chunk."""
+@pytest.mark.parametrize("n, k", [(1, 1), (3, 2), (16, 3), (16, 15), (16, 64)])
+def test_interpolated_chunks_match_the_twin(held: Simulator, n: int, k: int) -> None:
+    """A knot stack (4, m, m) with the Hermite weights applied k times: synthetic stacks
+    (random, plateaus of ones, zeros), and the Simulator's own knot interval at λ̄ = 18.3
+    against its numpy _interpolated_chunk."""
     rng = np.random.default_rng(7 * n + k)
-    m, rows = 2 * n + 3, k * n + n
+    m = 2 * n + 3
     w = (0.3, -0.01, 0.7, 0.02)
-    _check_chunk(rng.standard_normal((rows, 4 * m)), rng.standard_normal((5, n)),
-                 rng.standard_normal(2 * n), 0.5, 0.1, 2.0, chunk=k, weights=w)
+    for stack in (rng.standard_normal((4, m, m)) / m, np.ones((4, m, m)) / m,
+                  np.zeros((4, m, m))):
+        _check_stack_chunk(stack, rng.standard_normal((5, n)), rng.standard_normal(2 * n),
+                           0.5, 0.1, 2.0, w, k)
     if n != held._s.plant.n:
         return
     s = simulator_module._shallow_copy(held._s)
     s.q = held.case.q_of_lambda(18.3)
+    s.q_moves = simulator_module.KNOT_AFTER_MOVES
     h = held._cache.last["plan"][0][1]
-    got = held._knot_side(s, h, simulator_module._chunk_rows(k), k)
-    assert got is not None
-    _, side, u, width = got
-    weights = tuple(float(c) for c in simulator_module.dynamics.hermite_weights(u, width))
-    _check_chunk(side, held._ops(s)[1], s.x.copy(), 0.0, 1e-3, 0.4, weights=weights)  # type: ignore[arg-type]
+    rows = simulator_module._chunk_rows(k)
+    knot = held._knot_within_tolerance(s, h, rows)
+    assert knot is not None
+    _, width, u, (stack, _) = knot
+    weights = simulator_module.dynamics.hermite_weights(u, width)
+    _check_stack_chunk(stack, held._ops(s)[1], s.x.copy(), 0.0, 1e-3, 0.4, weights, k)
+    # the Simulator's twin: the same chunk response
+    z = np.concatenate([s.x, [0.0, 1e-3 * math.sin(0.4), -1e-3 * math.cos(0.4)]])
+    y = held._interpolated_chunk(s, h, rows, k, z)
+    ry = held_chunk_reference(stack, held._ops(s)[1], 1.0, SIGMA_LIMIT, s.x, 0.0, 1e-3, 0.4,
+                              weights, k=k)[0]
+    assert y is not None and np.allclose(y, ry, rtol=1e-12, atol=1e-14 * np.abs(ry).max())
 
 
 @needs_lib
@@ -181,10 +224,17 @@ def test_the_wrapper_refuses_what_the_kernel_could_not_handle() -> None:
         plan.run(np.zeros(4), 0.0, 0.0, 0.0, 2)
     with pytest.raises(ValueError):
         plan.run(np.zeros(4), 0.0, 0.0, 0.0, 0, (1.0, 0.0, 0.0, 0.0))  # not a Hermite plan
-    hermite = HeldChunkPlan(sc, np.zeros((4, 28)), good_sig, 0.0, SIGMA_LIMIT)
-    assert hermite.nc == 4
+    hermite = HeldChunkPlan(sc, np.zeros((4, 7, 7)), good_sig, 0.0, SIGMA_LIMIT, k=4)
+    assert hermite.nc == 4 and hermite.k == 4 and hermite.rows == 10
     with pytest.raises(ValueError):
         hermite.run(np.zeros(4), 0.0, 0.0, 0.0)  # weights missing
+    for stack, k in ((np.zeros((4, 28)), None), (np.zeros((4, 7, 7)), None),  # no k
+                     (np.zeros((4, 7, 7)), 0), (np.zeros((4, 7, 7)), 5),    # k = 0, k > chunk
+                     (np.zeros((4, 7, 7)), 2.0), (np.zeros((3, 7, 7)), 2),  # k a float, 3 knots
+                     (np.zeros((4, 6, 6)), 2), (np.zeros((4, 7, 7), np.float32), 2),
+                     (good_op, 2)):                                          # k with an operator
+        with pytest.raises(ValueError):
+            HeldChunkPlan(sc, stack, good_sig, 0.0, SIGMA_LIMIT, k=k)  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         StepScratch(0, 3, 4)
     # a transposed σ2 copy of the wrong shape is not used (made again)
@@ -243,8 +293,9 @@ def test_a_run_with_damage_growth_agrees_with_the_twin(monkeypatch: pytest.Monke
 @needs_lib
 def test_a_changing_q_and_the_interpolated_path_still_agree(monkeypatch: pytest.MonkeyPatch
                                                             ) -> None:
-    """A q∞ ramp (the Hermite path after KNOT_AFTER_MOVES new values, compiled with the
-    knots side by side) after held steps, then held again: the same run as the twin's."""
+    """A q∞ ramp (the interpolated path after KNOT_AFTER_MOVES new values, compiled: the knot
+    stack applied sub-step by sub-step) after held steps, then held again: the same run as
+    the twin's."""
     nat, twin = _pair(monkeypatch)
     case = nat.case
     qs = [case.q_of_lambda(18.0)] * 20 + [case.q_of_lambda(18.0 + 0.01 * i)

@@ -13,9 +13,10 @@
   skipped by ``count_tolerance`` miss less than ε of the largest point's damage (the stated
   bound holds on the real blocks of a law without an endurance limit: the skipped points
   counted exactly add less); the
-  Hermite-interpolated operators of ``operator_tolerance`` are within their measured error
-  of ``held_harmonic_operator`` at any λ̄, and a q∞ ramp run with both agrees with the exact
-  run to far below the tests' tolerances.
+  operators of ``operator_tolerance`` (the one-sub-step map interpolated in √λ̄, applied
+  sub-step by sub-step) are within their measured error of ``held_harmonic_operator`` at
+  any λ̄, and a q∞ ramp run with both agrees with the exact run to far below the tests'
+  tolerances.
 """
 
 from __future__ import annotations
@@ -113,9 +114,9 @@ def test_growth_check_is_the_eigenvalues_answer(sim: Simulator, lam: float) -> N
     assert fresh._grows(s) == exact
     fresh._cache.clear()
     s.q_moves = KNOT_AFTER_MOVES  # a changing q∞: the time-response λ̄_FL, then K's roots
-    assert fresh._interpolating(s) == (lam >= KNOT_SPACING)
+    assert fresh._interpolating(s) == (lam > 0.0)
     assert fresh._grows(s, h, 16) == exact
-    if lam >= KNOT_SPACING:
+    if lam > 0.0:
         assert (lam < fresh._lam_fl_dyn(s)) == (not exact)
 
 
@@ -215,7 +216,7 @@ def test_screened_count_agrees_with_the_exact_count() -> None:
 
 @pytest.mark.parametrize("lam", [0.7, 3.3, 12.25, 18.0, 18.37, 19.6, 20.1])
 def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: float) -> None:
-    """The Hermite-interpolated chunk operator at any λ̄ >= KNOT_SPACING (knots, midpoints,
+    """The chunk operator of the interpolated sub-step map at any λ̄ > 0 (knots, midpoints,
     anywhere between) equals the exact ``held_harmonic_operator`` to a few times
     OPERATOR_TOLERANCE of its largest entry (the tolerance is measured at the midpoint,
     where the interpolation error peaks)."""
@@ -224,7 +225,7 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     fresh.set_inputs(q_pa=case.q_of_lambda(lam))
     s = fresh._s
     s.q_moves = KNOT_AFTER_MOVES  # as after so many steps with a new q∞: a changing q∞
-    assert lam >= KNOT_SPACING and fresh._interpolating(s)
+    assert fresh._interpolating(s)
     h = float(f"{0.002 / 15:.12e}")
     approx = fresh._operator(s, h, 16)
     exact = fresh._operator(s, h, 16, exact=True)
@@ -307,14 +308,15 @@ def test_compact_chunk_operator_gives_the_full_operators_rows_bit_for_bit(
 
 def test_knot_interval_memo_gives_the_search_result(sim: Simulator) -> None:
     """The memoised knot interval (the last one found) is the one a fresh search finds,
-    for λ̄ anywhere in it, on its edges and just outside."""
+    for √λ̄ anywhere in it, on its edges (√λ̄ = 4.25, 4.5, 4: λ̄ = 18.0625, 20.25, 16) and
+    just outside."""
     case = sim.case
     fresh = Simulator(case, plant=sim._plant0)
     fresh.set_inputs(q_pa=case.q_of_lambda(18.2))
     s = fresh._s
     s.q_moves = KNOT_AFTER_MOVES
     h = float(f"{0.002 / 15:.12e}")
-    lams = [18.2, 18.0, 18.4999999, 18.5, 17.9999999, 18.25, 19.0, 18.75, 18.3]
+    lams = [18.2, 18.0625, 18.0624999, 20.25, 20.2499999, 16.0, 15.9999999, 19.0, 18.3]
     for lam in lams:
         s.q = case.q_of_lambda(lam)
         memo = fresh._knot_within_tolerance(s, h, 16)
@@ -323,7 +325,37 @@ def test_knot_interval_memo_gives_the_search_result(sim: Simulator) -> None:
         assert memo is not None and search is not None
         assert memo[:3] == search[:3] and memo[3] is search[3], lam
         a, w, u, _ = memo
-        assert a <= s.q * fresh._lam_per_q < a + w and 0.0 <= u < 1.0
+        assert a <= (s.q * fresh._lam_per_q) ** 0.5 < a + w and 0.0 <= u < 1.0
+
+
+def test_knots_in_the_square_root_of_lambda_need_no_refinement(sim: Simulator) -> None:
+    """In √λ̄ the system matrix is a polynomial (λ̄ K_A, ḡ ∝ √λ̄), so the interpolated
+    sub-step map meets operator_tolerance at the coarsest spacing for 16-sub-step chunks
+    from λ̄ = 0.01 (the aerodynamic damping's √λ̄ is steepest there) to beyond flutter, and
+    the error measured at the interval's middle is within 3x of the one anywhere in it
+    (the Hermite error peaks at the middle; the error of k sub-steps grows ~k: 64-sub-step
+    chunks take the next level at most). Knots in λ̄ itself (the k-step operator
+    interpolated) missed the tolerance by 10-10^4 at this spacing."""
+    case = sim.case
+    fresh = Simulator(case, plant=sim._plant0)
+    s = fresh._s
+    s.q_moves = KNOT_AFTER_MOVES
+    h = float(f"{0.002 / 15:.12e}")
+    for lam in (0.01, 1.0, 12.25, 18.0, 19.9, 30.0):
+        s.q = case.q_of_lambda(lam)
+        knot = fresh._knot_within_tolerance(s, h, 16)
+        assert knot is not None and knot[1] == KNOT_SPACING, lam
+        assert knot[3][1] <= OPERATOR_TOLERANCE
+        wide = fresh._knot_within_tolerance(s, h, 64)
+        assert wide is not None and wide[1] >= KNOT_SPACING / 2, lam
+        a, w = knot[0], knot[1]
+        exact_at = []
+        for u in (0.1, 0.3, 0.5, 0.8):
+            s.q = case.q_of_lambda((a + u * w) ** 2)
+            approx = fresh._operator(s, h, 16)
+            exact = fresh._operator(s, h, 16, exact=True)
+            exact_at.append(np.abs(approx - exact).max() / np.abs(exact).max())
+        assert max(exact_at) <= 3.0 * max(knot[3][1], 1e-12), (lam, exact_at)
 
 
 def test_stress_limit_is_decided_as_by_the_stresses() -> None:

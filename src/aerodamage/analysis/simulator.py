@@ -120,7 +120,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.blas import daxpy as _daxpy
 from scipy.linalg.blas import ddot as _ddot
 
 from ..case.loader import Case
@@ -187,18 +186,19 @@ COUNT_TOLERANCE = 1.0e-4
 #: middle of every knot interval, where the cubic Hermite error peaks), 10^3 times the
 #: round-off of the exact ones and far below the tests' tolerances of the response (1e-9)
 OPERATOR_TOLERANCE = 1.0e-10
-#: coarsest spacing of the knots in λ̄ (the intervals are halved, up to MAX_KNOT_LEVEL
-#: times, where the interpolant misses operator_tolerance; at the default case the error at
-#: this spacing is 2e-11, so the first level serves); operators at λ̄ below it are exact
-#: (the aerodynamic damping ḡ ∝ √λ̄ is not smooth at 0)
-KNOT_SPACING = 0.5
+#: coarsest spacing of the knots in √λ̄ (the intervals are halved, up to MAX_KNOT_LEVEL
+#: times, where the interpolant misses operator_tolerance; at the default case the error of
+#: 16-sub-step chunks at this spacing -- 2.1 in λ̄ at λ̄ = 18 -- is about 5e-11, so the
+#: first level serves); √λ̄, not λ̄: A is a polynomial in √λ̄ (ḡ ∝ √λ̄ is not smooth in λ̄)
+KNOT_SPACING = 0.25
 #: finest knot level (spacing KNOT_SPACING / 2^MAX_KNOT_LEVEL); beyond it: exact operators
 MAX_KNOT_LEVEL = 6
 #: steps with a new q∞ since the last operator refresh after which the operators are
-#: interpolated: a knot interval (two knots and an exact midpoint, ~3 ms at the default
-#: case) costs as much as ~40 exact operators (~75 us each), so knots are built only for a
-#: q∞ that keeps changing over a damage state that lasts
-KNOT_AFTER_MOVES = 32
+#: interpolated: the first knot interval of a damage state (two knots, an exact midpoint
+#: and the time-response λ̄_FL of the growth check, ~4 ms at the default case) costs as much
+#: as ~10 steps with an exact operator each (~0.45 ms), a further interval (~1 ms) two, so
+#: knots are built only for a q∞ that keeps changing
+KNOT_AFTER_MOVES = 16
 #: relative margin below the time-response system's own λ̄_FL within which a changing q∞
 #: is taken to decay without an eigensolution (the flutter solver's rtol is 1e-8)
 DECAY_MARGIN = 1.0e-6
@@ -387,7 +387,6 @@ class _Cache:
         self.last: dict[str, Any] = {}
         self.spans: dict[float, tuple[int, float]] = {}
         self._z = np.empty(0)
-        self._coef, self._cz = np.empty((4, 1)), np.empty(0)
 
     def remember_span(self, span: float, n_sub: int, h: float) -> tuple[int, float]:
         """Memo of a step's span [s] -> (sub-steps, sub-step [s]) (a function of the span
@@ -397,13 +396,6 @@ class _Cache:
             self.spans.clear()
         self.spans[span] = (n_sub, h)
         return n_sub, h
-
-    def hermite_work(self, size: int) -> tuple[FloatArray, FloatArray]:
-        """Work arrays of an interpolated chunk: the (4, 1) Hermite weights c and the
-        (4 size,) c ⊗ z (:meth:`Simulator._interpolated_chunk`)."""
-        if self._cz.size != 4 * size:
-            self._coef, self._cz = np.empty((4, 1)), np.empty(4 * size)
-        return self._coef, self._cz
 
     def scratch(self, size: int) -> FloatArray:
         """A (size,) work vector reused from step to step (the input [x; u; c; s] of a
@@ -454,20 +446,6 @@ class _Cache:
 
     def __len__(self) -> int:
         return len(self._items)
-
-
-def _knot_chunk_matrix(data: tuple[Any, ...], k: int) -> FloatArray:
-    """The (k n + n, 4 (2n + 3)) matrix of :meth:`Simulator._knot_side` from a knot
-    interval's data (:meth:`Simulator._knot_interval`): for each of Φ(a), dΦ/dλ̄(a), Φ(b),
-    dΦ/dλ̄(b) the η rows of k sub-steps and the velocity rows of the last, side by side."""
-    ka, kb = data[0], data[1]
-    n2, m3 = ka[0].shape[1], ka[0].shape[2]
-    n = n2 // 2
-    side3 = np.empty((k * n + n, 4, m3))  # rows x (Φ(a), Φ'(a), Φ(b), Φ'(b))
-    for p, op in enumerate((ka[0], ka[1], kb[0], kb[1])):
-        side3[: k * n, p] = op[:k, :n].reshape(k * n, m3)
-        side3[k * n:, p] = op[k - 1, n:]
-    return side3.reshape(k * n + n, 4 * m3)
 
 
 def _chunk_rows(n: int) -> int:
@@ -695,13 +673,16 @@ class Simulator:
         return bool(hit)
 
     def _interpolating(self, s: SimulatorState) -> bool:
-        """Whether the operators at s.q are interpolated in λ̄: operator_tolerance > 0,
-        λ̄ >= KNOT_SPACING and a changing q∞ (at least KNOT_AFTER_MOVES steps with a new q∞
-        since the operators were refreshed). A held q∞ (or a few changes) takes the exact
-        operator, which it reuses: knots pay off only over many values of q∞. A function of
-        the state, so a restored state continues exactly as the original."""
+        """Whether the operators at s.q are interpolated in √λ̄: operator_tolerance > 0, a
+        changing q∞ (at least KNOT_AFTER_MOVES steps with a new q∞ since the operators were
+        refreshed) and q∞ > 0. A held q∞ (or a few changes) takes the exact operator, which
+        it reuses: knots pay off only over many values of q∞. At q∞ = 0 (no aerodynamic
+        damping: the roots may be marginal) the growth check takes the exact route, not
+        the decay below the time-response λ̄_FL that an interpolated q∞ relies on
+        (:meth:`_grows`). A function of the state, so a restored state continues exactly as
+        the original."""
         return (self.settings.operator_tolerance > 0.0 and s.q_moves >= KNOT_AFTER_MOVES
-                and s.q * self._lam_per_q >= KNOT_SPACING)
+                and s.q > 0.0)
 
     def _lam_fl_dyn(self, s: SimulatorState) -> float:
         """λ̄_FL of the n-mode time-response system itself (its operators' damage state; all
@@ -752,12 +733,13 @@ class Simulator:
         """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
         sub-step h [s] (rows' >= rows: a cached longer one serves too).
 
-        For a changing q∞ (:meth:`_interpolating`; not with ``exact``) it is the cubic
-        Hermite interpolant in λ̄ (``dynamics.hermite_operator``) between two knots of
-        :meth:`_knot_interval`, on the coarsest level whose measured error is within
-        operator_tolerance: a q∞ that changes every step then costs one GEMV per step,
-        no matrix exponential. The choice depends only on the state (and q∞, h, rows), so
-        a run is reproducible whatever the cache holds."""
+        For a changing q∞ (:meth:`_interpolating`; not with ``exact``) it is the powers of
+        the interpolated one-sub-step map Ẽ (:meth:`_interpolated_step`), the operator that
+        the chunks of :meth:`_interpolated_chunk` apply sub-step by sub-step (for the tests
+        and a caller that wants the whole operator; the step itself never forms it), or the
+        exact operator where no knot interval meets operator_tolerance. The choice depends
+        only on the state (and q∞, h, rows), so a run is reproducible whatever the cache
+        holds."""
         interp = not exact and rows <= INTERP_ROWS_MAX and self._interpolating(s)
         kind = "op" if interp else "exact-op"
         r = rows
@@ -767,9 +749,10 @@ class Simulator:
                 return hit
             r *= 2
         if interp:
-            op = self._interpolated_operator(s, h, rows)
-            if op is not None:
-                return self._cache.put(("op", s.token, s.q, h, rows), op)
+            e = self._interpolated_step(s, h, rows)
+            if e is not None:
+                return self._cache.put(("op", s.token, s.q, h, rows), np.ascontiguousarray(
+                    dynamics.step_powers(e, rows)[:, : 2 * s.plant.n]))
         sys_ = self._system(s)
         op = dynamics.held_harmonic_operator(sys_, self.case.omega0 * h, s.plant.load,
                                              self.case.gust.omega / self.case.omega0, rows)
@@ -778,127 +761,106 @@ class Simulator:
             self._cache.put(("op", s.token, s.q, h, rows), op)
         return op
 
-    def _interpolated_operator(self, s: SimulatorState, h: float,
-                               rows: int) -> FloatArray | None:
-        """The Hermite-interpolated chunk operator at s.q, or None when no knot interval
-        down to MAX_KNOT_LEVEL meets operator_tolerance."""
+    def _interpolated_step(self, s: SimulatorState, h: float,
+                           rows: int) -> FloatArray | None:
+        """The (2n + 3, 2n + 3) one-sub-step map Ẽ at s.q: the cubic Hermite interpolant in
+        √λ̄ (``dynamics.hermite_operator``) of the knots of :meth:`_knot_within_tolerance`
+        for chunks of ``rows`` sub-steps, or None when no knot interval down to
+        MAX_KNOT_LEVEL meets operator_tolerance."""
         knot = self._knot_within_tolerance(s, h, rows)
         if knot is None:
             return None
-        _, w, u, (ka, kb, _) = knot
-        return dynamics.hermite_operator(np.stack([ka[0], ka[1], kb[0], kb[1]]), u, w)
+        _, w, u, (stack, _) = knot
+        return dynamics.hermite_operator(stack, u, w)
 
-    def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int) -> tuple[
-            float, float, float, tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]
-            ] | None:
-        """The coarsest knot interval [a, a + w) around s.q's λ̄ (down to MAX_KNOT_LEVEL)
-        whose measured error meets operator_tolerance: (a, w, λ̄'s position u in [0, 1) in
-        it, its :meth:`_knot_interval` data); None when no level meets it.
+    def _knot_within_tolerance(self, s: SimulatorState, h: float, rows: int
+                               ) -> tuple[float, float, float, tuple[FloatArray, float]] | None:
+        """The coarsest knot interval [a, a + w) in √λ̄ around s.q's (down to MAX_KNOT_LEVEL)
+        whose measured error for chunks of ``rows`` sub-steps meets operator_tolerance:
+        (a, w, the position u in [0, 1) of √λ̄ in it, its :meth:`_knot_interval` data);
+        None when no level meets it.
 
         The last interval found is memoised: the intervals are dyadic (w = KNOT_SPACING /
-        2^level, a = j w, both exact in floating point), so a λ̄ in the same [a, a + w) lies
+        2^level, a = j w, both exact in floating point), so a √λ̄ in the same [a, a + w) lies
         in the same interval at every coarser level too, whose errors (functions of the
         interval) missed the tolerance: the search would end there again."""
-        lam = s.q * self._lam_per_q
+        p = math.sqrt(s.q * self._lam_per_q)
         m = self._cache.last.get("knot")
         if m is not None:
             (tok, hm, rm, a, w), data = m
-            if tok == s.token and hm == h and rm == rows and a <= lam < a + w:
-                return a, w, (lam - a) / w, data
+            if tok == s.token and hm == h and rm == rows and a <= p < a + w:
+                return a, w, (p - a) / w, data
         for level in range(MAX_KNOT_LEVEL + 1):
             w = KNOT_SPACING / 2**level
-            a = math.floor(lam / w) * w
+            a = math.floor(p / w) * w
             data = self._knot_interval(s, h, rows, a, w)
-            if data[2] <= self.settings.operator_tolerance:
+            if data[1] <= self.settings.operator_tolerance:
                 self._cache.last["knot"] = ((s.token, h, rows, a, w), data)
-                return a, w, (lam - a) / w, data
+                return a, w, (p - a) / w, data
         return None
 
     def _interpolated_chunk(self, s: SimulatorState, h: float, rows: int, k: int,
                             z: FloatArray) -> FloatArray | None:
         """The response of one chunk of k <= rows sub-steps from z = [x_0; u; c_0; s_0]
-        with the interpolated operator of :meth:`_interpolated_operator`, without forming
-        it: the (k n + n,) vector [η_1 .. η_k, η'_k] (the η of the sub-steps, then the
-        velocities of the last; :meth:`_propagate`), or None when no knot interval meets
-        operator_tolerance: with the Hermite weights c (4,) of λ̄ in its interval, ONE
-        GEMV of :meth:`_knot_side`'s matrix with c ⊗ z: Σ_p c_p Φ_p z."""
-        got = self._knot_side(s, h, rows, k)
-        if got is None:
+        with the interpolated one-sub-step map Ẽ (:meth:`_interpolated_step`), applied
+        sub-step by sub-step: the (k n + n,) vector [η_1 .. η_k, η'_k] (the η of the
+        sub-steps, then the velocities of the last; :meth:`_propagate`) from the orbit
+        Ẽ z .. Ẽ^k z (``dynamics.power_orbit``), or None when no knot interval meets
+        operator_tolerance. (The numpy twin of the compiled :meth:`_native_any_chunk`.)"""
+        e = self._interpolated_step(s, h, rows)
+        if e is None:
             return None
-        _, side, u, w = got
-        coef, cz = self._cache.hermite_work(z.shape[0])
-        coef[0, 0], coef[1, 0], coef[2, 0], coef[3, 0] = dynamics.hermite_weights(u, w)
-        np.multiply(coef, z, out=cz.reshape(4, -1))
-        return np.asarray(_dot(side, cz))
-
-    def _knot_side(self, s: SimulatorState, h: float, rows: int, k: int
-                   ) -> tuple[tuple[Any, ...], FloatArray, float, float] | None:
-        """The knot data of s.q's interval (:meth:`_knot_within_tolerance`), cut to a chunk
-        of k sub-steps: (its key, the matrix, λ̄'s position u in the interval, its width w),
-        or None when no knot interval meets operator_tolerance.
-
-        The matrix -- for each of Φ(a), dΦ/dλ̄(a), Φ(b), dΦ/dλ̄(b) the η rows of the k
-        sub-steps and the velocity rows of the last: about a third of the knot data -- side
-        by side in one (k n + n, 4 (2n + 3)) matrix per interval and k (cached), so that a
-        chunk is one GEMV with c ⊗ z (:meth:`_interpolated_chunk`, and the compiled
-        :meth:`_native_any_chunk`), no operator-size array per step, and a quarter of the
-        outputs (and their reductions) of the four products Φ_p z."""
-        knot = self._knot_within_tolerance(s, h, rows)
-        if knot is None:
-            return None
-        a, w, u, data = knot
-        key = (s.token, h, rows, a, w, k)
-        return key, self._cache.memo("knot-chunk", key, _knot_chunk_matrix, data, k), u, w
+        n = s.plant.n
+        orbit = dynamics.power_orbit(e, z, k)
+        return np.concatenate([orbit[:, :n].reshape(-1), orbit[k - 1, n : 2 * n]])
 
     def _knot_interval(self, s: SimulatorState, h: float, rows: int, a: float, w: float
-                       ) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], float]:
-        """Knot data of the interval [a, a + w] in λ̄ -- (Φ, dΦ/dλ̄) at a and at a + w
-        (:meth:`_knot`, each (rows, 2n, 2n+3); the cached knots themselves, no copies) --
-        and the interpolant's measured error at its middle (relative to max|Φ| there; ∞
-        where a knot overflows).
-
-        The error is formed in one work array (the midpoint weights are 1/2, w/8, 1/2,
-        -w/8; BLAS axpy in place): a new interval allocates no other operator-size
-        temporary (fresh large arrays are paid in page faults)."""
+                       ) -> tuple[FloatArray, float]:
+        """Knot data of the interval [a, a + w] in √λ̄ -- the (4, 2n + 3, 2n + 3) stack
+        E(a), dE/d√λ̄(a), E(a + w), dE/d√λ̄(a + w) of the one-sub-step map (:meth:`_knot`)
+        -- and the error of chunks of ``rows`` sub-steps at its middle: the powers 1..rows
+        of the interpolated Ẽ against those of the exact map there (the largest difference
+        of their top rows relative to their largest entry; ∞ where a knot overflows)."""
         key = ("interval", s.token, h, rows, a, w)
         hit = self._cache.get(key)
         if hit is None:
             try:
-                ka, kb = self._knot(s, h, rows, a), self._knot(s, h, rows, a + w)
-                mid = dynamics.held_harmonic_operator(
-                    operating_system(s.plant, self._kr(s), a + 0.5 * w),
-                    self.case.omega0 * h, s.plant.load,
-                    self.case.gust.omega / self.case.omega0, rows)
-                c0, c1, c2, c3 = dynamics.hermite_weights(0.5, w)
-                diff = np.multiply(ka[0], c0)
-                flat = diff.reshape(-1)
-                for coef, knot in ((c1, ka[1]), (c2, kb[0]), (c3, kb[1])):
-                    flat = _daxpy(knot.reshape(-1), flat, a=coef)
-                flat -= mid.reshape(-1)
-                with np.errstate(invalid="ignore"):
-                    scale = max(float(mid.max()), -float(mid.min()))
-                    err = max(float(flat.max()), -float(flat.min()))
+                (ea, da), (eb, db) = self._knot(s, h, a), self._knot(s, h, a + w)
+                stack = np.stack([ea, da, eb, db])
+                mid = a + 0.5 * w
+                exact = dynamics.held_harmonic_step(
+                    operating_system(s.plant, self._kr(s), mid * mid), self.case.omega0 * h,
+                    s.plant.load, self.case.gust.omega / self.case.omega0)
+                n2 = 2 * s.plant.n
+                with np.errstate(over="ignore", invalid="ignore"):
+                    phi = dynamics.step_powers(exact, rows)[:, :n2]
+                    diff = dynamics.step_powers(dynamics.hermite_operator(stack, 0.5, w),
+                                                rows)[:, :n2]
+                    diff -= phi
+                    scale = max(float(phi.max()), -float(phi.min()))
+                    err = max(float(diff.max()), -float(diff.min()))
                 err = err / scale if scale > 0.0 and math.isfinite(err) else math.inf
             except InvalidValueError:  # overflow at a knot: growing fast there
-                ka = kb = (np.zeros(0), np.zeros(0))
-                err = math.inf
-            hit = self._cache.put(key, (ka, kb, err))
+                stack, err = np.zeros((0, 0, 0)), math.inf
+            hit = self._cache.put(key, (stack, err))
         return hit
 
-    def _knot(self, s: SimulatorState, h: float, rows: int,
-              lam: float) -> tuple[FloatArray, FloatArray]:
-        """Φ and dΦ/dλ̄ of the chunk operator at the knot λ̄ = lam (> 0)."""
-        key = ("knot", s.token, h, rows, lam)
+    def _knot(self, s: SimulatorState, h: float, p: float) -> tuple[FloatArray, FloatArray]:
+        """The one-sub-step map E (2n + 3, 2n + 3) at the knot √λ̄ = p (>= 0) and its
+        derivative dE/d√λ̄ (``dynamics.held_harmonic_step_knot``): in p, A is a polynomial
+        (∂A/∂p = -[0, 0; 2p K_A, √(ḡ²/λ̄) I]: λ̄ = p² in the stiffness, ḡ ∝ p in the
+        damping), smooth down to λ̄ = 0."""
+        key = ("knot", s.token, h, p)
         hit = self._cache.get(key)
         if hit is None:
-            p = s.plant
-            n = p.n
+            pl = s.plant
+            n = pl.n
             d_a = np.zeros((2 * n, 2 * n))
-            d_a[n:, :n] = -p.KAr
-            d_a[n:, n:] = -0.5 * math.sqrt(p.damping_per_lambda / lam) * np.eye(n)  # dḡ/dλ̄
-            hit = self._cache.put(key, dynamics.held_harmonic_operator_knot(
-                operating_system(p, self._kr(s), lam), d_a, self.case.omega0 * h, p.load,
-                self.case.gust.omega / self.case.omega0, rows))
+            d_a[n:, :n] = (-2.0 * p) * pl.KAr
+            d_a[n:, n:] = -math.sqrt(pl.damping_per_lambda) * np.eye(n)  # dḡ/dp
+            hit = self._cache.put(key, dynamics.held_harmonic_step_knot(
+                operating_system(pl, self._kr(s), p * p), d_a, self.case.omega0 * h, pl.load,
+                self.case.gust.omega / self.case.omega0))
         return hit
 
     def _ops(self, s: SimulatorState) -> tuple[StressOperators, FloatArray, FloatArray]:
@@ -1278,31 +1240,33 @@ class Simulator:
 
     def _native_any_chunk(self, s: SimulatorState, h: float, rows: int, k: int
                           ) -> native_step.HeldChunkPlan:
-        """The compiled chunk for a changing q∞: the Hermite knots' (rows <=
-        INTERP_ROWS_MAX and a knot interval within the tolerance, with the weights of
-        s.q set), else the exact operator's -- the choice of :meth:`_propagate_numpy`."""
+        """The compiled chunk for a changing q∞: the interpolated one-sub-step map's (rows
+        <= INTERP_ROWS_MAX and a knot interval within the tolerance: the interval's knot
+        stack, applied sub-step by sub-step with the Hermite weights of s.q set), else the
+        exact operator's -- the choice of :meth:`_propagate_numpy`."""
         if rows <= INTERP_ROWS_MAX:
-            got = self._knot_side(s, h, rows, k)
-            if got is not None:
-                key, side, u, w = got
-                pl = self._cache.memo("native-knot-chunk", key, self._new_native_plan, s,
-                                      side)[1]
+            knot = self._knot_within_tolerance(s, h, rows)
+            if knot is not None:
+                a, w, u, data = knot
+                pl = self._cache.memo("native-knot-chunk", (s.token, h, rows, a, w, k),
+                                      self._new_native_plan, s, data[0], k)[1]
                 pl.res[4], pl.res[5], pl.res[6], pl.res[7] = dynamics.hermite_weights(u, w)
                 return pl
         return self._native_chunk(s, h, rows, k)
 
-    def _new_native_plan(self, s: SimulatorState, op: FloatArray
+    def _new_native_plan(self, s: SimulatorState, op: FloatArray, k: int | None = None
                          ) -> tuple[FloatArray, native_step.HeldChunkPlan]:
-        """A compiled chunk plan of the operator op (exact or Hermite side by side) and the
-        token's stress matrix, as a cache entry (its transposed operator first: the bytes
-        the LRU counts)."""
+        """A compiled chunk plan of the operator op -- an exact compact chunk operator, or a
+        knot stack (4, 2n + 3, 2n + 3) for chunks of k sub-steps -- and the token's stress
+        matrix, as a cache entry (its transposed operator first: the bytes the LRU
+        counts)."""
         sig2, bound2 = self._stress_end(s)
         st = self._cache.last.get("stress-t")
         if st is None or st[0] != s.token:
             st = (s.token, native_step.transposed(sig2))
             self._cache.last["stress-t"] = st
         pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2, SIGMA_LIMIT,
-                                       st[1])
+                                       st[1], k=k)
         return pl.op_t, pl
 
     def _step_scratch(self, s: SimulatorState) -> native_step.StepScratch:

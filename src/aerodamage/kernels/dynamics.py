@@ -112,17 +112,22 @@ product, chunk after chunk, with memory independent of the length of the run. Th
 particular solution ``x_p(t̄) = Im(X e^{iω t̄})``, ``X = (iω I - A)⁻¹ B b a`` where that
 exists (:func:`harmonic_steady_state`), without forming X.
 
-Operators between knots in a parameter (:func:`held_harmonic_operator_knot`)
-----------------------------------------------------------------------------
-When A depends smoothly on a parameter p (λ̄ for a q∞ that changes every step), the chunk
-operator Φ(p) of :func:`held_harmonic_operator` is interpolated between knots instead of a new
-matrix exponential per value: at a knot the exponential and its Fréchet derivative in the
-direction ∂A/∂p (:func:`scipy.linalg.expm_frechet`) give E and dE/dp, and the doubling carries
-the derivative with the powers (d(E^(i+k)) = d(E^i) E^k + E^i d(E^k)); between two knots a, b
-:func:`hermite_operator` is the cubic Hermite interpolant of Φ and dΦ/dp, whose error is
-(p-a)²(p-b)² Φ⁗(ζ)/24: largest at the midpoint, where the caller measures it against the exact
-operator (the a-posteriori estimate; on the default case it is 2e-11 of max|Φ| for knots
-0.5 apart in λ̄ at λ̄ = 18, at round-off for 0.25).
+Step maps between knots in a parameter (:func:`held_harmonic_step_knot`)
+------------------------------------------------------------------------
+When A depends smoothly on a parameter p (for a q∞ that changes every step: p = √λ̄, in which
+A is a polynomial -- λ̄ = p² in the aerodynamic stiffness, ḡ ∝ p in the damping -- while ḡ ∝
+√λ̄ has no bounded derivatives at λ̄ = 0 and its fourth derivative dominates the error of
+knots in λ̄), the one-step map E(p) of :func:`held_harmonic_step` is interpolated between knots
+instead of a new matrix exponential per value: at a knot the exponential and its Fréchet
+derivative in the direction ∂A/∂p (:func:`scipy.linalg.expm_frechet`) give E and dE/dp;
+between two knots a, b :func:`hermite_operator` is the cubic Hermite interpolant Ẽ, whose
+error is (p-a)²(p-b)² E⁗(ζ)/24: largest at the midpoint. The caller propagates Ẽ sub-step by
+sub-step (:func:`power_orbit`), so the error of k sub-steps grows like k times that of one
+(interpolating the k-step operator instead would grow like k⁴: its fourth derivative carries
+(k dt)⁴), and measures it at the midpoint against the exact k-step operator (the a-posteriori
+estimate; on the default case 2e-11 of max|Φ| for 16 sub-steps and knots 0.2 apart in √λ̄,
+i.e. 1.7 apart in λ̄ at λ̄ = 18, against 5e-9 for the 16-step operator interpolated in λ̄ with
+the same spacing).
 
 Bad arguments raise :class:`aerodamage.checks.InvalidValueError` (a ValueError) naming the
 argument: ``dt: a number > 0, got 0``.
@@ -153,15 +158,18 @@ __all__ = [
     "growth_rate",
     "harmonic_steady_state",
     "held_harmonic_operator",
-    "held_harmonic_operator_knot",
+    "held_harmonic_step",
+    "held_harmonic_step_knot",
     "hermite_coefficients",
     "hermite_operator",
     "hermite_weights",
     "hold_gain",
     "is_stable",
     "modal_energy",
+    "power_orbit",
     "simulate",
     "step",
+    "step_powers",
     "tau_from_tbar",
     "tbar_from_tau",
 ]
@@ -802,6 +810,25 @@ def _simulate_schur(disc: Discretisation, x0: np.ndarray, u: np.ndarray) -> np.n
 # ----------------------------------------------------------------------------------------------
 
 
+def _held_arguments(system: ModalSystem, dt: float, b: ArrayLike,
+                    omega: float) -> tuple[float, float, NDArray[np.float64]]:
+    """The checked (dt, omega, b) of the held-harmonic operators (InvalidValueError naming a
+    bad one)."""
+    if not isinstance(system, ModalSystem):
+        fail("system", "a ModalSystem", type(system).__name__)
+    dtv = check_number("dt", dt, 0.0, lo_open=True)
+    om = check_number("omega", omega, 0.0)
+    bv = _real_array("b", b)
+    _check_shape("b", bv, (system.n,))
+    return dtv, om, bv
+
+
+def _check_steps(n_steps: int) -> int:
+    if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
+        fail("n_steps", "an integer >= 1", n_steps)
+    return int(n_steps)
+
+
 def held_harmonic_operator(
     system: ModalSystem, dt: float, b: ArrayLike, omega: float, n_steps: int
 ) -> NDArray[np.float64]:
@@ -814,33 +841,87 @@ def held_harmonic_operator(
 
     Returns ``Φ`` of shape (n_steps, 2n, 2n + 3): the state after k steps of ``dt`` (t̄
     units) is ``x_k = Φ[k - 1] @ [x_0; u; c_0; s_0]`` (exact, any dt; ``Φ[k-1][:, :2n]`` is
-    ``Ad^k``). Cost: one matrix exponential of size 2n + 3 and about log2(n_steps) GEMMs.
+    ``Ad^k``): the top rows of the powers (:func:`step_powers`) of :func:`held_harmonic_step`.
+    Cost: one matrix exponential of size 2n + 3 and about log2(n_steps) GEMMs.
     """
-    if not isinstance(system, ModalSystem):
-        fail("system", "a ModalSystem", type(system).__name__)
-    dtv = check_number("dt", dt, 0.0, lo_open=True)
-    om = check_number("omega", omega, 0.0)
-    n = system.n
-    bv = _real_array("b", b)
-    _check_shape("b", bv, (n,))
-    if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
-        fail("n_steps", "an integer >= 1", n_steps)
-    m = 2 * n
-    mm = m + 3
-    M = _augmented_matrix(system, bv, om)
+    dtv, om, bv = _held_arguments(system, dt, b, omega)
+    ns = _check_steps(n_steps)
     with np.errstate(over="ignore", invalid="ignore"):
-        E = sla.expm(M * dtv)
-        powers = np.empty((int(n_steps), mm, mm))
-        powers[0] = E
-        k = 1
-        while k < n_steps:  # doubling: powers[i] = E^(i+1); E^(i+1) E^k = E^(i+1+k)
-            j = min(k, int(n_steps) - k)
-            powers[k : k + j] = (powers[:j].reshape(j * mm, mm) @ powers[k - 1]).reshape(j, mm, mm)
-            k += j
+        powers = step_powers(sla.expm(_augmented_matrix(system, bv, om) * dtv), ns)
     if not np.all(np.isfinite(powers[-1])):
         fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
              f"{growth_rate(system):.3g})", dtv)
-    return np.ascontiguousarray(powers[:, :m, :])
+    return np.ascontiguousarray(powers[:, : 2 * system.n, :])
+
+
+def held_harmonic_step(system: ModalSystem, dt: float, b: ArrayLike,
+                       omega: float) -> NDArray[np.float64]:
+    """The (2n + 3, 2n + 3) step map E = expm(dt M) of the augmented state [x; u; c; s] of
+    :func:`held_harmonic_operator` (its first row block is that operator for one step; the
+    last three rows carry u and rotate (c, s) by omega dt)."""
+    dtv, om, bv = _held_arguments(system, dt, b, omega)
+    return np.asarray(sla.expm(_augmented_matrix(system, bv, om) * dtv))
+
+
+def held_harmonic_step_knot(
+    system: ModalSystem, d_a: ArrayLike, dt: float, b: ArrayLike, omega: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`held_harmonic_step` E (2n + 3, 2n + 3) and its derivative dE/dp (same shape)
+    with respect to a parameter p of which ``d_a`` (2n, 2n) = ∂A/∂p (the load b and the
+    harmonic do not depend on p, so the last three rows of dE/dp are zero): the knot data
+    of :func:`hermite_operator`. One :func:`scipy.linalg.expm_frechet` (about three matrix
+    exponentials of size 2n + 3). An overflow (a step far too long for a growing system)
+    raises InvalidValueError naming dt."""
+    dtv, om, bv = _held_arguments(system, dt, b, omega)
+    m = 2 * system.n
+    da = _real_array("d_a", d_a)
+    _check_shape("d_a", da, (m, m))
+    M = _augmented_matrix(system, bv, om)
+    dM = np.zeros_like(M)
+    dM[:m, :m] = da
+    with np.errstate(over="ignore", invalid="ignore"):
+        E, dE = sla.expm_frechet(M * dtv, dM * dtv)
+    if not (np.all(np.isfinite(E)) and np.all(np.isfinite(dE))):
+        fail("dt", "a step small enough for e^(A dt) not to overflow (growth rate "
+             f"{growth_rate(system):.3g})", dtv)
+    return np.asarray(E), np.asarray(dE)
+
+
+def step_powers(E: NDArray[np.float64], n_steps: int) -> NDArray[np.float64]:
+    """(n_steps, m, m) powers E^1 .. E^n_steps of a square E (m, m), by doubling:
+    E^(i+k) = E^i E^k for the k powers known, one GEMM of the stacked (k m, m) block per
+    doubling (about log2(n_steps) GEMMs). No check of E (the callers' own); an overflow
+    gives inf or NaN entries."""
+    m = E.shape[0]
+    ns = _check_steps(n_steps)
+    powers = np.empty((ns, m, m))
+    powers[0] = E
+    k = 1
+    while k < ns:  # doubling: powers[i] = E^(i+1); E^(i+1) E^k = E^(i+1+k)
+        j = min(k, ns - k)
+        powers[k : k + j] = (powers[:j].reshape(j * m, m) @ powers[k - 1]).reshape(j, m, m)
+        k += j
+    return powers
+
+
+def power_orbit(E: NDArray[np.float64], z: NDArray[np.float64],
+                n_steps: int) -> NDArray[np.float64]:
+    """(n_steps, m) orbit E z, E² z, .., E^n_steps z of z (m,) under a square E (m, m), by
+    doubling: the orbit's first j vectors times (E^j)ᵀ are the next j, and E^j is squared
+    (about log2(n_steps) products of each kind; no loop over the steps). The same vectors as
+    ``step_powers(E, n) @ z`` up to round-off (the products are grouped differently)."""
+    ns = _check_steps(n_steps)
+    out = np.empty((ns, E.shape[0]))
+    out[0] = E @ z
+    p = E  # E^k
+    k = 1
+    while k < ns:
+        j = min(k, ns - k)
+        out[k : k + j] = out[:j] @ p.T  # E^(i+1+k) z = E^k (E^(i+1) z)
+        k += j
+        if k < ns:
+            p = p @ p
+    return out
 
 
 def _augmented_matrix(system: ModalSystem, b: NDArray[np.float64],
@@ -857,50 +938,6 @@ def _augmented_matrix(system: ModalSystem, b: NDArray[np.float64],
     M[m + 1, m + 2] = -omega
     M[m + 2, m + 1] = omega
     return M
-
-
-def held_harmonic_operator_knot(
-    system: ModalSystem, d_a: ArrayLike, dt: float, b: ArrayLike, omega: float, n_steps: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`held_harmonic_operator` (Φ, shape (n_steps, 2n, 2n + 3)) and its derivative
-    dΦ/dp (same shape) with respect to a parameter p of which ``d_a`` (2n, 2n) = ∂A/∂p
-    (the load b and the harmonic do not depend on p): the knot data of
-    :func:`hermite_operator`. Cost: one ``expm_frechet`` (about 3 matrix exponentials) of
-    size 2n + 3 and two GEMMs per doubling."""
-    if not isinstance(system, ModalSystem):
-        fail("system", "a ModalSystem", type(system).__name__)
-    dtv = check_number("dt", dt, 0.0, lo_open=True)
-    om = check_number("omega", omega, 0.0)
-    n = system.n
-    m = 2 * n
-    mm = m + 3
-    bv = _real_array("b", b)
-    _check_shape("b", bv, (n,))
-    da = _real_array("d_a", d_a)
-    _check_shape("d_a", da, (m, m))
-    if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
-        fail("n_steps", "an integer >= 1", n_steps)
-    M = _augmented_matrix(system, bv, om)
-    dM = np.zeros((mm, mm))
-    dM[:m, :m] = da
-    ns = int(n_steps)
-    with np.errstate(over="ignore", invalid="ignore"):
-        E, dE = sla.expm_frechet(M * dtv, dM * dtv)
-        powers = np.empty((ns, mm, mm))
-        derivs = np.empty((ns, mm, mm))
-        powers[0], derivs[0] = E, dE
-        k = 1
-        while k < ns:  # E^(i+1+k) = E^(i+1) E^k, and its derivative by the product rule
-            j = min(k, ns - k)
-            pk, dk = powers[k - 1], derivs[k - 1]
-            powers[k : k + j] = (powers[:j].reshape(j * mm, mm) @ pk).reshape(j, mm, mm)
-            derivs[k : k + j] = ((derivs[:j].reshape(j * mm, mm) @ pk).reshape(j, mm, mm)
-                                 + powers[:j] @ dk)
-            k += j
-    if not (np.all(np.isfinite(powers[-1])) and np.all(np.isfinite(derivs[-1]))):
-        fail("dt", "a step small enough for e^(A dt n_steps) not to overflow (growth rate "
-             f"{growth_rate(system):.3g})", dtv)
-    return np.ascontiguousarray(powers[:, :m, :]), np.ascontiguousarray(derivs[:, :m, :])
 
 
 def hermite_operator(stack: ArrayLike, u: float, width: float) -> NDArray[np.float64]:

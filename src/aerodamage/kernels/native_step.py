@@ -4,7 +4,9 @@ z = [x_0; u; c_0; s_0], the product with the compact chunk operator, the new sta
 after the last chunk of a segment, the transverse ply stresses σ2 at its end, their max and
 the SIGMA_LIMIT decision -- instead of the numpy calls of ``Simulator._propagate`` (the
 reference twin, which runs where the library is absent; :func:`held_chunk_reference` is the
-same arithmetic as one function, for the tests).
+same arithmetic as one function, for the tests). For a changing q∞ the chunk applies the
+interpolated one-sub-step map Ẽ = Σ_p w_p K_p of a knot stack sub-step by sub-step
+(``Simulator._native_any_chunk``; its twin ``Simulator._interpolated_chunk``).
 
 Equations: the chunk operator is ``dynamics.held_harmonic_operator``'s (exact zero-order
 hold with the built-in harmonic gust, paper Eq. 3), cut to the η rows of the k sub-steps and
@@ -34,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import dynamics
 from ._native import address as _address
 from ._native import bind
 
@@ -71,7 +74,8 @@ class StepScratch:
     """The work arrays of one Simulator's compiled steps (sizes fixed for its life).
 
     x (2n,): the state read and written by each call; ``x_of``: the state array whose values
-    x holds (None: unknown, x must be loaded; :meth:`HeldChunkPlan.run`); z (2n + 3,); y
+    x holds (None: unknown, x must be loaded; :meth:`HeldChunkPlan.run`); z (2m + m², m =
+    2n + 3: the chunk input, and for an interpolated chunk the next input and Ẽ); y
     (CHUNK n + n,): the chunk's response; sigma: two (n_sig,) buffers for σ2 at the end,
     written alternately so that the one a caller still refers to (the Simulator's
     ``_sigma_end`` memo) is never overwritten (:meth:`HeldChunkPlan.run`'s ``sel``)."""
@@ -84,7 +88,8 @@ class StepScratch:
                              "must be >= 1")
         self.n, self.n_sig, self.rows_max = n, n_sig, chunk * n + n
         self.x = np.zeros(2 * n)
-        self.z = np.zeros(4 * (2 * n + 3))  # w ⊗ z of a Hermite chunk (nc = 4)
+        m = 2 * n + 3
+        self.z = np.zeros(2 * m + m * m)  # z_j, z_(j+1), Ẽ of an interpolated chunk (nc = 4)
         self.y = np.zeros(self.rows_max)
         self.sigma = (np.zeros(n_sig), np.zeros(n_sig))
         self.x_of: object | None = None
@@ -119,11 +124,12 @@ def _rebuild_scratch(n: int, n_sig: int, chunk: int, x: Any, z: Any, y: Any, sig
 
 
 class HeldChunkPlan:
-    """The compiled chunk for one compact chunk operator op (R, 2n + 3) -- or the four
-    Hermite knot operators side by side (R, 4 (2n + 3)) (``Simulator._knot_side``, then the
-    weights go to ``res[4:8]`` before each call) -- and one stress matrix sig2 (n_sig, n)
-    with bound2 = max_i ||S_i||² (their transposed copies, the plan block of ``step.c`` and
-    views of the scratch; built once per cached operator).
+    """The compiled chunk for one compact chunk operator op (R, 2n + 3) -- or a knot stack
+    op (4, 2n + 3, 2n + 3) of the one-sub-step map, for chunks of ``k`` sub-steps
+    (``Simulator._knot_interval``; the Hermite weights go to ``res[4:8]`` before each call)
+    -- and one stress matrix sig2 (n_sig, n) with bound2 = max_i ||S_i||² (their transposed
+    copies, the plan block of ``step.c`` and views of the scratch; built once per cached
+    operator).
 
     ``plan`` (a ctypes int64 array) and ``res`` (ctypes doubles): the blocks of ``step.c``;
     ``block`` (int): the plan's address, ``fn`` the C function: with ``res[R_U]``,
@@ -136,28 +142,34 @@ class HeldChunkPlan:
                  "nc", "y", "y_block")
 
     def __init__(self, scratch: StepScratch, op: FloatArray, sig2: FloatArray,
-                 bound2: float, sigma_limit: float, s_t: FloatArray | None = None) -> None:
+                 bound2: float, sigma_limit: float, s_t: FloatArray | None = None,
+                 k: int | None = None) -> None:
         if _HELD_CHUNK is None:
             raise RuntimeError("the compiled kernels are not loaded")
         n, n_sig = scratch.n, scratch.n_sig
-        n2 = 2 * n
+        n2, m = 2 * n, 2 * n + 3
         op = np.asarray(op)
         sig2 = np.asarray(sig2)
-        if (op.dtype != np.float64 or op.ndim != 2
-                or op.shape[1] not in (n2 + 3, 4 * (n2 + 3))):
-            raise ValueError(f"op: a float64 (R, {n2 + 3}) or (R, {4 * (n2 + 3)}) matrix, "
-                             f"got {op.dtype} {op.shape}")
-        self.nc = op.shape[1] // (n2 + 3)
-        rows = op.shape[0]
-        if rows % n or not n2 <= rows <= scratch.rows_max:
-            raise ValueError(f"op: k n + n rows (n = {n}, 1 <= k <= "
-                             f"{scratch.rows_max // n - 1}), got {rows}")
+        k_max = scratch.rows_max // n - 1
+        if op.dtype == np.float64 and op.shape == (4, m, m):  # a knot stack
+            if not (type(k) is int and 1 <= k <= k_max):
+                raise ValueError(f"k: the sub-steps of a chunk of the knot stack, an integer "
+                                 f"in [1, {k_max}], got {k!r}")
+            self.nc, rows = 4, k * n + n
+            self.op_t = np.ascontiguousarray(op.transpose(0, 2, 1))  # block p: K_p.T
+        elif op.dtype == np.float64 and op.ndim == 2 and op.shape[1] == m and k is None:
+            self.nc, rows = 1, op.shape[0]
+            if rows % n or not n2 <= rows <= scratch.rows_max:
+                raise ValueError(f"op: k n + n rows (n = {n}, 1 <= k <= {k_max}), got {rows}")
+            self.op_t = np.ascontiguousarray(op.T)  # (m, R): column j of op contiguous
+        else:
+            raise ValueError(f"op: a float64 (R, {m}) matrix (and no k), or a (4, {m}, {m}) "
+                             f"knot stack with k, got {op.dtype} {op.shape}, k = {k!r}")
         if sig2.dtype != np.float64 or sig2.shape != (n_sig, n):
             raise ValueError(f"sig2: a float64 ({n_sig}, {n}) matrix, got {sig2.dtype} "
                              f"{sig2.shape}")
         self.scratch = scratch
         self.rows, self.k = rows, rows // n - 1
-        self.op_t = np.ascontiguousarray(op.T)      # (m, R): column j of op contiguous
         # (n, n_sig); a caller's copy (shared by the plans of one stress matrix) if it is one
         self.s_t = transposed(sig2) if s_t is None or not _is_transpose(s_t, sig2) else s_t
         self.res = (ctypes.c_double * 11)(0.0, float(bound2), 0.25 * sigma_limit**2,
@@ -174,19 +186,20 @@ class HeldChunkPlan:
     def __reduce__(self) -> tuple[Any, ...]:
         # a copy is a new plan (new block: the addresses of the copied arrays), never a
         # copy of the block, whose addresses are those of the original's arrays
-        return (HeldChunkPlan, (self.scratch, self.op_t.T, self.s_t.T, self.res[1],
-                                self.res[3], self.s_t))
+        op = self.op_t.T if self.nc == 1 else self.op_t.transpose(0, 2, 1)
+        return (HeldChunkPlan, (self.scratch, op, self.s_t.T, self.res[1], self.res[3],
+                                self.s_t, None if self.nc == 1 else self.k))
 
     def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1,
             weights: tuple[float, float, float, float] | None = None
             ) -> tuple[FloatArray, FloatArray, FloatArray | None, float, bool]:
         """One chunk from the state x (2n,): (y (R,), the new state (2n,), σ2 (n_sig,) or
         None, max σ2 (nan without σ2), refused) -- fresh copies. sel: -1 no stresses,
-        0 / 1 the σ buffer to write; weights: the Hermite weights (nc = 4 only)."""
+        0 / 1 the σ buffer to write; weights: the Hermite weights (a knot stack only)."""
         sc = self.scratch
         if (weights is None) != (self.nc == 1):
-            raise ValueError("weights: four Hermite weights for a Hermite plan (nc = 4), "
-                             "none otherwise")
+            raise ValueError("weights: four Hermite weights for a knot stack's plan, none "
+                             "otherwise")
         if weights is not None:
             self.res[4:8] = [float(w) for w in weights]
         xv = np.asarray(x, dtype=np.float64)
@@ -207,21 +220,27 @@ class HeldChunkPlan:
 
 def held_chunk_reference(op: FloatArray, sig2: FloatArray, bound2: float,
                          sigma_limit: float, x: FloatArray, u: float, amp: float,
-                         phase: float, weights: tuple[float, float, float, float] | None = None
+                         phase: float, weights: tuple[float, float, float, float] | None = None,
+                         k: int | None = None
                          ) -> tuple[FloatArray, FloatArray, FloatArray, float, bool]:
     """The numpy twin of one chunk with stresses (the arithmetic of ``Simulator._propagate``'s
-    numpy branch, and of ``_interpolated_chunk`` with the Hermite ``weights``): (y, the new
-    state, σ2, max σ2, refused)."""
+    numpy branch; with a knot stack op (4, m, m), the Hermite ``weights`` and ``k``
+    sub-steps, that of ``_interpolated_chunk``): (y, the new state, σ2, max σ2, refused)."""
     n2 = x.shape[0]
     z = np.empty(n2 + 3)
     z[:n2] = x
     z[n2] = u
     z[n2 + 1] = amp * math.sin(phase)
     z[n2 + 2] = -amp * math.cos(phase)
-    if weights is not None:
-        z = (np.asarray(weights, dtype=float)[:, None] * z).reshape(-1)
     with np.errstate(over="ignore", invalid="ignore"):
-        y = np.dot(op, z)
+        if weights is None:
+            y = np.dot(op, z)
+        else:  # Ẽ = Σ w_p K_p, applied k times
+            assert k is not None
+            e = (np.asarray(weights, dtype=float) @ op.reshape(4, -1)).reshape(op.shape[1:])
+            orbit = dynamics.power_orbit(e, z, k)
+            n = n2 // 2
+            y = np.concatenate([orbit[:, :n].reshape(-1), orbit[k - 1, n:n2]])
         xk = y[y.shape[0] - n2:]
         sigma = np.dot(sig2, xk[: n2 // 2])
         smax = float(sigma.max())

@@ -7,16 +7,20 @@
  *
  *   z      = [x_0; u; amp sin(phase); -amp cos(phase)]          (m,)  the chunk's input
  *   y      = Op z                                                 (R,)  [η_1 .. η_k, η'_k]
- *            (a Hermite-interpolated operator, nc = 4: Op = [Φ_0 .. Φ_3] (R, 4m) and
- *            y = Op (w ⊗ z) = Σ_p w_p Φ_p z with the weights w of the plan's res)
  *   x_k    = y[R - n2 : R]                                        (n2,) the state at its end
+ * or, for a changing q∞ (nc = 4: the interpolated one-sub-step map, Simulator's
+ * _native_any_chunk), from the knot stack K_0 .. K_3 (each m x m) and the Hermite weights w:
+ *   Ẽ      = Σ_p w_p K_p                                          (m, m)
+ *   z_j    = Ẽ z_(j-1), j = 1 .. k  (z_0 = z)                      the augmented state
+ *   y      = [η of z_1 .. η of z_k, η' of z_k],  x_k = the first n2 entries of z_k
  * and, when asked (the last chunk of a segment):
  *   σ      = S η_k                     (n_sig,) the transverse ply stresses at the end
  *   max σ, and the SIGMA_LIMIT decision of Simulator._propagate:
  *   refused = !(x·x · bound2 <= bound_limit2) && !(Σx finite && every |σ_i| <= limit)
  *
  * The matrices come TRANSPOSED (column-major copies, made once per cached operator by the
- * wrapper): opT is (m, R) with opT[j R + i] = Op[i][j], sT is (n, n_sig). A product then is
+ * wrapper): opT is (m, R) with opT[j R + i] = Op[i][j] (for nc = 4: four (m, m) blocks,
+ * block p holding K_p transposed), sT is (n, n_sig). A product then is
  * a sum of scaled columns, out[i] = Σ_j a_j[i] v_j, accumulated for j = 0, 1, .. in that
  * order for every i: the inner loop runs over i with no reduction, so gcc vectorises it
  * without reassociating anything (AVX2 + FMA in the x86-64-v3 clone). Each out[i] is the
@@ -39,7 +43,7 @@ enum {
     P_N2,         /* n2 = 2n: state entries (R >= n2, m = n2 + 3) */
     P_OPT,        /* double[m * R]: the operator, transposed */
     P_X,          /* double[n2]: in: x_0; out: x_k (may be read and written: z copies it) */
-    P_Z,          /* double[m]: scratch for z */
+    P_Z,          /* double[2 m + m m]: scratch for z (nc = 4: z_j, z_(j+1) and Ẽ transposed) */
     P_Y,          /* double[R]: out: y */
     P_NSIG,       /* n_sig: stress signals (rows of S) */
     P_ST,         /* double[n * n_sig]: S transposed */
@@ -48,7 +52,8 @@ enum {
     P_RES,        /* double[11]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
                      [3] SIGMA_LIMIT, [4 .. 3 + nc] the weights w_p (nc = 4), [8] u,
                      [9] amp, [10] phase (of this call); out: [0] max σ */
-    P_NC,         /* nc: 1 (an exact operator), 4 (Hermite: Op = [Φ_0 .. Φ_3] side by side) */
+    P_NC,         /* nc: 1 (an exact chunk operator), 4 (the knot stack of an interpolated
+                     one-sub-step map, applied k = R / n - 1 times) */
     P_SEL,        /* (of this call) -1: no stresses (not the last chunk of its segment);
                      0 / 1: σ into buffer P_SIG0 / P_SIG1 */
     P_LEN
@@ -148,13 +153,24 @@ AD_CLONES static double max_lanes(const double *restrict s, int64_t n)
     return m;
 }
 
+/* out (len,) = w[0] k[i] + w[1] k[len + i] + w[2] k[2 len + i] + w[3] k[3 len + i]: the
+ * Hermite combination of four knot blocks, summed in that order for every entry (the order
+ * of numpy's (4,) @ (4, len) in the twin up to FMA contraction) */
+AD_CLONES static void combine4(const double *restrict k, int64_t len, const double *restrict w,
+                               double *restrict out)
+{
+    const double w0 = w[0], w1 = w[1], w2 = w[2], w3 = w[3];
+    for (int64_t i = 0; i < len; i++)
+        out[i] = w0 * k[i] + w1 * k[len + i] + w2 * k[2 * len + i] + w3 * k[3 * len + i];
+}
+
 /* One chunk of the held-q step (see the top of this file), its scalars in the plan (u,
  * amp, phase in res[8..10], sel in plan[P_SEL]: ctypes converts a Python float argument at
  * ~0.1-0.3 us, a store into a ctypes array costs less). Returns 0, or 1 when the stresses
  * are refused (beyond SIGMA_LIMIT, NaN or inf). */
 AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
 {
-    const int64_t rows = plan[P_ROWS], n2 = plan[P_N2], m = n2 + 3;
+    const int64_t rows = plan[P_ROWS], n2 = plan[P_N2], m = n2 + 3, n = n2 / 2;
     double *x = (double *)(intptr_t)plan[P_X];
     double *z = (double *)(intptr_t)plan[P_Z];
     double *y = (double *)(intptr_t)plan[P_Y];
@@ -168,25 +184,33 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
     z[n2] = u;
     z[n2 + 1] = amp * sin(phase);
     z[n2 + 2] = -amp * cos(phase);
-    /* Hermite operators (Simulator._interpolated_chunk): Op = [Φ_0 | .. | Φ_3] and the input
-     * w ⊗ z, so that Op (w ⊗ z) = Σ_p w_p Φ_p z: block p of z holds w_p z_j (the same
-     * products as numpy's multiply), the blocks written from the last so that z's own
-     * entries are read before block 0 overwrites them */
-    if (nc > 1) {
-        for (int64_t p = nc - 1; p >= 0; p--) {
-            const double wp = res[4 + p];
-            for (int64_t j = 0; j < m; j++)
-                z[p * m + j] = wp * z[j];
+    if (nc == 4) {
+        /* Ẽ = Σ_p w_p K_p entry by entry (in the transposed layout of the blocks), then k
+         * sub-steps z <- Ẽ z, each a column sweep over the m x m Ẽ (all m rows: the last
+         * three carry u and rotate the harmonic pair (c, s), so the next z is the whole
+         * product); the η of each sub-step go to y, the state of the last to x */
+        const double *kt = (const double *)(intptr_t)plan[P_OPT];
+        const int64_t k = rows / n - 1;
+        double *cur = z, *nxt = z + m, *et = z + 2 * m;
+        combine4(kt, m * m, res + 4, et);
+        for (int64_t j = 0; j < k; j++) {
+            gemv_columns(et, m, m, cur, nxt);
+            memcpy(y + j * n, nxt, (size_t)n * sizeof(double));
+            double *t = cur;
+            cur = nxt;
+            nxt = t;
         }
+        memcpy(y + k * n, cur + n, (size_t)n * sizeof(double));  /* η'_k */
+        memcpy(x, cur, (size_t)n2 * sizeof(double));
+    } else {
+        gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, m, z, y);
+        memcpy(x, y + (rows - n2), (size_t)n2 * sizeof(double));  /* x_k = [η_k; η'_k] */
     }
-
-    gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, nc > 1 ? nc * m : m, z, y);
-    memcpy(x, y + (rows - n2), (size_t)n2 * sizeof(double));  /* x_k = [η_k; η'_k] */
     if (sigma_out < 0)
         return 0;
 
     /* σ = S η_k (η_k: the first n entries of x_k), its max, the SIGMA_LIMIT decision */
-    const int64_t n_sig = plan[P_NSIG], n = n2 / 2;
+    const int64_t n_sig = plan[P_NSIG];
     double *sigma = (double *)(intptr_t)plan[sigma_out ? P_SIG1 : P_SIG0];
     gemv_columns((const double *)(intptr_t)plan[P_ST], n_sig, n, x, sigma);
     res[0] = max_lanes(sigma, n_sig);
