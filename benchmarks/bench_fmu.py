@@ -403,8 +403,8 @@ PARTS = (
      "eigenvalues"),
     ("      Simulator._system (new q or damage: operating system)", "sim", "_system"),
     ("        plant.operating_system (K_r(xi) + lambda K_A)", "simulator", "operating_system"),
-    ("      Simulator._interpolated_chunk (changing q: Hermite in lambda_bar, knot data "
-     "applied to the state)", "sim", "_interpolated_chunk"),
+    ("      Simulator._interpolated_chunk (changing q: sub-step map Hermite in "
+     "sqrt(lambda_bar), applied k times)", "sim", "_interpolated_chunk"),
     ("        Simulator._knot_interval (new knot interval: knots + midpoint check)", "sim",
      "_knot_interval"),
     ("      Simulator._operator (held q, new step or damage: exact chunk operator)", "sim",

@@ -335,7 +335,7 @@ def test_knots_in_the_square_root_of_lambda_need_no_refinement(sim: Simulator) -
     the error measured at the interval's middle is within 3x of the one anywhere in it
     (the Hermite error peaks at the middle; the error of k sub-steps grows ~k: 64-sub-step
     chunks take the next level at most). Knots in λ̄ itself (the k-step operator
-    interpolated) missed the tolerance by 10-10^4 at this spacing."""
+    interpolated) missed the tolerance by 20x to 10^4x at this spacing."""
     case = sim.case
     fresh = Simulator(case, plant=sim._plant0)
     s = fresh._s

@@ -64,16 +64,17 @@ path for each (``tests/test_simulator_speed_paths.py`` compares both):
   less than ε of the largest point's damage of the interval. With an endurance limit (the
   case's 7 MPa) every point that can add damage is counted anyway (the count is exact); the
   screen matters for a law without one, where every tensile peak adds.
-* ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ that changes
-  from step to step (KNOT_AFTER_MOVES times since the last operator refresh) at
-  λ̄ >= KNOT_SPACING the step
-  operators are cubic Hermite interpolants in λ̄ between cached knots (exponential and
-  Fréchet derivative), with the error of each knot interval measured at its middle against
+* ``operator_tolerance`` (default ``OPERATOR_TOLERANCE`` = 1e-10): for a q∞ > 0 that
+  changes from step to step (KNOT_AFTER_MOVES times since the last operator refresh) the
+  one-sub-step map is the cubic Hermite interpolant in √λ̄ between cached knots (exponential
+  and Fréchet derivative; in √λ̄ the system matrix is a polynomial), applied sub-step by
+  sub-step, with the error of each knot interval's chunks measured at its middle against
   the exact operator and the interval halved (or the exact operator used) where it misses
-  the tolerance (:meth:`Simulator._operator`): a q∞ that changes every step costs one GEMV,
-  no matrix exponential. The growth check of such a q∞ compares λ̄ with the flutter
-  boundary of the time-response system itself (computed once per operator state by the
-  solver of λ̄_FL); near or beyond it, the n x n eigenvalues of K (the uniform damping ḡ I
+  the tolerance (:meth:`Simulator._knot_within_tolerance`): a q∞ that changes every step
+  costs a small combination and k small products, no matrix exponential. The growth
+  check of such a q∞ compares λ̄ with the flutter boundary of the time-response system
+  itself (computed once per operator state by the solver of λ̄_FL); near or beyond it,
+  the n x n eigenvalues of K (the uniform damping ḡ I
   gives A's spectrum from them) with a margin, and the exact route otherwise.
 
 Initial state and fatigue time scaling
@@ -848,8 +849,9 @@ class Simulator:
     def _knot(self, s: SimulatorState, h: float, p: float) -> tuple[FloatArray, FloatArray]:
         """The one-sub-step map E (2n + 3, 2n + 3) at the knot √λ̄ = p (>= 0) and its
         derivative dE/d√λ̄ (``dynamics.held_harmonic_step_knot``): in p, A is a polynomial
-        (∂A/∂p = -[0, 0; 2p K_A, √(ḡ²/λ̄) I]: λ̄ = p² in the stiffness, ḡ ∝ p in the
-        damping), smooth down to λ̄ = 0."""
+        (λ̄ = p² in the stiffness, ḡ = p √(ḡ²/λ̄) in the damping, so that ∂A/∂p has the
+        blocks -2p K_A and -√(ḡ²/λ̄) I below those of A's zero and identity), smooth down to
+        λ̄ = 0."""
         key = ("knot", s.token, h, p)
         hit = self._cache.get(key)
         if hit is None:

@@ -125,9 +125,9 @@ error is (p-a)²(p-b)² E⁗(ζ)/24: largest at the midpoint. The caller propaga
 sub-step (:func:`power_orbit`), so the error of k sub-steps grows like k times that of one
 (interpolating the k-step operator instead would grow like k⁴: its fourth derivative carries
 (k dt)⁴), and measures it at the midpoint against the exact k-step operator (the a-posteriori
-estimate; on the default case 2e-11 of max|Φ| for 16 sub-steps and knots 0.2 apart in √λ̄,
-i.e. 1.7 apart in λ̄ at λ̄ = 18, against 5e-9 for the 16-step operator interpolated in λ̄ with
-the same spacing).
+estimate; on the default case 4.5e-11 of max|Φ| for 16 sub-steps and knots 0.25 apart in
+√λ̄, i.e. 2.1 apart in λ̄ at λ̄ = 18, against ~7e-9 for the 16-step operator interpolated in
+λ̄ with the same spacing).
 
 Bad arguments raise :class:`aerodamage.checks.InvalidValueError` (a ValueError) naming the
 argument: ``dt: a number > 0, got 0``.
