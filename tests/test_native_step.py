@@ -384,8 +384,10 @@ def test_a_copied_simulator_uses_its_own_work_arrays(monkeypatch: pytest.MonkeyP
         pl, opl = nat._cache.last["native-chunk"][1][1], other._cache.last["native-chunk"][1][1]
         assert opl.block != pl.block and opl.scratch is not pl.scratch
         assert opl.scratch.x_of is other._s.x
-        assert other._sigma_end[3] is opl.scratch.sigma[0] or \
-            other._sigma_end[3] is opl.scratch.sigma[1]
+        # the row groups of the end-of-step max: the copy's own (their work array written)
+        assert opl.grouped and other._sigma_end[3] is None
+        assert opl.groups is not pl.groups and opl.groups.work is not pl.groups.work
+        assert opl.plan[17] == opl.groups.work.__array_interface__["data"][0]
         x0 = nat._s.x.copy()
         for _ in range(5):
             other.advance(0.002)
@@ -436,3 +438,119 @@ def test_a_step_said_blas_free_reaches_no_blas_path(monkeypatch: pytest.MonkeyPa
     assert free >= 0.8 * held_steps, (free, held_steps)
     assert sim.outputs["xi_max"] > case.xi_uniform  # the damage grew: updates ran
     assert not sim.blas_free(math.nan) and not sim.blas_free(-1.0)
+
+
+# ------------------------------------------------- the end-of-step max by row groups
+def _grouped_and_full(sig2: np.ndarray, x: np.ndarray, rows_per_group: int = 16
+                      ) -> tuple[float, float, float, np.ndarray]:
+    """(the grouped plan's max, the ungrouped plan's max, σ_i computed by the grouped plan,
+    native_step.stress's σ) for sig2 (n_sig, n) at the state x (2n,), held-q operator y = x."""
+    n_sig, n = sig2.shape
+    op = np.zeros((2 * n, 2 * n + 3))
+    op[:, : 2 * n] = np.eye(2 * n)  # one sub-step that keeps the state: η_k = x[:n]
+    bound2 = float(np.max(np.einsum("ij,ij->i", sig2, sig2)))
+    sc = StepScratch(n, n_sig, 1)
+    groups = native_step.stress_groups(sig2, rows_per_group)
+    grouped = HeldChunkPlan(sc, op, sig2, bound2, SIGMA_LIMIT, groups=groups)
+    full = HeldChunkPlan(sc, op, sig2, bound2, SIGMA_LIMIT)
+    g = grouped.run(x, 0.0, 0.0, 0.0, 0)
+    f = full.run(x, 0.0, 0.0, 0.0, 0)
+    assert g[4] == f[4] and g[2] is None and f[2] is not None
+    sigma = native_step.stress(native_step.transposed(sig2), x[:n])
+    assert np.array_equal(sigma, f[2])  # the step's own σ_i
+    return g[3], f[3], grouped.res[11], sigma
+
+
+@needs_lib
+def test_row_groups_partition_the_rows_and_box_them() -> None:
+    rng = np.random.default_rng(5)
+    for n_sig, n, per in ((1760, 16, 16), (17, 3, 4), (1, 2, 16), (5, 1, 1)):
+        sig2 = rng.standard_normal((n_sig, n))
+        gr = native_step.stress_groups(sig2, per)
+        order = np.argsort(gr.s_t.T[:, 0], kind="stable")  # rows are a permutation
+        assert np.array_equal(np.sort(gr.s_t.T, axis=0), np.sort(sig2, axis=0))
+        assert order.size == n_sig and gr.start[0] == 0 and gr.start[-1] == n_sig
+        assert np.all(np.diff(gr.start) >= 1) and gr.n_groups <= max(1, 2 * n_sig // per)
+        rows = gr.s_t.T
+        for g in range(gr.n_groups):
+            block = rows[gr.start[g]:gr.start[g + 1]]
+            assert np.array_equal(block.min(axis=0), gr.box[0, :, g])
+            assert np.array_equal(block.max(axis=0), gr.box[1, :, g])
+            assert np.array_equal(np.abs(block).max(axis=0), gr.box[2, :, g])
+    with pytest.raises(ValueError):
+        native_step.StressGroups(np.zeros((2, 4)), np.array([0, 2, 3], dtype=np.int64),
+                                 np.zeros((3, 2, 2)))  # ends before n_sig
+    with pytest.raises(ValueError):
+        HeldChunkPlan(StepScratch(2, 4, 1), np.zeros((4, 7)), np.zeros((4, 2)), 1.0,
+                      SIGMA_LIMIT, groups=native_step.stress_groups(np.zeros((5, 2))))
+
+
+@needs_lib
+def test_the_grouped_max_is_the_full_max_bit_for_bit(held: Simulator) -> None:
+    """The max found from the row groups equals the max of every σ_i computed, exactly: on
+    the Simulator's own stress matrix at states of a run and at random states, and on
+    adversarial matrices (all rows equal, zeros, one dominant row, mixed scales, negative
+    stresses everywhere, ties); and on the real data it evaluates a small part of the rows
+    (else the groups would be dead weight)."""
+    sig2 = held._ops(held._s)[1]
+    n = sig2.shape[1]
+    sim = Simulator(held.case)
+    sim.set_inputs(q_pa=held.case.q_of_lambda(18.0))
+    evaluated = []
+    for _ in range(150):
+        sim.advance(0.002)
+        g, f, rows, sigma = _grouped_and_full(sig2, sim._s.x)
+        assert g == f == float(sigma.max())
+        evaluated.append(rows)
+    assert np.median(evaluated) < 0.2 * sig2.shape[0], np.median(evaluated)
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        x = rng.standard_normal(2 * n) * 10.0 ** rng.uniform(-6, 0, 2 * n)
+        g, f, _, sigma = _grouped_and_full(sig2, x)
+        assert g == f == float(sigma.max())
+    base = rng.standard_normal((300, 5))
+    adversarial = [np.ones((300, 5)), np.zeros((300, 5)), -np.abs(base),
+                   base * 10.0 ** rng.integers(-8, 8, (300, 5)),
+                   np.repeat(base[:3], 100, axis=0)]  # ties: three distinct rows
+    dominant = base.copy()
+    dominant[137] *= 1e3
+    adversarial.append(dominant)
+    for s2 in adversarial:
+        for x in (rng.standard_normal(10), np.zeros(10), np.ones(10), -np.ones(10)):
+            g, f, _, sigma = _grouped_and_full(s2, x, rows_per_group=8)
+            assert g == f == float(sigma.max()), s2[:2]
+
+
+@needs_lib
+def test_the_simulator_reports_the_grouped_max_and_its_field() -> None:
+    """max_sigma2 is the max of field_arrays' peak σ2 exactly, with the step's grouped max
+    (its σ buffer not written) and the stresses recomputed for the field."""
+    case = load_case("paper-cantilever")
+    sim = Simulator(case)
+    sim.set_inputs(q_pa=case.q_of_lambda(18.0))
+    for _ in range(40):
+        assert sim.advance(0.002)
+    assert sim._sigma_end[3] is None and sim._cache.last["native-chunk"][1][1].grouped
+    out = sim.outputs
+    assert out["max_sigma2"] == float(sim.field_arrays()["peak_sigma2"].max())
+    full = sim._ops(sim._s)[1] @ sim._s.x[: sim._s.plant.n]
+    assert out["max_sigma2"] == pytest.approx(float(full.max()), rel=1e-13)
+
+
+@needs_lib
+def test_a_rows_stress_does_not_depend_on_its_position() -> None:
+    """The column sweep computes each row by the same arithmetic whichever block (32-row,
+    4-row, the padded last 1-3) it falls in: the grouped max relies on it. Every row count
+    mod 32 and a permutation of the rows give the same σ_i bit for bit."""
+    rng = np.random.default_rng(3)
+    sig2 = rng.standard_normal((1760, 16)) * 10.0 ** rng.uniform(-3, 3, (1760, 16))
+    eta = rng.standard_normal(16)
+    full = native_step.stress(native_step.transposed(sig2), eta)
+    for k in range(1, 70):
+        assert np.array_equal(native_step.stress(native_step.transposed(sig2[:k]), eta),
+                              full[:k]), k
+        assert np.array_equal(native_step.stress(native_step.transposed(sig2[k:k + 37]), eta),
+                              full[k:k + 37]), k
+    perm = rng.permutation(1760)
+    assert np.array_equal(native_step.stress(native_step.transposed(sig2[perm]), eta),
+                          full[perm])

@@ -372,14 +372,14 @@ def test_stress_limit_is_decided_as_by_the_stresses() -> None:
     probe.set_state(before)
     probe.set_inputs(gust_pressure=1e6)
     assert probe.advance(0.002)
-    peak = float(np.abs(probe._sigma_end[3]).max())
+    peak = float(np.abs(probe._sigma2_end(probe._s)).max())
     p_limit = 1e6 * SIGMA_LIMIT / peak  # the static response dominates: σ ∝ p
     for factor, taken in ((1e-6, True), (0.5, True), (2.0, False)):
         probe.set_state(before)
         probe.set_inputs(gust_pressure=factor * p_limit)
         if taken:
             assert probe.advance(0.002)
-            sigma = probe._sigma_end[3]
+            sigma = probe._sigma2_end(probe._s)
             assert np.abs(sigma).max() <= SIGMA_LIMIT
             assert probe.outputs["max_sigma2"] == float(sigma.max())
             x = probe._s.x

@@ -496,7 +496,7 @@ class Simulator:
         self._flutter0 = flutter_estimate(self._plant0.model, self._xi0)
         self._cache = _Cache(CACHE_BYTES)
         self._xi_stats: tuple[FloatArray | None, float, float] = (None, 0.0, 0.0)
-        self._sigma_end: tuple[FloatArray | None, int, float, FloatArray] = \
+        self._sigma_end: tuple[FloatArray | None, int, float, FloatArray | None] = \
             (None, -1, 0.0, np.zeros(0))
         self._next_token = 1  # token 0: the operators of the initial damage state
         self.reset()
@@ -1147,7 +1147,9 @@ class Simulator:
         if refused:
             self._too_large(s)
         s.x = x
-        self._sigma_end = (x, s.token, pl.res[0], sc.sigma[sel])  # σ2 at the end, its max
+        # the max of σ2 at the end (the σ_i themselves in the σ buffer unless the plan
+        # found the max by its row groups: then field_arrays computes them)
+        self._sigma_end = (x, s.token, pl.res[0], None if pl.grouped else sc.sigma[sel])
         return True
 
     def _propagate_numpy(self, s: SimulatorState, ta: float, n_sub: int, h: float,
@@ -1263,13 +1265,21 @@ class Simulator:
         matrix, as a cache entry (its transposed operator first: the bytes the LRU
         counts)."""
         sig2, bound2 = self._stress_end(s)
+        st = self._stress_t(s)
+        pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2, SIGMA_LIMIT,
+                                       st[1], k=k, groups=st[2])
+        return pl.op_t, pl
+
+    def _stress_t(self, s: SimulatorState) -> tuple[int, FloatArray, native_step.StressGroups]:
+        """(token, the stress matrix transposed, its row groups): what the compiled chunks
+        of a token share (``native_step.stress_groups``: the end-of-step max of σ2 from the
+        groups that can hold it), once per operator token."""
         st = self._cache.last.get("stress-t")
         if st is None or st[0] != s.token:
-            st = (s.token, native_step.transposed(sig2))
+            sig2 = self._stress_end(s)[0]
+            st = (s.token, native_step.transposed(sig2), native_step.stress_groups(sig2))
             self._cache.last["stress-t"] = st
-        pl = native_step.HeldChunkPlan(self._step_scratch(s), op, sig2, bound2, SIGMA_LIMIT,
-                                       st[1], k=k)
-        return pl.op_t, pl
+        return st
 
     def _step_scratch(self, s: SimulatorState) -> native_step.StepScratch:
         """The work arrays of the compiled chunks (one set per simulator and sizes; the
@@ -1637,6 +1647,18 @@ class Simulator:
         """Current damage field (n_elem, n_ply) (a copy)."""
         return self._s.xi.copy()
 
+    def _sigma2_end(self, s: SimulatorState) -> FloatArray:
+        """σ2 (n_sig,) [Pa] at the stress points for the state s, the σ2 whose max is the
+        ``max_sigma2`` output: the last step's (the _sigma_end memo: its σ buffer, or where
+        the compiled step found the max by its row groups, the same σ_i recomputed by the
+        step's own arithmetic, ``native_step.stress``), else S η."""
+        memo = self._sigma_end
+        if memo[0] is not s.x or memo[1] != s.token:
+            return np.asarray(self._ops(s)[1] @ s.x[: s.plant.n])
+        if memo[3] is not None:
+            return memo[3]
+        return native_step.stress(self._stress_t(s)[1], s.x[: s.plant.n])
+
     def field_arrays(self) -> dict[str, FloatArray]:
         """The fields of the current state per element (copies, elements in mesh order:
         plate element e = j nx + i, i along the chord, j along the span).
@@ -1652,10 +1674,7 @@ class Simulator:
 
         s = self._s
         pm = s.plant.model
-        memo = self._sigma_end
-        sigma = memo[3] if memo[0] is s.x and memo[1] == s.token else \
-            self._ops(s)[1] @ s.x[: s.plant.n]
-        peak = sigma.reshape(pm.n_elem, -1, pm.n_ply).max(axis=1)
+        peak = self._sigma2_end(s).reshape(pm.n_elem, -1, pm.n_ply).max(axis=1)
         mesh = pm.mesh
         if isinstance(mesh, PlateMesh):
             xy = element_centroids(mesh)

@@ -40,17 +40,23 @@ from . import dynamics
 from ._native import address as _address
 from ._native import bind
 
-__all__ = ["HeldChunkPlan", "StepScratch", "available", "held_chunk_reference", "transposed"]
+__all__ = ["HeldChunkPlan", "StepScratch", "StressGroups", "available", "held_chunk_reference",
+           "stress", "stress_groups", "transposed"]
 
 FloatArray = NDArray[np.float64]
 
-_P_LEN = 13  # the plan block of step.c (enum P_*)
+_P_LEN = 18  # the plan block of step.c (enum P_*)
 #: the plan block's P_SEL, res's u, amp, phase (step.c)
 P_SEL, R_U, R_AMP, R_PHASE = 12, 8, 9, 10
 
 
 #: the C function (its one argument the address of a plan block), or None without the library
 _HELD_CHUNK: Callable[..., int] | None = bind("ad_held_chunk", ctypes.c_int64, ctypes.c_void_p)
+
+
+#: ad_stress(st, n_sig, n, eta, out): S η by the step's own column sweep
+_STRESS: Callable[..., None] | None = bind("ad_stress", None, ctypes.c_void_p, ctypes.c_int64,
+                                           ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p)
 
 
 def available() -> bool:
@@ -68,6 +74,84 @@ def _is_transpose(at: FloatArray, a: FloatArray) -> bool:
     promise: checked by shape only, which is what memory safety needs)."""
     return (isinstance(at, np.ndarray) and at.dtype == np.float64
             and at.flags.c_contiguous and at.shape == a.shape[::-1])
+
+
+class StressGroups:
+    """The rows of a stress matrix S (n_sig, n) in groups, for the end-of-step max of
+    σ = S η that evaluates only the groups that can hold it (``step.c``'s max_grouped: each
+    group's box lo <= S_ij <= hi per column bounds its σ_i; the result is the max of the
+    full σ exactly).
+
+    ``s_t`` (n, n_sig): S transposed with its rows in group order; ``start`` (ng + 1,)
+    int64: group g is rows start[g] .. start[g+1] - 1 of that order; ``box`` (3, n, ng):
+    each group's smallest and largest entry of each column and the larger of their
+    magnitudes (box[:, j, g]; column-major over the groups, as the kernel sweeps them);
+    ``work`` (2 ng + n_sig,): the kernel's bounds and evaluated σ (scratch)."""
+
+    __slots__ = ("s_t", "start", "box", "work", "n_groups")
+
+    def __init__(self, s_t: FloatArray, start: NDArray[np.int64], box: FloatArray) -> None:
+        n, n_sig = s_t.shape
+        ng = start.shape[0] - 1
+        if not (s_t.dtype == np.float64 and s_t.flags.c_contiguous and start.dtype == np.int64
+                and start.ndim == 1 and ng >= 1 and start[0] == 0 and start[-1] == n_sig
+                and bool(np.all(np.diff(start) >= 1)) and box.dtype == np.float64
+                and box.shape == (3, n, ng) and box.flags.c_contiguous):
+            raise ValueError("StressGroups: s_t (n, n_sig) float64 C-contiguous, start an "
+                             "increasing int64 (ng + 1,) from 0 to n_sig, box (3, n, ng) "
+                             f"float64; got {s_t.shape}, {start.shape}, {box.shape}")
+        self.s_t, self.start, self.box, self.n_groups = s_t, start, box, ng
+        self.work = np.zeros(2 * ng + n_sig)
+
+
+def stress_groups(sig2: FloatArray, rows_per_group: int = 16) -> StressGroups:
+    """Groups of ~rows_per_group similar rows of a stress matrix sig2 (n_sig, n): split in
+    halves at the median of the column of largest variance, 2^depth groups (depth =
+    ceil(log2(n_sig / rows_per_group))), with the columns scaled by 1/||S[:, j]|| for the
+    choice (so that no mode's scale decides alone; the boxes are in S's own units). Any
+    grouping gives the exact max; a grouping of similar rows gives tight boxes: at the
+    default case 128 groups, of which ~5 are evaluated per step (~65 of 1760 rows)."""
+    s = np.asarray(sig2, dtype=np.float64)
+    n_sig, n = s.shape
+    depth = max(0, math.ceil(math.log2(max(n_sig / rows_per_group, 1.0))))
+    norms = np.linalg.norm(s, axis=0)
+    scaled = s / np.where(norms > 0.0, norms, 1.0)
+    groups = [np.arange(n_sig)]
+    for _ in range(depth):  # (per stress matrix, not per step)
+        split = []
+        for g in groups:
+            if g.size < 2:
+                split.append(g)
+                continue
+            sub = scaled[g]
+            col = int(np.argmax(sub.var(axis=0)))
+            order = g[np.argsort(sub[:, col], kind="stable")]
+            half = order.size // 2
+            split += [order[:half], order[half:]]
+        groups = split
+    perm = np.concatenate(groups)
+    start = np.zeros(len(groups) + 1, dtype=np.int64)
+    start[1:] = np.cumsum([g.size for g in groups])
+    lo = np.array([s[g].min(axis=0) for g in groups]).T  # (n, ng)
+    hi = np.array([s[g].max(axis=0) for g in groups]).T
+    box = np.stack([lo, hi, np.maximum(np.abs(lo), np.abs(hi))])
+    return StressGroups(np.ascontiguousarray(s[perm].T), start, np.ascontiguousarray(box))
+
+
+def stress(s_t: FloatArray, eta: FloatArray) -> FloatArray:
+    """σ = S η (n_sig,) by the compiled step's own column sweep (``ad_stress``), from S
+    transposed s_t (n, n_sig) C-contiguous float64 and η (n,): each σ_i bit for bit the one
+    the compiled step computes, so that its max is the step's max σ2."""
+    if _STRESS is None:
+        raise RuntimeError("the compiled kernels are not loaded")
+    if not _is_transpose(s_t, np.empty((s_t.shape[1], s_t.shape[0]))) or s_t.ndim != 2:
+        raise ValueError(f"s_t: a C-contiguous float64 (n, n_sig) matrix, got {s_t.shape}")
+    e = np.ascontiguousarray(eta, dtype=np.float64)
+    if e.shape != (s_t.shape[0],):
+        raise ValueError(f"eta: shape ({s_t.shape[0]},), got {e.shape}")
+    out = np.empty(s_t.shape[1])
+    _STRESS(_address(s_t), s_t.shape[1], s_t.shape[0], _address(e), _address(out))
+    return out
 
 
 class StepScratch:
@@ -136,14 +220,17 @@ class HeldChunkPlan:
     ``res[R_AMP]``, ``res[R_PHASE]`` and ``plan[P_SEL]`` set, ``fn(block)`` runs one chunk
     (the hot path does that directly; :meth:`run` is the checked, copying form).
     ``y_block`` (k, n) and ``y`` (R,): views of the scratch response, ``res[0]``: max σ2
-    after a call with sel >= 0."""
+    after a call with sel >= 0, ``res[11]`` the number of σ_i computed for it. With
+    ``groups`` (:func:`stress_groups` of sig2) that max is found without most of the σ_i,
+    and the σ buffer is not written (``grouped``: the caller gets the σ_i from
+    :func:`stress` where it needs them)."""
 
     __slots__ = ("scratch", "op_t", "s_t", "res", "plan", "block", "fn", "rows", "k",
-                 "nc", "y", "y_block")
+                 "nc", "y", "y_block", "groups", "grouped")
 
     def __init__(self, scratch: StepScratch, op: FloatArray, sig2: FloatArray,
                  bound2: float, sigma_limit: float, s_t: FloatArray | None = None,
-                 k: int | None = None) -> None:
+                 k: int | None = None, groups: StressGroups | None = None) -> None:
         if _HELD_CHUNK is None:
             raise RuntimeError("the compiled kernels are not loaded")
         n, n_sig = scratch.n, scratch.n_sig
@@ -172,12 +259,19 @@ class HeldChunkPlan:
         self.rows, self.k = rows, rows // n - 1
         # (n, n_sig); a caller's copy (shared by the plans of one stress matrix) if it is one
         self.s_t = transposed(sig2) if s_t is None or not _is_transpose(s_t, sig2) else s_t
-        self.res = (ctypes.c_double * 11)(0.0, float(bound2), 0.25 * sigma_limit**2,
+        if groups is not None and (not isinstance(groups, StressGroups)
+                                   or groups.s_t.shape != (n, n_sig)):
+            raise ValueError(f"groups: the StressGroups of a ({n_sig}, {n}) stress matrix")
+        self.groups, self.grouped = groups, groups is not None
+        g_addr = (0, 0, 0, 0, 0) if groups is None else (
+            groups.n_groups, _address(groups.start), _address(groups.box),
+            _address(groups.s_t), _address(groups.work))
+        self.res = (ctypes.c_double * 12)(0.0, float(bound2), 0.25 * sigma_limit**2,
                                           float(sigma_limit))
         self.plan = (ctypes.c_int64 * _P_LEN)(
             rows, n2, _address(self.op_t), _address(scratch.x), _address(scratch.z),
             _address(scratch.y), n_sig, _address(self.s_t), _address(scratch.sigma[0]),
-            _address(scratch.sigma[1]), ctypes.addressof(self.res), self.nc, -1)
+            _address(scratch.sigma[1]), ctypes.addressof(self.res), self.nc, -1, *g_addr)
         self.block = ctypes.addressof(self.plan)
         self.fn: Callable[..., int] = _HELD_CHUNK
         self.y = scratch.y[:rows]
@@ -188,13 +282,14 @@ class HeldChunkPlan:
         # copy of the block, whose addresses are those of the original's arrays
         op = self.op_t.T if self.nc == 1 else self.op_t.transpose(0, 2, 1)
         return (HeldChunkPlan, (self.scratch, op, self.s_t.T, self.res[1], self.res[3],
-                                self.s_t, None if self.nc == 1 else self.k))
+                                self.s_t, None if self.nc == 1 else self.k, self.groups))
 
     def run(self, x: FloatArray, u: float, amp: float, phase: float, sel: int = -1,
             weights: tuple[float, float, float, float] | None = None
             ) -> tuple[FloatArray, FloatArray, FloatArray | None, float, bool]:
         """One chunk from the state x (2n,): (y (R,), the new state (2n,), σ2 (n_sig,) or
-        None, max σ2 (nan without σ2), refused) -- fresh copies. sel: -1 no stresses,
+        None (no stresses, or a grouped plan's), max σ2 (nan without stresses), refused) --
+        fresh copies. sel: -1 no stresses,
         0 / 1 the σ buffer to write; weights: the Hermite weights (a knot stack only)."""
         sc = self.scratch
         if (weights is None) != (self.nc == 1):
@@ -213,7 +308,7 @@ class HeldChunkPlan:
         res[R_U], res[R_AMP], res[R_PHASE] = float(u), float(amp), float(phase)
         self.plan[P_SEL] = int(sel)
         refused = bool(self.fn(self.block))
-        sigma = sc.sigma[sel].copy() if sel >= 0 else None
+        sigma = sc.sigma[sel].copy() if sel >= 0 and not self.grouped else None
         return (self.y.copy(), sc.x.copy(), sigma, self.res[0] if sel >= 0 else math.nan,
                 refused)
 

@@ -49,13 +49,22 @@ enum {
     P_ST,         /* double[n * n_sig]: S transposed */
     P_SIG0,       /* double[n_sig]: σ buffer 0 */
     P_SIG1,       /* double[n_sig]: σ buffer 1 */
-    P_RES,        /* double[11]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
+    P_RES,        /* double[12]: in: [1] bound2 = max_i ||S_i||², [2] (SIGMA_LIMIT/2)²,
                      [3] SIGMA_LIMIT, [4 .. 3 + nc] the weights w_p (nc = 4), [8] u,
-                     [9] amp, [10] phase (of this call); out: [0] max σ */
+                     [9] amp, [10] phase (of this call); out: [0] max σ, [11] the σ_i
+                     computed for it (n_sig without groups) */
     P_NC,         /* nc: 1 (an exact chunk operator), 4 (the knot stack of an interpolated
                      one-sub-step map, applied k = R / n - 1 times) */
     P_SEL,        /* (of this call) -1: no stresses (not the last chunk of its segment);
-                     0 / 1: σ into buffer P_SIG0 / P_SIG1 */
+                     0 / 1: the stresses at the end: σ into buffer P_SIG0 / P_SIG1 (without
+                     groups; with them only when the SIGMA_LIMIT bound cannot decide) */
+    P_NGRP,       /* ng: groups of the stress rows (0: none, every σ_i is computed) */
+    P_GSTART,     /* int64[ng + 1]: group g is rows [start[g], start[g+1]) of P_SPT */
+    P_GBOX,       /* double[3 n ng]: lo (n, ng), hi (n, ng), amax (n, ng): each group's
+                     smallest and largest entry of each column of S, and the larger of
+                     their magnitudes (column j of every group contiguous) */
+    P_SPT,        /* double[n * n_sig]: S transposed with its rows in group order */
+    P_GWORK,      /* double[2 ng + n_sig]: the groups' bounds and the evaluated σ */
     P_LEN
 };
 
@@ -66,14 +75,16 @@ typedef double v4d __attribute__((vector_size(32), aligned(8)));
 static inline v4d load4(const double *p) { v4d v; memcpy(&v, p, sizeof v); return v; }
 static inline void store4(double *p, v4d v) { memcpy(p, &v, sizeof v); }
 
-/* out (rows,) = Σ_{j < cols} at[j rows + i] v[j]: a column-major GEMV, the columns summed in
- * order j = 0, 1, .. for every row (out[i] = a_0[i] v_0, then += a_j[i] v_j; fused
+/* out (rows,) = Σ_{j < cols} at[j ld + i] v[j] (ld >= rows: the rows of a taller matrix's
+ * block): a column-major GEMV, the columns summed in order j = 0, 1, .. for every row (out[i] = a_0[i] v_0, then += a_j[i] v_j; fused
  * multiply-adds in the x86-64-v3 clone). Rows are taken 32 at a time as 8 vectors of sums
  * kept in registers across the whole column loop (one load of `at` per 4 multiply-adds,
  * 8 independent chains to cover the FMA latency, out written once), then 4 at a time, then
- * one by one. Every row's arithmetic is the same whichever block it falls in. */
-AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int64_t cols,
-                                   const double *restrict v, double *restrict out)
+ * the last 1-3 as one zero-padded vector. Every row's arithmetic is the same whichever
+ * block it falls in (tests/test_native_step.py checks it for every row count mod 32). */
+AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int64_t ld,
+                                   int64_t cols, const double *restrict v,
+                                   double *restrict out)
 {
     int64_t i0 = 0;
     for (; i0 + 32 <= rows; i0 += 32) {
@@ -83,7 +94,7 @@ AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int6
             s3 = load4(a + 12) * b0, s4 = load4(a + 16) * b0, s5 = load4(a + 20) * b0,
             s6 = load4(a + 24) * b0, s7 = load4(a + 28) * b0;
         for (int64_t j = 1; j < cols; j++) {
-            const double *c = a + j * rows;
+            const double *c = a + j * ld;
             const v4d b = {v[j], v[j], v[j], v[j]};
             s0 += load4(c) * b;
             s1 += load4(c + 4) * b;
@@ -107,14 +118,22 @@ AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int6
         const double *a = at + i0;
         v4d s0 = load4(a) * (v4d){v[0], v[0], v[0], v[0]};
         for (int64_t j = 1; j < cols; j++)
-            s0 += load4(a + j * rows) * (v4d){v[j], v[j], v[j], v[j]};
+            s0 += load4(a + j * ld) * (v4d){v[j], v[j], v[j], v[j]};
         store4(out + i0, s0);
     }
-    for (; i0 < rows; i0++) {
-        double s0 = at[i0] * v[0];
-        for (int64_t j = 1; j < cols; j++)
-            s0 += at[i0 + j * rows] * v[j];
-        out[i0] = s0;
+    if (i0 < rows) {  /* the last 1-3 rows: the 4-row block's vector arithmetic on lanes
+                        * padded with zeros (a scalar loop is compiled differently -- no
+                        * fused multiply-add -- and would round some rows otherwise) */
+        const size_t r = (size_t)(rows - i0) * sizeof(double);
+        double lane[4] = {0.0, 0.0, 0.0, 0.0};
+        memcpy(lane, at + i0, r);
+        v4d s0 = load4(lane) * (v4d){v[0], v[0], v[0], v[0]};
+        for (int64_t j = 1; j < cols; j++) {
+            memcpy(lane, at + i0 + j * ld, r);
+            s0 += load4(lane) * (v4d){v[j], v[j], v[j], v[j]};
+        }
+        store4(lane, s0);
+        memcpy(out + i0, lane, r);
     }
 }
 
@@ -164,6 +183,96 @@ AD_CLONES static void combine4(const double *restrict k, int64_t len, const doub
         out[i] = w0 * k[i] + w1 * k[len + i] + w2 * k[2 * len + i] + w3 * k[3 * len + i];
 }
 
+/* max_i σ_i of σ = S η without most of the σ_i (P_NGRP > 0). Each group of rows has a box:
+ * lo[g][j] <= S_ij <= hi[g][j] for its rows i, so that
+ *     σ_i <= ub_g = Σ_j max(lo[g][j] η_j, hi[g][j] η_j)   for every row i of group g.
+ * The group of the largest bound is evaluated first (its σ_i by the same column sweep as
+ * the full σ, so each σ_i is bit for bit the one gemv_columns gives in the full product),
+ * then every other group whose bound reaches the best σ_i so far (less a margin for the
+ * round-off of both: 1e-12 Σ_j max(|lo|, |hi|) |η_j|, far beyond the few ulps of 16-term
+ * sums); a group below it cannot hold the max. The result is the max of the full σ exactly.
+ * (NaN in η: every comparison fails, the groups are skipped or not, the result is NaN or a
+ * σ_i; the caller refuses such a state by its SIGMA_LIMIT decision.) */
+AD_CLONES static double max_grouped(const int64_t *plan, const double *restrict eta,
+                                    double *restrict evaluated)
+{
+    const int64_t n = plan[P_N2] / 2, n_sig = plan[P_NSIG], ng = plan[P_NGRP];
+    const int64_t *start = (const int64_t *)(intptr_t)plan[P_GSTART];
+    const double *lo = (const double *)(intptr_t)plan[P_GBOX], *hi = lo + n * ng,
+                 *amax = hi + n * ng;
+    const double *spt = (const double *)(intptr_t)plan[P_SPT];
+    double *ub = (double *)(intptr_t)plan[P_GWORK], *ab = ub + ng, *sig = ab + ng;
+    /* the bounds of all groups: four groups per vector, summed over the columns */
+    int64_t g0 = 0;
+    for (; g0 + 8 <= ng; g0 += 8) {  /* eight: two independent chains of each sum */
+        v4d u0 = {0.0, 0.0, 0.0, 0.0}, u1 = u0, a0 = u0, a1 = u0;
+        for (int64_t j = 0; j < n; j++) {
+            const v4d e = {eta[j], eta[j], eta[j], eta[j]};
+            const double fe = fabs(eta[j]);
+            const v4d ae = {fe, fe, fe, fe};
+            const double *l = lo + j * ng + g0, *h = hi + j * ng + g0, *am = amax + j * ng + g0;
+            u0 += max4(load4(l) * e, load4(h) * e);
+            u1 += max4(load4(l + 4) * e, load4(h + 4) * e);
+            a0 += load4(am) * ae;
+            a1 += load4(am + 4) * ae;
+        }
+        store4(ub + g0, u0);
+        store4(ub + g0 + 4, u1);
+        store4(ab + g0, a0);
+        store4(ab + g0 + 4, a1);
+    }
+    for (; g0 + 4 <= ng; g0 += 4) {  /* four groups at a time (the bounds need no exact
+                                       * arithmetic, only their margin) */
+        v4d u = {0.0, 0.0, 0.0, 0.0}, a = u;
+        for (int64_t j = 0; j < n; j++) {
+            const v4d e = {eta[j], eta[j], eta[j], eta[j]};
+            const double fe = fabs(eta[j]);
+            const v4d ae = {fe, fe, fe, fe};
+            u += max4(load4(lo + j * ng + g0) * e, load4(hi + j * ng + g0) * e);
+            a += load4(amax + j * ng + g0) * ae;
+        }
+        store4(ub + g0, u);
+        store4(ab + g0, a);
+    }
+    for (; g0 < ng; g0++) {
+        double u = 0.0, a = 0.0;
+        for (int64_t j = 0; j < n; j++) {
+            const double pl = lo[j * ng + g0] * eta[j], ph = hi[j * ng + g0] * eta[j];
+            u += pl > ph ? pl : ph;
+            a += amax[j * ng + g0] * fabs(eta[j]);
+        }
+        ub[g0] = u;
+        ab[g0] = a;
+    }
+    int64_t top = 0;
+    for (int64_t g = 1; g < ng; g++)
+        top = ub[g] > ub[top] ? g : top;
+    const int64_t r0 = start[top], r1 = start[top + 1];
+    gemv_columns(spt + r0, r1 - r0, n_sig, n, eta, sig + r0);
+    double best = max_lanes(sig + r0, r1 - r0);
+    int64_t rows = r1 - r0;
+    for (int64_t g = 0; g < ng; g++) {
+        if (g == top || !(ub[g] + 1e-12 * ab[g] >= best))
+            continue;
+        const int64_t a0 = start[g], a1 = start[g + 1];
+        gemv_columns(spt + a0, a1 - a0, n_sig, n, eta, sig + a0);
+        const double m = max_lanes(sig + a0, a1 - a0);
+        best = m > best ? m : best;
+        rows += a1 - a0;
+    }
+    *evaluated = (double)rows;
+    return best;
+}
+
+/* out (n_sig,) = S η by the column sweep of the held-q step's stresses: st (n, n_sig) is S
+ * transposed, η (n,). Every σ_i bit for bit the one the step computes (in full or in its
+ * groups): Simulator.field_arrays' σ2 of the compiled path, whose max is max_sigma2. */
+AD_EXPORT void ad_stress(const double *st, int64_t n_sig, int64_t n, const double *eta,
+                         double *out)
+{
+    gemv_columns(st, n_sig, n_sig, n, eta, out);
+}
+
 /* One chunk of the held-q step (see the top of this file), its scalars in the plan (u,
  * amp, phase in res[8..10], sel in plan[P_SEL]: ctypes converts a Python float argument at
  * ~0.1-0.3 us, a store into a ctypes array costs less). Returns 0, or 1 when the stresses
@@ -194,7 +303,7 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
         double *cur = z, *nxt = z + m, *et = z + 2 * m;
         combine4(kt, m * m, res + 4, et);
         for (int64_t j = 0; j < k; j++) {
-            gemv_columns(et, m, m, cur, nxt);
+            gemv_columns(et, m, m, m, cur, nxt);
             memcpy(y + j * n, nxt, (size_t)n * sizeof(double));
             double *t = cur;
             cur = nxt;
@@ -203,17 +312,25 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
         memcpy(y + k * n, cur + n, (size_t)n * sizeof(double));  /* η'_k */
         memcpy(x, cur, (size_t)n2 * sizeof(double));
     } else {
-        gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, m, z, y);
+        gemv_columns((const double *)(intptr_t)plan[P_OPT], rows, rows, m, z, y);
         memcpy(x, y + (rows - n2), (size_t)n2 * sizeof(double));  /* x_k = [η_k; η'_k] */
     }
     if (sigma_out < 0)
         return 0;
 
-    /* σ = S η_k (η_k: the first n entries of x_k), its max, the SIGMA_LIMIT decision */
+    /* max σ, σ = S η_k (η_k: the first n entries of x_k): by groups (max_grouped), or every
+     * σ_i into the σ buffer and their max */
     const int64_t n_sig = plan[P_NSIG];
+    const double *st = (const double *)(intptr_t)plan[P_ST];
     double *sigma = (double *)(intptr_t)plan[sigma_out ? P_SIG1 : P_SIG0];
-    gemv_columns((const double *)(intptr_t)plan[P_ST], n_sig, n, x, sigma);
-    res[0] = max_lanes(sigma, n_sig);
+    const int grouped = plan[P_NGRP] > 0;
+    if (grouped) {
+        res[0] = max_grouped(plan, x, res + 11);
+    } else {
+        gemv_columns(st, n_sig, n_sig, n, x, sigma);
+        res[0] = max_lanes(sigma, n_sig);
+        res[11] = (double)n_sig;
+    }
     double xx = 0.0, sx = 0.0;
     for (int64_t i = 0; i < n2; i++) {
         xx += x[i] * x[i];
@@ -226,6 +343,8 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
      * fails the comparison; a finite sum of x means every entry of x is finite) */
     if (!isfinite(sx))
         return 1;
+    if (grouped)  /* the bound could not decide: every σ_i */
+        gemv_columns(st, n_sig, n_sig, n, x, sigma);
     const double limit = res[3];
     int64_t beyond = 0;
     for (int64_t i = 0; i < n_sig; i++)
