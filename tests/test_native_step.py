@@ -160,6 +160,7 @@ def test_interpolated_chunks_match_the_twin(held: Simulator, n: int, k: int) -> 
     w = (0.3, -0.01, 0.7, 0.02)
     for stack in (rng.standard_normal((4, m, m)) / m, np.ones((4, m, m)) / m,
                   np.zeros((4, m, m))):
+        stack[:, 2 * n:, : 2 * n] = 0.0  # the augmented map's structure (u, c, s rows)
         _check_stack_chunk(stack, rng.standard_normal((5, n)), rng.standard_normal(2 * n),
                            0.5, 0.1, 2.0, w, k)
     if n != held._s.plant.n:
@@ -232,7 +233,8 @@ def test_the_wrapper_refuses_what_the_kernel_could_not_handle() -> None:
                      (np.zeros((4, 7, 7)), 0), (np.zeros((4, 7, 7)), 5),    # k = 0, k > chunk
                      (np.zeros((4, 7, 7)), 2.0), (np.zeros((3, 7, 7)), 2),  # k a float, 3 knots
                      (np.zeros((4, 6, 6)), 2), (np.zeros((4, 7, 7), np.float32), 2),
-                     (good_op, 2)):                                          # k with an operator
+                     (good_op, 2), (np.ones((4, 7, 7)), 2)):  # k with an operator; exo rows
+                                                              # not zero in the state columns
         with pytest.raises(ValueError):
             HeldChunkPlan(sc, stack, good_sig, 0.0, SIGMA_LIMIT, k=k)  # type: ignore[arg-type]
     with pytest.raises(ValueError):

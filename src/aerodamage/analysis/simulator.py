@@ -828,11 +828,14 @@ class Simulator:
             try:
                 (ea, da), (eb, db) = self._knot(s, h, a), self._knot(s, h, a + w)
                 stack = np.stack([ea, da, eb, db])
+                n2 = 2 * s.plant.n
+                # rows (u, c, s) do not depend on the state: zero there in exact arithmetic
+                # (E is block triangular), and the compiled chunk takes them so
+                stack[:, n2:, :n2] = 0.0
                 mid = a + 0.5 * w
                 exact = dynamics.held_harmonic_step(
                     operating_system(s.plant, self._kr(s), mid * mid), self.case.omega0 * h,
                     s.plant.load, self.case.gust.omega / self.case.omega0)
-                n2 = 2 * s.plant.n
                 with np.errstate(over="ignore", invalid="ignore"):
                     phi = dynamics.step_powers(exact, rows)[:, :n2]
                     diff = dynamics.step_powers(dynamics.hermite_operator(stack, 0.5, w),

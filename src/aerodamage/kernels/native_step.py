@@ -210,7 +210,8 @@ def _rebuild_scratch(n: int, n_sig: int, chunk: int, x: Any, z: Any, y: Any, sig
 class HeldChunkPlan:
     """The compiled chunk for one compact chunk operator op (R, 2n + 3) -- or a knot stack
     op (4, 2n + 3, 2n + 3) of the one-sub-step map, for chunks of ``k`` sub-steps
-    (``Simulator._knot_interval``; the Hermite weights go to ``res[4:8]`` before each call)
+    (``Simulator._knot_interval``; the Hermite weights go to ``res[4:8]`` before each call;
+    its last three rows, of u and the harmonic pair, zero in the first 2n columns)
     -- and one stress matrix sig2 (n_sig, n) with bound2 = max_i ||S_i||² (their transposed
     copies, the plan block of ``step.c`` and views of the scratch; built once per cached
     operator).
@@ -242,6 +243,9 @@ class HeldChunkPlan:
             if not (type(k) is int and 1 <= k <= k_max):
                 raise ValueError(f"k: the sub-steps of a chunk of the knot stack, an integer "
                                  f"in [1, {k_max}], got {k!r}")
+            if np.any(op[:, n2:, :n2] != 0.0):  # the kernel takes these rows as 3 x 3
+                raise ValueError("op: a knot stack of the augmented map [x; u; c; s], whose "
+                                 f"last three rows are zero in the first {n2} columns")
             self.nc, rows = 4, k * n + n
             self.op_t = np.ascontiguousarray(op.transpose(0, 2, 1))  # block p: K_p.T
         elif op.dtype == np.float64 and op.ndim == 2 and op.shape[1] == m and k is None:

@@ -124,16 +124,17 @@ AD_CLONES static void gemv_columns(const double *restrict at, int64_t rows, int6
     if (i0 < rows) {  /* the last 1-3 rows: the 4-row block's vector arithmetic on lanes
                         * padded with zeros (a scalar loop is compiled differently -- no
                         * fused multiply-add -- and would round some rows otherwise) */
-        const size_t r = (size_t)(rows - i0) * sizeof(double);
-        double lane[4] = {0.0, 0.0, 0.0, 0.0};
-        memcpy(lane, at + i0, r);
-        v4d s0 = load4(lane) * (v4d){v[0], v[0], v[0], v[0]};
+        const int64_t r = rows - i0;
+        const double *a = at + i0;
+        v4d s0 = (v4d){a[0], r > 1 ? a[1] : 0.0, r > 2 ? a[2] : 0.0, 0.0}
+                 * (v4d){v[0], v[0], v[0], v[0]};
         for (int64_t j = 1; j < cols; j++) {
-            memcpy(lane, at + i0 + j * ld, r);
-            s0 += load4(lane) * (v4d){v[j], v[j], v[j], v[j]};
+            const double *c = a + j * ld;
+            s0 += (v4d){c[0], r > 1 ? c[1] : 0.0, r > 2 ? c[2] : 0.0, 0.0}
+                  * (v4d){v[j], v[j], v[j], v[j]};
         }
-        store4(lane, s0);
-        memcpy(out + i0, lane, r);
+        for (int64_t l = 0; l < r; l++)
+            out[i0 + l] = s0[l];
     }
 }
 
@@ -295,15 +296,20 @@ AD_EXPORT int64_t ad_held_chunk(const int64_t *plan)
     z[n2 + 2] = -amp * cos(phase);
     if (nc == 4) {
         /* Ẽ = Σ_p w_p K_p entry by entry (in the transposed layout of the blocks), then k
-         * sub-steps z <- Ẽ z, each a column sweep over the m x m Ẽ (all m rows: the last
-         * three carry u and rotate the harmonic pair (c, s), so the next z is the whole
-         * product); the η of each sub-step go to y, the state of the last to x */
+         * sub-steps z <- Ẽ z (all m rows: the last three carry u and rotate the harmonic
+         * pair (c, s), so the next z is the whole product); the η of each sub-step go to
+         * y, the state of the last to x */
         const double *kt = (const double *)(intptr_t)plan[P_OPT];
         const int64_t k = rows / n - 1;
         double *cur = z, *nxt = z + m, *et = z + 2 * m;
         combine4(kt, m * m, res + 4, et);
         for (int64_t j = 0; j < k; j++) {
-            gemv_columns(et, m, m, m, cur, nxt);
+            /* the state rows over all m columns; the last three (u, c, s) have exact zeros
+             * in the first n2 columns (E is block triangular, and so are its Hermite
+             * combinations), so they are their 3 x 3 block times (u, c, s): the same sums
+             * less terms 0 z_i */
+            gemv_columns(et, n2, m, m, cur, nxt);
+            gemv_columns(et + n2 * m + n2, 3, m, 3, cur + n2, nxt + n2);
             memcpy(y + j * n, nxt, (size_t)n * sizeof(double));
             double *t = cur;
             cur = nxt;
