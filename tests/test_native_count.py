@@ -272,7 +272,7 @@ def test_the_simulator_blocks(lam: float) -> None:
         s = sim._s
         _, sig2, joint = sim._ops(s)
         counter = sim._counter(s)
-        eta = np.concatenate(s.buffer, axis=0)
+        eta = s.samples
         sigma = eta @ sig2.T
         dense = _dense(sigma, s.rising, law)
         bounds = counter.bounds(eta)

@@ -322,8 +322,8 @@ def test_refusals_and_the_transaction_are_unchanged(monkeypatch: pytest.MonkeyPa
         nat.advance(0.002)
         _twin_step(monkeypatch, twin, 0.002)
     snap = nat.get_state()
-    x0, buf0 = nat._s.x.copy(), [b.copy() for b in nat._s.buffer]
-    held_x, held_buf = nat._s.x, nat._s.buffer
+    x0, buf0 = nat._s.x.copy(), nat._s.samples.copy()
+    held_x, held_buf = nat._s.x, nat._s.samples
     peak0 = nat.field_arrays()["peak_sigma2"].copy()
     for sim in (nat, twin):
         sim.set_inputs(gust_pressure=1e12)
@@ -342,7 +342,7 @@ def test_refusals_and_the_transaction_are_unchanged(monkeypatch: pytest.MonkeyPa
     for _ in range(5):
         assert nat.advance(0.002)
     assert np.array_equal(held_x, x0)  # the old state's arrays were never written
-    assert all(np.array_equal(a, b) for a, b in zip(held_buf, buf0, strict=True))
+    assert np.array_equal(held_buf, buf0)
     assert np.array_equal(snap["state"].x, x0)
     q_fl = nat._s.flutter.q_flutter
     for sim in (nat, twin):

@@ -70,7 +70,7 @@ def test_count_equals_the_dense_count_on_simulator_blocks(lam: float) -> None:
             assert sim.advance(0.002)
         s = sim._s
         _, sig2, joint = sim._ops(s)
-        eta = np.concatenate(s.buffer, axis=0)
+        eta = s.samples
         sigma = eta @ sig2.T
         reversal = np.where(s.rising, sigma[0] - 1.0, sigma[0] + 1.0)  # the same direction
         dense = rainflow.stream_count_dense(np.vstack([reversal[None], sigma]),
@@ -168,7 +168,7 @@ def test_skipped_points_miss_less_than_the_stated_bound() -> None:
             for _ in range(24):
                 assert sim.advance(0.002)
             s = sim._s
-            eta = np.concatenate(s.buffer, axis=0)
+            eta = s.samples
             _, sig2, joint = sim._ops(s)
             env_mode = modal_count.block_bounds(eta).envelope
             subset, env = sim._counted(s, eta.shape[0], env_mode, s.damage_total)

@@ -38,6 +38,7 @@ from aerodamage.analysis.simulator import Simulator, SimulatorSettings, Simulato
 from aerodamage.case import schema
 from aerodamage.case.loader import load_case
 from aerodamage.checks import InvalidValueError
+from aerodamage.kernels import modal_count
 from aerodamage.model.plant import build_plant
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,6 +77,8 @@ def _assert_same_state(a: SimulatorState, b: SimulatorState) -> None:
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if f.name in ("plant", "flutter"):
             assert va is vb, f.name
+        elif f.name == "buffer":  # the sample store: the samples the state owns
+            assert np.array_equal(a.samples, b.samples), f.name
         elif isinstance(va, np.ndarray):
             assert va.dtype == vb.dtype and np.array_equal(va, vb), f.name
         elif isinstance(va, tuple):
@@ -86,10 +89,12 @@ def _assert_same_state(a: SimulatorState, b: SimulatorState) -> None:
 
 
 _INJECT = [
-    # (module attribute, call that fails): inside the second damage update's rainflow count,
+    # (module attribute, call that fails): inside the second damage update's rainflow count
+    # (the compiled piece's call where the library is loaded, numpy's count otherwise),
     # the third flutter re-evaluation, the growth of the second update (its DamageUpdate
     # pass, compiled or numpy), a new step operator after a refresh
-    ("modal_count.count_block", 2),
+    ("modal_count.NativeCounter.piece" if modal_count.native_available()
+     else "modal_count.count_block", 2),
     ("flutter_estimate", 3),
     ("DamageUpdate.__call__", 2),
     ("dynamics.held_harmonic_operator", 2),

@@ -286,6 +286,33 @@ class SimulatorSettings:
         check_number("operator_tolerance", self.operator_tolerance, 0.0, 1e-6)
 
 
+class SampleStore:
+    """Append-only rows of modal samples (n,) shared by the states of a stretch of steps.
+
+    ``rows`` (capacity, n): rows [0, ``filled``) have been written, each once: nothing is
+    written below ``filled`` again, so a state that owns rows [start, start + n_buffered) of
+    the store (``SimulatorState.buffer_start``, ``n_buffered``) keeps seeing exactly the
+    samples it had when it was taken, whatever later states append. A state appends in place
+    only at the store's end (start + n_buffered == filled, room left); otherwise (another
+    state appended first, e.g. after a failed step, or the store is full) it moves its own
+    rows into a new store first (:meth:`Simulator._append`). A count leaves the last row
+    where it is (the state's start moves to it): no copy."""
+
+    __slots__ = ("rows", "filled")
+
+    def __init__(self, rows: FloatArray, filled: int) -> None:
+        self.rows = rows
+        self.filled = filled
+
+
+def _new_store(samples: FloatArray, room: int) -> SampleStore:
+    """A store of the rows ``samples`` (m, n) with room for ``room`` more."""
+    m, n = samples.shape
+    rows = np.empty((m + room, n))
+    rows[:m] = samples
+    return SampleStore(rows, m)
+
+
 @dataclass
 class SimulatorState:
     """Everything of a :class:`Simulator` that changes in time (copied by get_state).
@@ -298,8 +325,9 @@ class SimulatorState:
     failure : why (None while not failed);
     q [Pa], gust_velocity [m/s], gust_pressure [Pa] : the inputs held;
     n_updates : damage updates done (the next at (n_updates + 1) · flutter_update_interval);
-    buffer : modal amplitudes (blocks of rows (n_t, n)) not counted yet, the first row the
-    last sample counted; n_buffered : their number of rows;
+    buffer, buffer_start, n_buffered : the modal amplitudes not counted yet, rows
+    [buffer_start, buffer_start + n_buffered) of the (shared, append-only)
+    :class:`SampleStore` ``buffer`` (:attr:`samples`), the first the last sample counted;
     rising : (n_sig,) whether each signal rose into that sample (its last non-zero
     difference was > 0; ``kernels/modal_count.py``);
     damage_total : (n_sig,) rainflow damage sum of every signal since the start;
@@ -330,7 +358,8 @@ class SimulatorState:
     gust_velocity: float = 0.0
     gust_pressure: float = 0.0
     n_updates: int = 0
-    buffer: tuple[FloatArray, ...] = ()
+    buffer: SampleStore = field(default_factory=lambda: SampleStore(np.zeros((0, 0)), 0))
+    buffer_start: int = 0
     n_buffered: int = 0
     rising: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     damage_total: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -344,11 +373,22 @@ class SimulatorState:
     q_last: float = 0.0
     q_moves: int = 0
 
+    @property
+    def samples(self) -> FloatArray:
+        """(n_buffered, n) the modal amplitudes not counted yet (a view of the store's
+        rows, which are never written again: read it, do not write it)."""
+        start = self.buffer_start
+        return self.buffer.rows[start:start + self.n_buffered]
+
 
 def _copy_state(st: SimulatorState) -> SimulatorState:
-    """A deep copy of ``st`` that shares its immutable plant and flutter estimate."""
-    memo: dict[int, Any] = {id(st.plant): st.plant, id(st.flutter): st.flutter}
-    return copy.deepcopy(st, memo)
+    """A deep copy of ``st`` that shares its immutable plant and flutter estimate; its
+    samples in a store of their own (the rows it owns only, at its start)."""
+    memo: dict[int, Any] = {id(st.plant): st.plant, id(st.flutter): st.flutter,
+                            id(st.buffer): _new_store(st.samples, 0)}
+    new = copy.deepcopy(st, memo)
+    new.buffer_start = 0
+    return new
 
 
 def _shallow_copy(st: SimulatorState) -> SimulatorState:
@@ -955,8 +995,7 @@ class Simulator:
             sh = sig2 @ (self._gust_amplitude(s.q) * self._unit_responses(s)[0])
             rising = -sh.imag > 0.0
         s.x = x
-        s.buffer = (x[None, :n].copy(),)
-        s.n_buffered = 1
+        self._restart_samples(s, x[None, :n])
         s.rising = rising
         s.max_sigma2 = float((sig2 @ x[:n]).max())
 
@@ -1141,8 +1180,7 @@ class Simulator:
             refused = pl.fn(pl.block)
             x = sc.x.copy()
             sc.x_of = x
-            s.buffer += (pl.y_block.copy(),)
-            s.n_buffered += k
+            self._append(s, pl.y_block)
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
             if sel >= 0:
@@ -1183,8 +1221,7 @@ class Simulator:
             if y is None:
                 y = _dot(self._chunk_operator(s, h, r, k), z)
             x = y[(k - 1) * n:]  # [η_k; η'_k]: a view of the new y (never modified)
-            s.buffer += (y[: k * n].reshape(k, n),)
-            s.n_buffered += k
+            self._append(s, y[: k * n].reshape(k, n))
             done += k
             if s.n_buffered > MAX_BUFFER:
                 self._count(s)
@@ -1321,6 +1358,35 @@ class Simulator:
         s.failure = message
         return False
 
+    def _append(self, s: SimulatorState, block: FloatArray) -> None:
+        """Append the samples ``block`` (k, n) to ``s``'s: in place at the end of its store
+        when ``s`` owns that end and there is room, else into a new store of its rows with
+        room to spare (:class:`SampleStore`: rows already written are never written
+        again, so every other state sharing the store keeps its samples)."""
+        b = s.buffer
+        end = s.buffer_start + s.n_buffered
+        k = block.shape[0]
+        if b.filled != end or end + k > b.rows.shape[0]:
+            # room for about two update intervals of samples (a chunk at least) beyond
+            # these: the next count then finds its rows here and moves no sample
+            room = max(2 * (s.n_buffered + k), 2 * self._rows_per_count + CHUNK)
+            b = s.buffer = _new_store(s.samples, room)
+            s.buffer_start, end = 0, s.n_buffered
+        b.rows[end:end + k] = block
+        b.filled = end + k
+        s.n_buffered += k
+
+    def _restart_samples(self, s: SimulatorState, samples: FloatArray) -> None:
+        """Make ``samples`` (m, n) the samples of ``s`` (a new store of them)."""
+        s.buffer = _new_store(samples, 2 * self._rows_per_count + CHUNK)
+        s.buffer_start = 0
+        s.n_buffered = samples.shape[0]
+
+    #: the most samples counted at once so far (the stores are sized by it)
+    _rows_per_count = 0
+    #: count_tolerance's screen has needed a subset: pieces are screened first from then on
+    _count_subsets = False
+
     def _count(self, s: SimulatorState) -> FloatArray | None:
         """Count the buffered response into ``s.dsum`` and the lifetime damage of every signal
         (streaming, ``kernels/modal_count.py``, exact up to round-off: the result does not
@@ -1328,53 +1394,74 @@ class Simulator:
         cycles of the signal with the most damage (half its reversals in the block; once
         some damage exists). With count_tolerance ε > 0 a signal is skipped where its
         damage bound is below ε times the largest increment (:meth:`_counted`). The buffer
-        keeps its last sample. Returns the modal envelope (n,) of the counted samples
-        (max_t |η_m| <= it), None if there were none."""
-        eta = np.concatenate(s.buffer, axis=0) if len(s.buffer) > 1 else s.buffer[0]
-        n_t = eta.shape[0]
+        keeps its last sample (the state's start moves to it; the store is not written).
+        Returns the modal envelope (n,) of the counted samples (max_t |η_m| <= it), None if
+        there were none.
+
+        With the compiled count, each piece is one call of ``NativeCounter.piece``: the
+        count, the lifetime sums, the top signal and its reversals (the same floats as the
+        numpy bookkeeping below, which runs for the twin and once count_tolerance's screen
+        needs a subset)."""
+        n_t = s.n_buffered
         if n_t < 2:
             return None
-        sig2, joint = self._ops(s)[1:]
-        law = self.law
-        rows = max(16, COUNT_BYTES // (8 * sig2.shape[0]))
+        start = s.buffer_start
+        eta = s.buffer.rows[start:start + n_t]
+        if n_t > self._rows_per_count:
+            self._rows_per_count = n_t
+        native = modal_count.native_available()
+        memo = self._cache.last.get("count")
+        if memo is None or memo[0] != s.token or (memo[2] is not None) != native:
+            sig2 = self._ops(s)[1]
+            # the compiled count (kernels/_native/count.c) where present, bound to the
+            # operator (cached with it); else numpy's twin
+            memo = (s.token, sig2, self._counter(s) if native else None,
+                    max(16, COUNT_BYTES // (8 * sig2.shape[0])))
+            self._cache.last["count"] = memo
+        _, sig2, counter, rows = memo
         total = s.damage_total
         rising = s.rising
         cycles = s.cycles
         top = s.top
-        envelope = np.zeros(eta.shape[1])
-        # the compiled count (kernels/_native/count.c) where present, bound to the
-        # operator (cached with it); else numpy's twin
-        native = modal_count.native_available()
-        counter = self._counter(s) if native else None
+        dsum = s.dsum
+        envelope: FloatArray | None = None
         i = 0
         while i < n_t - 1:  # pieces sharing their boundary row
             j = min(n_t - 1, i + rows)
             piece = eta[i:j + 1]
             carried = rising
-            bounds: modal_count.BlockBounds | modal_count.NativeBounds | None
-            if counter is not None and not self.__dict__.get("_count_subsets", False):
-                # one compiled call: the bounds, every signal's count, the top's reversals;
-                # then count_tolerance's screen: the subset's results are those of the full
-                # count (each signal is counted on its own), so skipping is masking (once a
-                # subset was needed, the subset is chosen first: fewer signals to count)
-                added, rising = modal_count.count_block(
-                    piece, joint, carried, law.exponent, law.sigma_ref, law.endurance,
-                    native=native, counter=counter)
-                bounds = counter.last
-                env_mode = counter.envelope
-                np.maximum(envelope, env_mode, out=envelope)
+            bounds: modal_count.BlockBounds | modal_count.NativeBounds | None = None
+            if counter is not None and not self._count_subsets:
+                # one compiled call: the bounds, every signal's count, the sums, the top
+                # signal and its reversals; then count_tolerance's screen: the subset's
+                # results are those of the full count (each signal is counted on its own),
+                # so skipping is masking (once a subset was needed, the subset is chosen
+                # first: fewer signals to count)
+                added, rising, summed, env_mode, top_c, turns = counter.piece(
+                    piece, carried, total, top)
+                envelope = env_mode if envelope is None else np.maximum(envelope, env_mode)
                 subset, env = self._counted(s, piece.shape[0], env_mode, total)
-                if subset is not None and env is not None:
-                    self._count_subsets = True
-                    keep = np.zeros(added.size, dtype=bool)
-                    keep[subset] = True
-                    largest = float(added[keep].max(initial=0.0))
-                    keep[self._late(piece.shape[0], env, subset, largest)] = True
-                    added = np.where(keep, added, 0.0)
-                    rising = np.where(keep, rising, carried)
+                if subset is None or env is None:  # every signal counted: C's bookkeeping
+                    total, top = summed, top_c
+                    if turns >= 0:  # some sum > 0
+                        cycles += self.settings.time_scale * 0.5 * turns
+                    # (0 + added is added, bit for bit: added >= 0, never -0)
+                    dsum = added.reshape(dsum.shape) if dsum is self._zero_dsum else \
+                        dsum + added.reshape(dsum.shape)  # never in place: states share
+                    i = j
+                    continue
+                self._count_subsets = True
+                keep = np.zeros(added.size, dtype=bool)
+                keep[subset] = True
+                largest = float(added[keep].max(initial=0.0))
+                keep[self._late(piece.shape[0], env, subset, largest)] = True
+                added = np.where(keep, added, 0.0)
+                rising = np.where(keep, rising, carried)
             else:
+                part = np.zeros(eta.shape[1])
                 added, rising, bounds = self._count_screened(s, piece, carried, total,
-                                                             envelope, counter)
+                                                             part, counter)
+                envelope = part if envelope is None else np.maximum(envelope, part)
             total = total + added
             peak = float(total.max())
             if peak > 0.0:  # the cycles of the most damaged signal, from its stresses
@@ -1389,13 +1476,14 @@ class Simulator:
                     turns, rising[top] = modal_count.count_reversals(piece @ sig2[top],
                                                                      bool(carried[top]))
                 cycles += self.settings.time_scale * 0.5 * turns
-            s.dsum = s.dsum + added.reshape(s.dsum.shape)  # never in place: states share
+            dsum = dsum + added.reshape(dsum.shape)  # never in place: states share
             i = j
         s.damage_total = total
         s.rising = rising
         s.cycles = cycles
         s.top = top
-        s.buffer = (eta[-1:].copy(),)
+        s.dsum = dsum
+        s.buffer_start = start + n_t - 1  # the last sample stays: the next block's first
         s.n_buffered = 1
         return envelope
 
@@ -1496,7 +1584,11 @@ class Simulator:
         key = ("native-counter", s.token)
         hit = self._cache.get(key)
         if hit is None:
-            hit = self._cache.put(key, modal_count.NativeCounter(self._ops(s)[2]))
+            hit = modal_count.NativeCounter(self._ops(s)[2])
+            law = self.law
+            hit.configure(law.exponent, law.sigma_ref, law.endurance, 1.0 + TOP_SWITCH,
+                          1.0 - TOP_TIE)
+            self._cache.put(key, hit)
         return hit
 
     def _late(self, n_t: int, env: FloatArray, subset: NDArray[np.intp],
@@ -1529,9 +1621,7 @@ class Simulator:
         as its numpy twin), memoised on the ξ array (never modified in place); the messages
         are built only on failure."""
         crit = self.case.failure
-        buf = s.buffer
-        eta = np.concatenate(buf, axis=0) if len(buf) > 1 else buf[0]
-        s.buffer = (eta,)
+        eta = s.samples  # (its rows stay: the count only moves the state's start)
         envelope = self._count(s)
         upd = self._damage_update
         if upd is None:  # built on the first update: a function of the law and settings
@@ -1602,7 +1692,7 @@ class Simulator:
             t = transfer(s.plant, new)
             n = s.plant.n
             transient = np.concatenate([t @ transient[:n], t @ transient[n:]])
-            s.buffer = tuple(b @ t.T for b in s.buffer)
+            self._restart_samples(s, s.samples @ t.T)
             s.plant = new
         s.flutter = flutter_estimate(new.model, s.xi, s.flutter)
         s.x = transient + self._steady(s, s.time, held=True)

@@ -386,6 +386,18 @@ class _Lib:
             _PTR, _I64, _PTR)  # envelope, top
         self.ad_count_reversals = bind("ad_count_reversals", _I64, _I64, _I64, _PTR, _PTR,
                                        _U8, _PTR, _PTR, _I64, _I64)
+        # (params, io, eta, rising, total, out): pointers only (PieceParams, count.c)
+        self.ad_count_piece = bind("ad_count_piece", _I64, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR)
+
+
+class PieceParams(ctypes.Structure):
+    """``ad_count_piece_params`` of count.c (keep the two in step): what
+    :meth:`NativeCounter.piece` passes by pointer, set once per counter and law."""
+
+    _fields_ = [("n", _I64), ("n_sig", _I64), ("stride", _I64), ("joint", _PTR),
+                ("screen", _PTR), ("s_max", _F64), ("exponent", _F64), ("sigma_ref", _F64),
+                ("endurance", _F64), ("switch_factor", _F64), ("tie_factor", _F64),
+                ("work", _PTR), ("work_len", _I64)]
 
 
 def _count_lib() -> Any:
@@ -401,12 +413,18 @@ def native_available() -> bool:
     return _count_lib() is not None
 
 
-def _f64(a: NDArray[Any], shape: tuple[int, ...], what: str) -> FloatArray:
-    """``a`` as a C-contiguous float64 array of ``shape`` (a copy only if needed)."""
-    out = np.ascontiguousarray(a, dtype=np.float64)
+def _contiguous(a: NDArray[Any], dtype: Any, shape: tuple[int, ...], what: str
+                ) -> NDArray[Any]:
+    """``a`` as a C-contiguous array of ``dtype`` and ``shape`` (a copy only if needed)."""
+    out = np.ascontiguousarray(a, dtype=dtype)
     if out.shape != shape:
         raise ValueError(f"{what}: shape {out.shape}, expected {shape}")
     return out
+
+
+def _f64(a: NDArray[Any], shape: tuple[int, ...], what: str) -> FloatArray:
+    """``a`` as a C-contiguous float64 array of ``shape`` (a copy only if needed)."""
+    return _contiguous(a, np.float64, shape, what)
 
 
 @dataclass(slots=True)
@@ -499,7 +517,14 @@ class NativeCounter:
         self._sc = _addr(self.screen32) if self.screen32 is not None else 0
         # the last directions returned and their address: passed back as the next block's
         # (the streaming case), they need no new address look-up
-        self._last: tuple[BoolArray, int] | None = None
+        # (and, from piece(), the sums and their address: (rising, address, total | None,
+        # address))
+        self._last: tuple[BoolArray, int, FloatArray | None, int] | None = None
+        #: piece()'s parameters (configure()), their address and its io block
+        self._piece: tuple[PieceParams, int, NDArray[np.int64]] | None = None
+        self._piece_io = 0
+        self._piece_rows = -1
+        self._piece_buf: tuple[FloatArray, int] | None = None  # the work prm points to
         self._buf: tuple[FloatArray, int] | None = None  # the bounds' work (reused)
         self._gen = 0  # bounds made so far
         self._rev = np.zeros(1, dtype=np.uint8)  # reversals: the direction out
@@ -609,7 +634,7 @@ class NativeCounter:
             work.size, have, o, o + nb, o + 8 * n_sig, top, o + 8 * (n_sig + n))
         if code < 0:  # pragma: no cover - the arguments were checked above
             raise RuntimeError(f"ad_count_block failed ({code})")
-        self._last = (rise_out, o + nb)
+        self._last = (rise_out, o + nb, None, 0)
         self.envelope = envelope
         if have:
             self.last = bounds
@@ -650,6 +675,85 @@ class NativeCounter:
         if turns < 0:  # pragma: no cover - the arguments were checked above
             raise RuntimeError(f"ad_count_reversals failed ({turns})")
         return int(turns), bool(out[0])
+
+
+    def configure(self, exponent: float, sigma_ref: float, endurance: float,
+                  switch_factor: float, tie_factor: float, stride: int = STRIDE) -> None:
+        """Set the law and the top-signal rule of :meth:`piece` (once per counter): the law
+        (exponent m, σ_ref [Pa], endurance [Pa]), ``switch_factor`` (1 + the Simulator's
+        TOP_SWITCH), ``tie_factor`` (1 - TOP_TIE) and the stride (>= 1)."""
+        if int(stride) < 1:
+            raise ValueError(f"stride {stride} < 1")
+        prm = PieceParams(self.n, self.n_sig, int(stride), self._j, self._sc, self.s_max,
+                          float(exponent), float(sigma_ref), float(endurance),
+                          float(switch_factor), float(tie_factor), 0, 0)
+        io = np.zeros(5, dtype=np.int64)
+        self._piece = (prm, ctypes.addressof(prm), io)
+        self._piece_io = _addr(io)
+        self._piece_rows = -1  # the block length the work was last sized for
+
+    def piece(self, eta: FloatArray, rising: BoolArray, total: FloatArray, top: int
+              ) -> tuple[FloatArray, BoolArray, FloatArray, FloatArray, int, int]:
+        """One piece of the Simulator's count in one compiled call (``ad_count_piece``):
+        :meth:`count` of ``eta`` (n_t >= 2, n) from the directions ``rising`` (n_sig,) for
+        every signal, the lifetime sums ``total`` (n_sig,) + the damage added, and the
+        signal whose cycles are counted (``top``, -1 for none yet: kept unless another's
+        sum exceeds its own by the switch factor, then the first within the tie factor of
+        the largest; only where the largest sum is > 0) with its reversals over the piece
+        (-1: no sum > 0, no cycles), whose direction replaces that signal's ``rising``
+        out. :meth:`configure` first. -> (added (n_sig,), rising out (n_sig,), total +
+        added (n_sig,), the piece's modal envelope (n,), top, reversals); the arrays are
+        new (views of one buffer)."""
+        if self._piece is None:
+            raise RuntimeError("piece(): configure() the counter first")
+        prm, prm_addr, io = self._piece
+        n, n_sig = self.n, self.n_sig
+        if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
+            eta = np.ascontiguousarray(eta, dtype=np.float64)
+        if eta.ndim != 2 or eta.shape[1] != n or eta.shape[0] < 2:
+            raise ValueError(f"eta: shape {eta.shape}, expected (n_t >= 2, {n})")
+        n_t = eta.shape[0]
+        last = self._last  # the directions and sums the last call returned: known good
+        if last is not None and last[0] is rising:
+            rise_addr = last[1]
+        else:
+            rising = _contiguous(rising, np.bool_, (n_sig,), "rising")
+            rise_addr = _addr(rising)
+        if last is not None and last[2] is total:
+            total_addr = last[3]
+        else:
+            total = _contiguous(total, np.float64, (n_sig,), "total")
+            total_addr = _addr(total)
+        if not -1 <= top < n_sig:
+            raise IndexError(f"top {top} of {n_sig} signals")
+        if n_t != self._piece_rows or self._piece_buf is not self._buf:
+            # the work for blocks of n_t rows (a few sizes recur), in the counter's buffer
+            # (which bounds() and count() may replace by a larger one)
+            size = int(self._lib.ad_count_work_size(n_t, n, prm.stride))
+            if self._buf is None or self._buf[0].size < size + n:
+                buf = np.empty(max(size + n, 1))
+                self._buf = (buf, _addr(buf))
+            prm.work, prm.work_len = self._buf[1], self._buf[0].size
+            self._piece_rows, self._piece_buf = n_t, self._buf
+        self._gen += 1  # bounds made earlier in the work are overwritten
+        self._memo = None
+        nf = 8 * (2 * n_sig + n)
+        out = np.empty(nf + n_sig, dtype=np.uint8)
+        o = _addr(out)
+        io[0] = n_t
+        io[1] = top
+        code = self._lib.ad_count_piece(prm_addr, self._piece_io, _addr(eta), rise_addr,
+                                        total_addr, o)
+        if code < 0:  # pragma: no cover - the arguments were checked above
+            raise RuntimeError(f"ad_count_piece failed ({code})")
+        f = out[:nf].view(np.float64)
+        added, total_out, envelope = f[:n_sig], f[n_sig:2 * n_sig], f[2 * n_sig:]
+        rise_out = out[nf:].view(np.bool_)
+        self._last = (rise_out, o + nf, total_out, o + 8 * n_sig)
+        self.last = None
+        self.envelope = envelope
+        _, _, top_out, turns, _ = io.tolist()
+        return added, rise_out, total_out, envelope, top_out, turns
 
 
 def native_bounds(eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:

@@ -484,47 +484,46 @@ ALWAYS_INLINE double count_pair(double s0, double s1, const law_t *law, uint8_t 
 
 /* ---------------------------------------------------------------- the block ------------ */
 
-/* modal_count.count_block in C.
- *
- * eta (n_t, n) the block's modal amplitudes (row 0: the previous block's last); joint
- * (n_sig, 2n) [S | |S|]; screen (2n, n_sig) float32: S rounded to nearest and |S| rounded
- * up (>= |S|), transposed, with s_max >= max |S| (modal_count.NativeCounter), or NULL (the
- * screen of all signals then runs per signal on the doubles: slower, the same results);
- * rising (n_sig,) the directions into row 0; subset (k,) the signals to count or NULL
- * (all; k ignored); the law; stride >= 1; work (work_len doubles): the bounds of this eta
- * and stride from ad_count_bounds when have_bounds, else filled here (n_t >= 3).
- * Writes added (n_sig,) and rise_out (n_sig,): the counted signals' damage and direction,
- * 0 and rising[i] for the others; envelope (n, or NULL): the block's modal envelope (the
- * bounds' env; max_t |eta_m| for n_t = 2); with 0 <= top < n_sig and top_out (2 int64)
- * non-NULL: the reversals of signal top (as ad_count_reversals, from rising[top]) and its
- * direction into the last row. Returns the number of signals that passed the envelope
- * screen (>= 0), or a negative error code. */
-AD_EXPORT AD_CLONES int64_t ad_count_block(
-    int64_t n_t, int64_t n, const double *eta, int64_t n_sig, const double *joint,
-    const float *screen, double s_max, const uint8_t *rising, int64_t k, const int64_t *subset,
-    double exponent, double sigma_ref, double endurance, int64_t stride, double *work,
-    int64_t work_len, int64_t have_bounds, double *added, uint8_t *rise_out,
-    double *envelope, int64_t top, int64_t *top_out) {
+/* The damage law of the arguments (law_t). */
+ALWAYS_INLINE law_t make_law(double exponent, double sigma_ref, double endurance) {
+    law_t law = {exponent, sigma_ref, endurance, sigma_ref > endurance ? sigma_ref : endurance,
+                 endurance <= sigma_ref, exponent == (double)(int)exponent && exponent >= 1.0
+                                             && exponent <= 64.0};
+    return law;
+}
+
+/* The checks shared by ad_count_block and ad_count_piece: 0, or a negative error code. */
+ALWAYS_INLINE int64_t check_block(int64_t n_t, int64_t n, int64_t n_sig, int64_t stride,
+                                  int64_t work_len, int64_t k, const int64_t *subset) {
     int64_t need = ad_count_work_size(n_t, n, stride);
     if (need < 0 || n_sig < 0 || (subset && (k < 0 || k > (INT64_C(1) << 40)))) return CNT_EARG;
     if (work_len < need) return CNT_EWORK;
     if (subset)
         for (int64_t q = 0; q < k; q++)
             if (subset[q] < 0 || subset[q] >= n_sig) return CNT_EINDEX;
+    return 0;
+}
+
+/* The count of one block (the arguments of ad_count_block, checked by check_block), without
+ * the top signal's reversals: added, rise_out, the envelope, and for n_t >= 3 the bounds in
+ * *b (laid out on work). Returns the number of signals that passed the envelope screen (all
+ * counted ones for n_t == 2). */
+ALWAYS_INLINE int64_t count_signals(
+    int64_t n_t, int64_t n, const double *eta, int64_t n_sig, const double *joint,
+    const float *screen, double s_max, const uint8_t *rising, int64_t k, const int64_t *subset,
+    const law_t *law, int64_t stride, double *work, int64_t have_bounds, double *added,
+    uint8_t *rise_out, double *envelope, bounds_t *b) {
     const int64_t count = subset ? k : n_sig;
     /* the outputs of the signals not counted: 0 added, the direction kept (the counted
      * ones' directions are all written below, their damage where they pass the screen) */
     memset(added, 0, (size_t)n_sig * sizeof(double));
     if (subset) memcpy(rise_out, rising, (size_t)n_sig);
-    law_t law = {exponent, sigma_ref, endurance, sigma_ref > endurance ? sigma_ref : endurance,
-                 endurance <= sigma_ref, exponent == (double)(int)exponent && exponent >= 1.0
-                                             && exponent <= 64.0};
     const int64_t n2 = 2 * n;
     if (n_t == 2) {
         for (int64_t q = 0; q < count; q++) {
             const int64_t i = subset ? subset[q] : q;
             const double *s = joint + i * n2;
-            added[i] = count_pair(row_sigma(s, eta, n), row_sigma(s, eta + n, n), &law,
+            added[i] = count_pair(row_sigma(s, eta, n), row_sigma(s, eta + n, n), law,
                                   rising[i], &rise_out[i]);
         }
         if (envelope)
@@ -532,25 +531,17 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
                 const double a0 = fabs(eta[m]), a1 = fabs(eta[n + m]);
                 envelope[m] = a0 > a1 ? a0 : a1;  /* max_t |eta_m| of the two rows */
             }
-        if (top >= 0 && top < n_sig && top_out) {
-            const double *s = joint + top * n2;
-            const double d = row_sigma(s, eta + n, n) - row_sigma(s, eta, n);
-            const uint8_t r = rising[top], up = d > 0.0 ? 1 : d < 0.0 ? 0 : r;
-            top_out[0] = up != r;
-            top_out[1] = up;
-        }
         return count;
     }
-    bounds_t b;
-    layout(&b, work, n_t, n, stride);
-    if (!have_bounds) bounds_fill(&b, eta);
-    if (envelope) memcpy(envelope, b.env, (size_t)n * sizeof(double));
+    layout(b, work, n_t, n, stride);
+    if (!have_bounds) bounds_fill(b, eta);
+    if (envelope) memcpy(envelope, b->env, (size_t)n * sizeof(double));
     const double *e_last = eta + (n_t - 1) * n, *e_prev = eta + (n_t - 2) * n;
-    double *dlt = b.dlt;
+    double *dlt = b->dlt;
     double e_max = 0.0;
     for (int64_t m = 0; m < n; m++) {
         dlt[m] = e_last[m] - e_prev[m];
-        e_max = b.env[m] > e_max ? b.env[m] : e_max;
+        e_max = b->env[m] > e_max ? b->env[m] : e_max;
     }
     /* The float32 screen (half the memory of the operator's doubles: it reads every signal,
      * ~1760 x 2n numbers per block). Its bounds: with |S| and env rounded up and a
@@ -567,8 +558,8 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
     if (use32)
         for (int64_t m = 0; m < n; m++) {
             dlt32[m] = (float)dlt[m];
-            float e = (float)b.env[m];
-            env32[m] = (double)e < b.env[m] ? nextafterf(e, INFINITY) : e;
+            float e = (float)b->env[m];
+            env32[m] = (double)e < b->env[m] ? nextafterf(e, INFINITY) : e;
         }
     double dl[CNT_CHUNK], ev[CNT_CHUNK];
     int64_t passed = 0;
@@ -606,7 +597,7 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
             for (int64_t q = 0; q < cnt; q++) {
                 const double *s = joint + (subset ? subset[q0 + q] : q0 + q) * n2;
                 dl[q] = bound_dot(s, dlt, n);
-                ev[q] = bound_dot(s + n, b.env, n);
+                ev[q] = bound_dot(s + n, b->env, n);
             }
         }
         /* The direction into the last row: the sign of sigma_last - sigma_prev (this file's
@@ -626,7 +617,7 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
             unclear[n_unclear] = q;
             n_unclear += !(rises | falls);
             pass[n_pass] = q;
-            n_pass += law_reach(&law, ev[q] * (1.0 + CNT_MARGIN));
+            n_pass += law_reach(law, ev[q] * (1.0 + CNT_MARGIN));
         }
         for (int64_t u = 0; u < n_unclear; u++) {
             const int64_t i = subset ? subset[q0 + unclear[u]] : q0 + unclear[u];
@@ -637,25 +628,157 @@ AD_EXPORT AD_CLONES int64_t ad_count_block(
         for (int64_t u = 0; u < n_pass; u++) {
             const int64_t q = pass[u], i = subset ? subset[q0 + q] : q0 + q;
             const double *s = joint + i * n2;
-            added[i] = count_signal(&b, s, s + n, ev[q], &law, rising[i], rise_out[i]);
+            added[i] = count_signal(b, s, s + n, ev[q], law, rising[i], rise_out[i]);
         }
         passed += n_pass;
     }
-    if (top >= 0 && top < n_sig && top_out) {
-        /* the reversals of signal top (ad_count_reversals' walk, from etaT) */
-        const double *s = joint + top * n2;
-        double buf[16], prev = 0.0;
-        int64_t turns = 0;
-        uint8_t dir = rising[top] ? 1 : 0;
+    return passed;
+}
+
+/* The reversals of the signal with operator row s over the block and its direction into the
+ * last row, from the carried direction `rising` (modal_count.count_reversals on this file's
+ * sigma): from the bounds' transposed eta (b, n_t >= 3) or, for n_t == 2, from the rows. */
+ALWAYS_INLINE void top_reversals(const bounds_t *b, const double *eta, int64_t n_t, int64_t n,
+                                 const double *s, uint8_t rising, int64_t *turns_out,
+                                 uint8_t *dir_out) {
+    double buf[16], prev = 0.0;
+    int64_t turns = 0;
+    uint8_t dir = rising ? 1 : 0;
+    if (n_t < 3) {
+        for (int64_t t = 0; t < n_t; t++) buf[t] = row_sigma(s, eta + t * n, n);
+        reversal_walk(buf, n_t, 0, &prev, &dir, &turns);
+    } else {
         for (int64_t t0 = 0; t0 < n_t; t0 += 16) {
             const int64_t cnt = n_t - t0 < 16 ? n_t - t0 : 16;
-            rows_sigma(s, b.etaT, n_t, n, t0, cnt, buf);
+            rows_sigma(s, b->etaT, n_t, n, t0, cnt, buf);
             reversal_walk(buf, cnt, t0, &prev, &dir, &turns);
         }
-        top_out[0] = turns;
+    }
+    *turns_out = turns;
+    *dir_out = dir;
+}
+
+/* modal_count.count_block in C.
+ *
+ * eta (n_t, n) the block's modal amplitudes (row 0: the previous block's last); joint
+ * (n_sig, 2n) [S | |S|]; screen (2n, n_sig) float32: S rounded to nearest and |S| rounded
+ * up (>= |S|), transposed, with s_max >= max |S| (modal_count.NativeCounter), or NULL (the
+ * screen of all signals then runs per signal on the doubles: slower, the same results);
+ * rising (n_sig,) the directions into row 0; subset (k,) the signals to count or NULL
+ * (all; k ignored); the law; stride >= 1; work (work_len doubles): the bounds of this eta
+ * and stride from ad_count_bounds when have_bounds, else filled here (n_t >= 3).
+ * Writes added (n_sig,) and rise_out (n_sig,): the counted signals' damage and direction,
+ * 0 and rising[i] for the others; envelope (n, or NULL): the block's modal envelope (the
+ * bounds' env; max_t |eta_m| for n_t = 2); with 0 <= top < n_sig and top_out (2 int64)
+ * non-NULL: the reversals of signal top (as ad_count_reversals, from rising[top]) and its
+ * direction into the last row. Returns the number of signals that passed the envelope
+ * screen (>= 0), or a negative error code. */
+AD_EXPORT AD_CLONES int64_t ad_count_block(
+    int64_t n_t, int64_t n, const double *eta, int64_t n_sig, const double *joint,
+    const float *screen, double s_max, const uint8_t *rising, int64_t k, const int64_t *subset,
+    double exponent, double sigma_ref, double endurance, int64_t stride, double *work,
+    int64_t work_len, int64_t have_bounds, double *added, uint8_t *rise_out,
+    double *envelope, int64_t top, int64_t *top_out) {
+    const int64_t bad = check_block(n_t, n, n_sig, stride, work_len, k, subset);
+    if (bad < 0) return bad;
+    const law_t law = make_law(exponent, sigma_ref, endurance);
+    bounds_t b;
+    const int64_t passed = count_signals(n_t, n, eta, n_sig, joint, screen, s_max, rising, k,
+                                         subset, &law, stride, work, have_bounds, added,
+                                         rise_out, envelope, &b);
+    if (n_t == 2) {
+        if (top >= 0 && top < n_sig && top_out) {
+            const double *s = joint + top * 2 * n;
+            const double d = row_sigma(s, eta + n, n) - row_sigma(s, eta, n);
+            const uint8_t r = rising[top], up = d > 0.0 ? 1 : d < 0.0 ? 0 : r;
+            top_out[0] = up != r;
+            top_out[1] = up;
+        }
+        return passed;
+    }
+    if (top >= 0 && top < n_sig && top_out) {
+        uint8_t dir;
+        top_reversals(&b, eta, n_t, n, joint + top * 2 * n, rising[top], &top_out[0], &dir);
         top_out[1] = dir;
     }
     return passed;
+}
+
+/* ------------------------------------------------------- one piece of the Simulator ----- */
+
+/* What ad_count_piece needs that does not change from one piece to the next (set once per
+ * operator by modal_count.NativeCounter, which mirrors it as a ctypes Structure: keep the
+ * two in step; a struct by pointer instead of ~20 arguments, which ctypes converts at
+ * ~0.15 us each). The work buffer is the counter's, (re)set by it when a longer block needs
+ * more (work_len doubles). */
+typedef struct {
+    int64_t n, n_sig, stride;
+    const double *joint;   /* (n_sig, 2n) [S | |S|] */
+    const float *screen;   /* (2n, n_sig) or NULL (ad_count_block) */
+    double s_max;
+    double exponent, sigma_ref, endurance;  /* the law */
+    double switch_factor;  /* 1 + TOP_SWITCH: another signal takes over beyond this ratio */
+    double tie_factor;     /* 1 - TOP_TIE: the first signal within this of the most */
+    double *work;
+    int64_t work_len;
+} ad_count_piece_params;
+
+/* One piece of Simulator._count (its compiled path, every signal counted) in one call:
+ * ad_count_block of the piece eta (io[0] = n_t >= 2 rows, n) from the directions rising,
+ * then the lifetime damage sums total_out = total + added (elementwise, as numpy adds),
+ * their largest value peak (NaN if any is NaN, as ndarray.max) and, when peak > 0, the
+ * signal whose cycles are counted: the current one io[1] (-1: none yet) unless it is none
+ * or peak > switch_factor total_out[top], then the first i with total_out[i] >= tie_factor
+ * peak; and that signal's reversals over the piece (from rising[top], as
+ * ad_count_reversals), whose direction into the last row replaces rise_out[top].
+ *
+ * out (bytes): added (n_sig doubles), total_out (n_sig doubles), envelope (n doubles),
+ * rise_out (n_sig bytes). io (int64): in io[0] n_t, io[1] top; out io[2] the top (unchanged
+ * when peak <= 0), io[3] its reversals (-1 when peak <= 0 or NaN: no cycles counted), io[4]
+ * the number of signals past the envelope screen. Returns 0, or a negative error code
+ * (bad sizes, a top out of range, a work buffer too small). */
+AD_EXPORT AD_CLONES int64_t ad_count_piece(const ad_count_piece_params *prm, int64_t *io,
+                                           const double *eta, const uint8_t *rising,
+                                           const double *total, uint8_t *out) {
+    const int64_t n_t = io[0], n = prm->n, n_sig = prm->n_sig;
+    int64_t top = io[1];
+    const int64_t bad = check_block(n_t, n, n_sig, prm->stride, prm->work_len, 0, NULL);
+    if (bad < 0) return bad;
+    if (n_sig < 1 || top < -1 || top >= n_sig) return CNT_EARG;
+    double *added = (double *)out, *total_out = added + n_sig, *envelope = total_out + n_sig;
+    uint8_t *rise_out = (uint8_t *)(envelope + n);
+    const law_t law = make_law(prm->exponent, prm->sigma_ref, prm->endurance);
+    bounds_t b = {0};  /* (laid out by the count for n_t >= 3; unused for n_t == 2) */
+    io[4] = count_signals(n_t, n, eta, n_sig, prm->joint, prm->screen, prm->s_max, rising, 0,
+                          NULL, &law, prm->stride, prm->work, 0, added, rise_out, envelope,
+                          &b);
+    /* total + added and its max (numpy's: NaN wins) */
+    double peak = -INFINITY;
+    int nan = 0;
+    for (int64_t i = 0; i < n_sig; i++) {
+        const double t = total[i] + added[i];
+        total_out[i] = t;
+        if (isnan(t))
+            nan = 1;
+        else if (t > peak)
+            peak = t;
+    }
+    io[3] = -1;
+    if (!nan && peak > 0.0) {
+        if (top < 0 || peak > prm->switch_factor * total_out[top]) {
+            const double thr = prm->tie_factor * peak;
+            top = 0;  /* argmax of the booleans: the first True (peak itself passes) */
+            for (int64_t i = 0; i < n_sig; i++)
+                if (total_out[i] >= thr) {
+                    top = i;
+                    break;
+                }
+        }
+        top_reversals(&b, eta, n_t, n, prm->joint + top * 2 * n, rising[top], &io[3],
+                      &rise_out[top]);
+    }
+    io[2] = top;
+    return 0;
 }
 
 /* modal_count.count_reversals of sigma = eta s (eta (n_t, n), s (n,)): the number of
