@@ -294,46 +294,41 @@ ALWAYS_INLINE void reversal_walk(const double *buf, int64_t cnt, int64_t t0, dou
     }
 }
 
+/* NV vectors of four rows' sigma (rows t0 + q .. t0 + q + 4 NV - 1) held in registers over the
+ * mode loop: 4 NV independent sums (each the left-to-right sum of row_sigma, element by
+ * element: nothing is reordered within a sum), so that the additions' latency is hidden
+ * (one or two accumulators would wait ~4 cycles per mode). */
+#define ROWS_BLOCK(NV)                                                            \
+    do {                                                                          \
+        v4d acc_[NV];                                                             \
+        for (int v_ = 0; v_ < (NV); v_++) acc_[v_] = (v4d){0.0, 0.0, 0.0, 0.0};   \
+        for (int64_t m = 0; m < n; m++) {                                         \
+            const double *e_ = etaT + m * ld + t0 + q;                            \
+            const v4d sm_ = {s[m], s[m], s[m], s[m]};                             \
+            for (int v_ = 0; v_ < (NV); v_++)                                     \
+                acc_[v_] = acc_[v_] + v4_load(e_ + 4 * v_) * sm_;                 \
+        }                                                                         \
+        for (int v_ = 0; v_ < (NV); v_++) v4_store(out + q + 4 * v_, acc_[v_]);   \
+        q += 4 * (NV);                                                            \
+    } while (0)
+
 /* sigma at rows t0 .. t0 + cnt - 1 from the transposed eta (rows of one mode contiguous,
  * leading dimension ld): each out[q] is the same left-to-right sum as row_sigma, element by
- * element. The rows go 16 / 8 / 4 at a time held in vector registers over the mode loop (four
- * independent sums per register: nothing is reordered within a sum), the rest one by one. */
+ * element. The rows go 32 at a time, then the remaining groups of four in one pass
+ * (ROWS_BLOCK), the rest one by one. */
 ALWAYS_INLINE void rows_sigma(const double *s, const double *etaT, int64_t ld, int64_t n,
                               int64_t t0, int64_t cnt, double *out) {
     int64_t q = 0;
-    for (; q + 16 <= cnt; q += 16) {
-        v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0;
-        for (int64_t m = 0; m < n; m++) {
-            const double *e = etaT + m * ld + t0 + q;
-            const v4d sm = {s[m], s[m], s[m], s[m]};
-            a0 = a0 + v4_load(e) * sm;
-            a1 = a1 + v4_load(e + 4) * sm;
-            a2 = a2 + v4_load(e + 8) * sm;
-            a3 = a3 + v4_load(e + 12) * sm;
-        }
-        v4_store(out + q, a0);
-        v4_store(out + q + 4, a1);
-        v4_store(out + q + 8, a2);
-        v4_store(out + q + 12, a3);
-    }
-    for (; q + 8 <= cnt; q += 8) {
-        v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0;
-        for (int64_t m = 0; m < n; m++) {
-            const double *e = etaT + m * ld + t0 + q;
-            const v4d sm = {s[m], s[m], s[m], s[m]};
-            a0 = a0 + v4_load(e) * sm;
-            a1 = a1 + v4_load(e + 4) * sm;
-        }
-        v4_store(out + q, a0);
-        v4_store(out + q + 4, a1);
-    }
-    for (; q + 4 <= cnt; q += 4) {
-        v4d a0 = {0.0, 0.0, 0.0, 0.0};
-        for (int64_t m = 0; m < n; m++) {
-            const v4d sm = {s[m], s[m], s[m], s[m]};
-            a0 = a0 + v4_load(etaT + m * ld + t0 + q) * sm;
-        }
-        v4_store(out + q, a0);
+    while (q + 32 <= cnt) ROWS_BLOCK(8);
+    switch ((cnt - q) / 4) {
+        case 7: ROWS_BLOCK(7); break;
+        case 6: ROWS_BLOCK(6); break;
+        case 5: ROWS_BLOCK(5); break;
+        case 4: ROWS_BLOCK(4); break;
+        case 3: ROWS_BLOCK(3); break;
+        case 2: ROWS_BLOCK(2); break;
+        case 1: ROWS_BLOCK(1); break;
+        default: break;
     }
     for (; q < cnt; q++) {
         double acc = 0.0;
@@ -570,6 +565,28 @@ ALWAYS_INLINE int64_t count_signals(
          * every signal of the chunk (any summation order: both are tested with margins) */
         if (use32) {  /* float32, vectorised over the signals, 8 at a time */
             int64_t q = 0;
+            /* 32 signals at a time: eight independent sums (each signal's own sums stay in
+             * the mode order, the same floats as 8 at a time), hiding the additions'
+             * latency */
+            for (; q + 32 <= cnt; q += 32) {
+                v8f l[4] = {{0.0f}, {0.0f}, {0.0f}, {0.0f}}, v[4] = {{0.0f}, {0.0f}, {0.0f}, {0.0f}};
+                for (int64_t m = 0; m < n; m++) {
+                    const float *st = screen + m * n_sig + q0 + q;
+                    const float *at = screen + (n + m) * n_sig + q0 + q;
+                    const float dm = dlt32[m], en = env32[m];
+                    const v8f dv = {dm, dm, dm, dm, dm, dm, dm, dm};
+                    const v8f evv = {en, en, en, en, en, en, en, en};
+                    for (int g = 0; g < 4; g++) {
+                        l[g] = l[g] + dv * v8_load(st + 8 * g);
+                        v[g] = v[g] + evv * v8_load(at + 8 * g);
+                    }
+                }
+                for (int g = 0; g < 4; g++)
+                    for (int r = 0; r < 8; r++) {
+                        dl[q + 8 * g + r] = (double)l[g][r];
+                        ev[q + 8 * g + r] = (double)v[g][r] * ev_rel + ev_abs;
+                    }
+            }
             for (; q + 8 <= cnt; q += 8) {
                 v8f l0 = {0.0f}, v0 = {0.0f};
                 for (int64_t m = 0; m < n; m++) {
