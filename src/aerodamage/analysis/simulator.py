@@ -1542,11 +1542,17 @@ class Simulator:
         eps = self.settings.count_tolerance
         if eps == 0.0:
             return None, None
-        law = self.law
-        lo = max(modal_count.damage_threshold(law.sigma_ref, law.endurance) - law.sigma_ref,
-                 0.0)
-        hi = float(self._abs_col_max(s) @ env_mode) - law.sigma_ref  # >= the largest - σ_ref
-        if hi <= 0.0 or (lo / hi) ** law.exponent >= 0.25 * eps:
+        m = self._cache.last.get("counted")  # what the first test needs, per operator token
+        if m is None or m[0] != s.token:
+            law = self.law
+            lo = max(modal_count.damage_threshold(law.sigma_ref, law.endurance)
+                     - law.sigma_ref, 0.0)
+            m = (s.token, self._abs_col_max(s), lo, law.sigma_ref, law.exponent)
+            self._cache.last["counted"] = m
+        _, col_max, lo, sigma_ref, exponent = m
+        # (np.dot of two vectors: the ddot that @ calls, without the ufunc dispatch)
+        hi = float(_dot(col_max, env_mode)) - sigma_ref  # >= the largest - σ_ref
+        if hi <= 0.0 or (lo / hi) ** exponent >= 0.25 * eps:
             return None, None  # every signal that can add damage stays
         env = self._abs_sig2(s) @ env_mode
         bound = self._damage_bound(n_t, env)

@@ -368,6 +368,7 @@ def joint_operator(sig2: FloatArray) -> FloatArray:
 # -------------------------------------------------------------------- the compiled count --
 
 _I64, _F64, _PTR, _U8 = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p, ctypes.c_uint8
+_DT_F64 = np.dtype(np.float64)  # (an identity test: the dtype of every float64 array)
 _LIB: dict[str, Any] = {}
 
 
@@ -704,15 +705,17 @@ class NativeCounter:
         out. :meth:`configure` first. -> (added (n_sig,), rising out (n_sig,), total +
         added (n_sig,), the piece's modal envelope (n,), top, reversals); the arrays are
         new (views of one buffer)."""
-        if self._piece is None:
+        p = self._piece
+        if p is None:
             raise RuntimeError("piece(): configure() the counter first")
-        prm, prm_addr, io = self._piece
+        prm, prm_addr, io = p
         n, n_sig = self.n, self.n_sig
-        if not (eta.dtype == np.float64 and eta.flags.c_contiguous):
+        if not (eta.dtype is _DT_F64 and eta.flags.c_contiguous):
             eta = np.ascontiguousarray(eta, dtype=np.float64)
-        if eta.ndim != 2 or eta.shape[1] != n or eta.shape[0] < 2:
-            raise ValueError(f"eta: shape {eta.shape}, expected (n_t >= 2, {n})")
-        n_t = eta.shape[0]
+        shape = eta.shape
+        if len(shape) != 2 or shape[1] != n or shape[0] < 2:
+            raise ValueError(f"eta: shape {shape}, expected (n_t >= 2, {n})")
+        n_t = shape[0]
         last = self._last  # the directions and sums the last call returned: known good
         if last is not None and last[0] is rising:
             rise_addr = last[1]
@@ -747,13 +750,13 @@ class NativeCounter:
         if code < 0:  # pragma: no cover - the arguments were checked above
             raise RuntimeError(f"ad_count_piece failed ({code})")
         f = out[:nf].view(np.float64)
-        added, total_out, envelope = f[:n_sig], f[n_sig:2 * n_sig], f[2 * n_sig:]
+        total_out, envelope = f[n_sig:2 * n_sig], f[2 * n_sig:]
         rise_out = out[nf:].view(np.bool_)
         self._last = (rise_out, o + nf, total_out, o + 8 * n_sig)
         self.last = None
         self.envelope = envelope
         _, _, top_out, turns, _ = io.tolist()
-        return added, rise_out, total_out, envelope, top_out, turns
+        return f[:n_sig], rise_out, total_out, envelope, top_out, turns
 
 
 def native_bounds(eta: FloatArray, stride: int = STRIDE) -> NativeBounds | None:
