@@ -254,6 +254,104 @@ def test_bad_input_is_refused_not_read_out_of_bounds() -> None:
         assert np.array_equal(r1, r0) and a1.max() > 0.0
 
 
+def _bookkeeping(counter: Any, eta: np.ndarray, rising: np.ndarray, total: np.ndarray,
+                 top: int, law: tuple[float, ...]) -> tuple[Any, ...]:
+    """The Simulator's numpy bookkeeping of one piece around count() and reversals() (what
+    NativeCounter.piece does in one call): -> (added, rising, total, envelope, top,
+    reversals or -1)."""
+    sr, en, m = law
+    added, r_out = counter.count(eta, rising, m, sr, en)
+    r_out = r_out.copy()
+    env = counter.envelope.copy()
+    summed = total + added
+    peak = float(summed.max())
+    turns = -1
+    if peak > 0.0:
+        if top < 0 or peak > 1.1 * summed[top]:
+            top = int(np.argmax(summed >= (1.0 - 1e-9) * peak))
+        turns, r_out[top] = counter.reversals(eta, top, bool(rising[top]))
+    return added, r_out, summed, env, top, turns
+
+
+@needs_lib
+@pytest.mark.parametrize("law", LAWS[:3])
+def test_the_piece_is_the_count_and_its_bookkeeping(law: tuple[float, ...]) -> None:
+    """NativeCounter.piece (one compiled call) returns exactly what count(), the sums, the
+    top rule (kept, none yet, switched, ties: the first) and reversals() give, for blocks of
+    2, 3, 17 and 300 rows; no sum > 0 or a NaN sum: no reversals (-1), the top kept."""
+    rng = np.random.default_rng(int(1e3 * sum(law)) + 5)
+    sr, en, m = law
+    sig2 = rng.normal(size=(60, 5))
+    joint = modal_count.joint_operator(sig2)
+    counter = modal_count.NativeCounter(joint)
+    counter.configure(m, sr, en, 1.1, 1.0 - 1e-9)
+    ref_counter = modal_count.NativeCounter(joint)
+    switched = kept = 0
+    for n_t in (2, 3, 17, 300):
+        eta = _smooth(rng, n_t, 5)
+        rising = rng.random(60) < 0.5
+        base = rng.random(60) * 10.0
+        tied = base.copy()
+        tied[[7, 31]] = 1e6  # mirror points: the first of the two
+        for total, top in ((np.zeros(60), -1), (base, 3), (base, int(np.argmax(base))),
+                           (tied, 31), (tied, -1), (np.zeros(60), 4)):
+            want = _bookkeeping(ref_counter, eta, rising, total, top, law)
+            got = counter.piece(eta, rising, total, top)
+            for a, b in zip(got[:4], want[:4], strict=True):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+            assert got[4:] == want[4:]
+            switched += got[4] != top
+            kept += got[4] == top >= 0
+        # the outputs fed back (the streaming case: their addresses are known)
+        again = counter.piece(eta, got[1], got[2], got[4])
+        want = _bookkeeping(ref_counter, eta, got[1].copy(), got[2].copy(), got[4], law)
+        assert np.array_equal(again[2], want[2]) and again[4:] == want[4:]
+    assert switched and kept
+    eta = _smooth(rng, 50, 5)
+    rising = np.zeros(60, dtype=bool)
+    flat = np.zeros((50, 5))  # nothing added, no sum > 0: no cycles counted
+    added, _, summed, _, top, turns = counter.piece(flat, rising, np.zeros(60), 2)
+    assert turns == -1 and top == 2 and not summed.any() and not added.any()
+    nan = np.zeros(60)
+    nan[9] = np.nan
+    _, _, summed, _, top, turns = counter.piece(eta, rising, nan, 5)
+    assert turns == -1 and top == 5 and np.isnan(summed[9])
+
+
+@needs_lib
+def test_the_piece_refuses_bad_input() -> None:
+    """Unconfigured, wrong shapes, a top out of range: refused before C; other dtypes and
+    layouts are copied (the same answer)."""
+    rng = np.random.default_rng(4)
+    eta = _smooth(rng, 40, 3)
+    joint = modal_count.joint_operator(rng.normal(size=(20, 3)))
+    counter = modal_count.NativeCounter(joint)
+    rising, total = np.zeros(20, dtype=bool), np.zeros(20)
+    with pytest.raises(RuntimeError, match="configure"):
+        counter.piece(eta, rising, total, -1)
+    with pytest.raises(ValueError):
+        counter.configure(7.0, 0.0, 0.5, 1.1, 0.9, stride=0)
+    counter.configure(7.0, 0.0, 0.5, 1.1, 0.9)
+    for args in ((eta[:1], rising, total, -1), (eta[:, :2], rising, total, -1),
+                 (eta[None], rising, total, -1), (eta, rising[:5], total, -1),
+                 (eta, rising, total[:3], -1)):
+        with pytest.raises(ValueError):
+            counter.piece(*args)  # type: ignore[arg-type]
+    for top in (20, -2):
+        with pytest.raises(IndexError):
+            counter.piece(eta, rising, total, top)
+    ref = counter.piece(eta, rising, total, -1)
+    got = counter.piece(np.asfortranarray(eta), rising.astype(np.int8),  # type: ignore[arg-type]
+                        total.astype(np.float32), -1)  # type: ignore[arg-type]
+    for a, b in zip(got[:4], ref[:4], strict=True):
+        assert np.array_equal(a, b)
+    assert got[4:] == ref[4:]
+    longer = _smooth(rng, 900, 3)  # a longer block after a bounds() of it: the work grows
+    counter.bounds(longer)
+    counter.piece(longer, rising, total, -1)
+    counter.piece(eta, rising, total, -1)
+
+
 @needs_lib
 @pytest.mark.parametrize("lam", [18.0, 19.8])
 def test_the_simulator_blocks(lam: float) -> None:

@@ -139,6 +139,37 @@ def test_a_failure_mid_step_leaves_the_state_bit_identical(
     assert a.damage_version == b.damage_version >= 4
 
 
+def test_the_sample_store_is_append_only_and_shared_safely() -> None:
+    """A state taken before some steps (a shallow copy, as advance's transaction takes)
+    keeps its samples while later steps append to the shared store; stepping on from that
+    older state again (what a failed step leaves) moves its rows to a store of its own
+    instead of writing over the later state's, and continues exactly as a run that never
+    took the later steps; neither changes through an update's count and more appends;
+    get_state copies the state's own rows only."""
+    sim, ref = _sim(), _sim()
+    for s in (sim, ref):
+        _run(s, 0.002, 0.01)
+    old = simulator_module._shallow_copy(sim._s)
+    held = old.samples.copy()
+    _run(sim, 0.002, 0.01)
+    later = sim._s
+    assert later.buffer is old.buffer and later.n_buffered > old.n_buffered  # in place
+    assert np.array_equal(old.samples, held)
+    later_samples = later.samples.copy()
+    sim._s = old
+    assert sim.advance(0.002) and ref.advance(0.002)
+    assert sim._s.buffer is not later.buffer
+    assert np.array_equal(later.samples, later_samples)
+    assert np.array_equal(sim._s.samples, ref._s.samples)
+    assert np.array_equal(sim._s.x, ref._s.x)
+    _run(sim, 0.002, 0.06)  # past the update at 0.05 s: a count, more appends
+    assert np.array_equal(old.samples, held)
+    assert np.array_equal(later.samples, later_samples)
+    st = sim.get_state()["state"]
+    assert st.buffer_start == 0 and st.buffer.rows.shape[0] == st.n_buffered
+    assert np.array_equal(st.samples, sim._s.samples)
+
+
 def test_bad_arguments_leave_the_state_unchanged() -> None:
     sim = _sim()
     _run(sim, 0.01, 0.03)
