@@ -296,9 +296,8 @@ class SampleStore:
     only at the store's end (start + n_buffered == filled, room left); otherwise (another
     state appended first, e.g. after a failed step, or the store is full) it moves its own
     rows into a new store first (:meth:`Simulator._append`). A count leaves the last row
-    where it is (the state's start moves to it): no copy."""
-
-    __slots__ = ("rows", "filled")
+    where it is (the state's start moves to it): no copy. (A plain object: the FMU's state
+    comparisons walk its attributes, and a copied state's store holds its rows only.)"""
 
     def __init__(self, rows: FloatArray, filled: int) -> None:
         self.rows = rows
