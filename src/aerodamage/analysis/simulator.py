@@ -341,7 +341,8 @@ class SimulatorState:
     refreshed had a new q∞ (from KNOT_AFTER_MOVES on, a changing q∞: the operators are
     interpolated).
 
-    Arrays are never modified in place (steps build new ones), so a shallow copy is a
+    Arrays are never modified in place (steps build new ones; the sample store is only
+    written beyond the rows of every state that shares it), so a shallow copy is a
     snapshot.
     """
 

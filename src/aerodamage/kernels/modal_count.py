@@ -59,7 +59,9 @@ the coarse values come near p_min, every row only of the intervals that signal n
 the stresses σ_t = Σ_m η_t,m S_m summed in the mode order, so that every decision is the
 dense kernel's on those numbers. The numpy functions here are its reference twin (``native
 =False``, or ``AERODAMAGE_NATIVE=0``): the two agree to round-off (the stresses are summed
-in another order), ``tests/test_native_count.py``.
+in another order), ``tests/test_native_count.py``. :meth:`NativeCounter.piece` is one piece
+of the Simulator's count in one call: the count, the lifetime sums, the signal whose cycles
+are counted and its reversals (the Simulator's numpy bookkeeping, bit for bit).
 """
 
 from __future__ import annotations
