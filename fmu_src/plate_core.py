@@ -265,7 +265,7 @@ class PlateCore:
         why = disabled_reason()
         if why and not why.startswith("disabled by"):  # (AERODAMAGE_NATIVE=0: on purpose)
             slow = (f"the compiled kernels are not loaded ({why}): their numpy twins run, with "
-                    "the same results, ~1.4x slower per step")
+                    "the same results, ~2x slower per step")
             unused = slow if unused is None else f"{unused}; {slow}"
         return self.outputs(values), unused
 
