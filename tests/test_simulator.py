@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from aerodamage.analysis.evolution import periodic_response
@@ -76,6 +77,27 @@ def test_simulator_state_round_trip_is_bit_identical() -> None:
     b = [(sim.advance(0.01), sim.outputs)[1] for _ in range(10)]
     assert a == b
     assert a[-1]["xi_max"] > 0.0
+
+
+def test_a_state_of_another_version_or_simulator_is_refused_and_the_state_kept() -> None:
+    """set_state names what is wrong (not a state, another case, a state saved by an older
+    version: its samples a tuple of blocks) and leaves the simulator as it was."""
+    import copy
+
+    sim = _sim()
+    sim.set_inputs(q_pa=12000.0)
+    sim.advance(0.01)
+    state = sim.get_state()
+    before = sim.outputs
+    old = copy.copy(state)
+    old["state"] = copy.copy(state["state"])
+    old["state"].buffer = (np.zeros((1, sim.plant.n)),)  # the tuple of blocks before 4531a92
+    for bad, match in ((None, "not a Simulator state"), ({"state": 1}, "not a Simulator"),
+                       (old, "another version of aerodamage"),
+                       ({**state, "settings": None}, "another case or settings")):
+        with pytest.raises(ValueError, match=match):
+            sim.set_state(bad)  # type: ignore[arg-type]
+        assert sim.outputs == before
 
 
 def test_simulator_flags_flutter_and_stays_finite() -> None:

@@ -596,6 +596,9 @@ class Simulator:
             raise ValueError("state: not a Simulator state")
         if state.get("case") != self.case or state.get("settings") != self.settings:
             raise ValueError("state: belongs to a simulator of another case or settings")
+        if not isinstance(state["state"].buffer, SampleStore):  # (a pickle of an older one)
+            raise ValueError("state: saved by another version of aerodamage (its samples are "
+                             "not a SampleStore): continue it with the version that saved it")
         st = _copy_state(state["state"])
         self._cache.clear()  # its tokens may come from another simulator
         self._next_token = max(self._next_token, st.token + 1)
