@@ -1290,26 +1290,15 @@ class Simulator:
         """The compiled chunk for a changing q∞: the interpolated one-sub-step map's (rows
         <= INTERP_ROWS_MAX and a knot interval within the tolerance: the interval's knot
         stack, applied sub-step by sub-step with the Hermite weights of s.q set), else the
-        exact operator's -- the choice of :meth:`_propagate_numpy`. The last interval's plan
-        is memoised with the interval (a √λ̄ in the same dyadic [a, a + w) finds the same
-        interval: :meth:`_knot_within_tolerance`), so a step within it costs one square
-        root and the weights."""
+        exact operator's -- the choice of :meth:`_propagate_numpy`."""
         if rows <= INTERP_ROWS_MAX:
-            p = math.sqrt(s.q * self._lam_per_q)
-            m = self._cache.last.get("knot-plan")
-            if m is not None and m[0] == (s.token, h, rows, k) and m[1] <= p < m[1] + m[2]:
-                _, a, w, pl = m
-            else:
-                knot = self._knot_within_tolerance(s, h, rows)
-                if knot is None:
-                    return self._native_chunk(s, h, rows, k)
-                a, w, _, data = knot
+            knot = self._knot_within_tolerance(s, h, rows)
+            if knot is not None:
+                a, w, u, data = knot
                 pl = self._cache.memo("native-knot-chunk", (s.token, h, rows, a, w, k),
                                       self._new_native_plan, s, data[0], k)[1]
-                self._cache.last["knot-plan"] = ((s.token, h, rows, k), a, w, pl)
-            pl.res[4], pl.res[5], pl.res[6], pl.res[7] = dynamics.hermite_weights((p - a) / w,
-                                                                                  w)
-            return pl
+                pl.res[4], pl.res[5], pl.res[6], pl.res[7] = dynamics.hermite_weights(u, w)
+                return pl
         return self._native_chunk(s, h, rows, k)
 
     def _new_native_plan(self, s: SimulatorState, op: FloatArray, k: int | None = None
