@@ -214,6 +214,14 @@ def test_screened_count_agrees_with_the_exact_count() -> None:
         assert np.abs(fast.xi - exact.xi).max() <= 1e-4 * growth.max()
 
 
+def _interpolated_operator(sim: Simulator, s: Any, h: float, rows: int) -> np.ndarray:
+    """(rows, 2n, 2n + 3) the chunk operator that the interpolated one-sub-step map
+    (``Simulator._interpolated_step``) amounts to: the top rows of its powers."""
+    e = sim._interpolated_step(s, h, rows)
+    assert e is not None
+    return dynamics.step_powers(e, rows)[:, : 2 * s.plant.n]
+
+
 @pytest.mark.parametrize("lam", [0.7, 3.3, 12.25, 18.0, 18.37, 19.6, 20.1])
 def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: float) -> None:
     """The chunk operator of the interpolated sub-step map at any λ̄ > 0 (knots, midpoints,
@@ -227,9 +235,8 @@ def test_interpolated_operator_is_within_its_tolerance(sim: Simulator, lam: floa
     s.q_moves = KNOT_AFTER_MOVES  # as after so many steps with a new q∞: a changing q∞
     assert fresh._interpolating(s)
     h = float(f"{0.002 / 15:.12e}")
-    approx = fresh._operator(s, h, 16)
-    exact = fresh._operator(s, h, 16, exact=True)
-    assert approx is not exact
+    approx = _interpolated_operator(fresh, s, h, 16)
+    exact = fresh._operator(s, h, 16)
     err = np.abs(approx - exact).max() / np.abs(exact).max()
     assert err < 3 * OPERATOR_TOLERANCE, err
     # the chunk response without forming the operator: the same, to round-off
@@ -293,7 +300,7 @@ def test_compact_chunk_operator_gives_the_full_operators_rows_bit_for_bit(
     s = sim._s
     n = s.plant.n
     h = float(f"{0.002 / 15:.12e}")
-    full = sim._operator(s, h, 16, exact=True)
+    full = sim._operator(s, h, 16)
     rng = np.random.default_rng(12)
     for k in (15, 16, 9, 1):
         op = sim._chunk_operator(s, h, 16, k)
@@ -352,8 +359,8 @@ def test_knots_in_the_square_root_of_lambda_need_no_refinement(sim: Simulator) -
         exact_at = []
         for u in (0.1, 0.3, 0.5, 0.8):
             s.q = case.q_of_lambda((a + u * w) ** 2)
-            approx = fresh._operator(s, h, 16)
-            exact = fresh._operator(s, h, 16, exact=True)
+            approx = _interpolated_operator(fresh, s, h, 16)
+            exact = fresh._operator(s, h, 16)
             exact_at.append(np.abs(approx - exact).max() / np.abs(exact).max())
         assert max(exact_at) <= 3.0 * max(knot[3][1], 1e-12), (lam, exact_at)
 

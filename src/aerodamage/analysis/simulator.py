@@ -706,7 +706,7 @@ class Simulator:
             decays = self._certainly_decays(s)
             if not decays and h is not None:
                 try:
-                    op = self._operator(s, h, rows, exact=True)
+                    op = self._operator(s, h, rows)
                 except (InvalidValueError, np.linalg.LinAlgError):  # overflow: growing fast
                     op = None
                 n2 = 2 * s.plant.n
@@ -772,38 +772,21 @@ class Simulator:
         roots = dynamics.eigenvalues_uniform_damping(k, g)
         return bool(np.max(roots.real) < -1e-6 * max(float(np.max(np.abs(roots))), 1.0))
 
-    def _operator(self, s: SimulatorState, h: float, rows: int,
-                  exact: bool = False) -> FloatArray:
-        """(rows', 2n, 2n+3) chunk operator of ``dynamics.held_harmonic_operator`` for the
-        sub-step h [s] (rows' >= rows: a cached longer one serves too).
-
-        For a changing q∞ (:meth:`_interpolating`; not with ``exact``) it is the powers of
-        the interpolated one-sub-step map Ẽ (:meth:`_interpolated_step`), the operator that
-        the chunks of :meth:`_interpolated_chunk` apply sub-step by sub-step (for the tests
-        and a caller that wants the whole operator; the step itself never forms it), or the
-        exact operator where no knot interval meets operator_tolerance. The choice depends
-        only on the state (and q∞, h, rows), so a run is reproducible whatever the cache
-        holds."""
-        interp = not exact and rows <= INTERP_ROWS_MAX and self._interpolating(s)
-        kind = "op" if interp else "exact-op"
+    def _operator(self, s: SimulatorState, h: float, rows: int) -> FloatArray:
+        """(rows', 2n, 2n+3) exact chunk operator of ``dynamics.held_harmonic_operator`` at
+        the held q∞ for the sub-step h [s] (rows' >= rows: a cached longer one serves too).
+        (A changing q∞ never forms its operator: its chunks apply the interpolated
+        one-sub-step map, :meth:`_interpolated_chunk` / :meth:`_native_any_chunk`.)"""
         r = rows
         while r <= CHUNK:
-            hit = self._cache.get((kind, s.token, s.q, h, r))
+            hit = self._cache.get(("exact-op", s.token, s.q, h, r))
             if hit is not None:
                 return hit
             r *= 2
-        if interp:
-            e = self._interpolated_step(s, h, rows)
-            if e is not None:
-                return self._cache.put(("op", s.token, s.q, h, rows), np.ascontiguousarray(
-                    dynamics.step_powers(e, rows)[:, : 2 * s.plant.n]))
-        sys_ = self._system(s)
-        op = dynamics.held_harmonic_operator(sys_, self.case.omega0 * h, s.plant.load,
+        op = dynamics.held_harmonic_operator(self._system(s), self.case.omega0 * h,
+                                             s.plant.load,
                                              self.case.gust.omega / self.case.omega0, rows)
-        self._cache.put(("exact-op", s.token, s.q, h, rows), op)
-        if interp:  # no interval within the tolerance: the exact operator serves
-            self._cache.put(("op", s.token, s.q, h, rows), op)
-        return op
+        return self._cache.put(("exact-op", s.token, s.q, h, rows), op)
 
     def _interpolated_step(self, s: SimulatorState, h: float,
                            rows: int) -> FloatArray | None:
@@ -1266,7 +1249,7 @@ class Simulator:
     def _compact_operator(self, s: SimulatorState, h: float, rows: int, k: int
                           ) -> FloatArray:
         """:meth:`_chunk_operator`'s matrix, built from the exact operator of ``rows``."""
-        full = self._operator(s, h, rows, exact=True)
+        full = self._operator(s, h, rows)
         n = s.plant.n
         return np.concatenate([full[:k, :n].reshape(k * n, -1), full[k - 1, n:]])
 
