@@ -1133,8 +1133,9 @@ class Simulator:
         interp = s.q_moves >= KNOT_AFTER_MOVES and self._interpolating(s)
         # the compiled chunks (native_step): each writes the new state into the scratch x
         # (copied here into a fresh array: states never share a written array) and its
-        # (k, n) block into the scratch y; the last also σ2 at the end, into the σ buffer
-        # the _sigma_end memo does not hold, its max and the SIGMA_LIMIT decision
+        # (k, n) block into the scratch y; the last also the max of σ2 at the end (from the
+        # token's row groups: the σ_i themselves are not kept, _sigma2_end recomputes them)
+        # and the SIGMA_LIMIT decision
         om = self.case.gust.omega
         x = s.x
         done = 0
@@ -1157,7 +1158,7 @@ class Simulator:
             sc.x_of = None  # (if anything below raises, the scratch x is unknown)
             tc = ta + done * h
             done += k
-            sel = (1 if self._sigma_end[3] is sc.sigma[0] else 0) if done == n_sub else -1
+            sel = 0 if done == n_sub else -1
             r = pl.res  # the call's scalars
             r[_R_U] = u_held
             r[_R_AMP] = amp
@@ -1174,9 +1175,7 @@ class Simulator:
         if refused:
             self._too_large(s)
         s.x = x
-        # the max of σ2 at the end (the σ_i themselves in the σ buffer unless the plan
-        # found the max by its row groups: then field_arrays computes them)
-        self._sigma_end = (x, s.token, pl.res[0], None if pl.grouped else sc.sigma[sel])
+        self._sigma_end = (x, s.token, pl.res[0], None)  # the max of σ2 at the end
         return True
 
     def _propagate_numpy(self, s: SimulatorState, ta: float, n_sub: int, h: float,

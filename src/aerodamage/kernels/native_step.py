@@ -161,8 +161,8 @@ class StepScratch:
     x holds (None: unknown, x must be loaded; :meth:`HeldChunkPlan.run`); z (2m + m², m =
     2n + 3: the chunk input, and for an interpolated chunk the next input and Ẽ); y
     (CHUNK n + n,): the chunk's response; sigma: two (n_sig,) buffers for σ2 at the end,
-    written alternately so that the one a caller still refers to (the Simulator's
-    ``_sigma_end`` memo) is never overwritten (:meth:`HeldChunkPlan.run`'s ``sel``)."""
+    the one :meth:`HeldChunkPlan.run`'s ``sel`` picks written (a caller that keeps one
+    passes the other; with row groups only where the SIGMA_LIMIT bound cannot decide)."""
 
     __slots__ = ("n", "n_sig", "rows_max", "x", "z", "y", "sigma", "x_of")
 
