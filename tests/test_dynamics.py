@@ -643,6 +643,57 @@ def test_held_harmonic_operator_without_harmonic_is_the_zoh_recursion():
     np.testing.assert_allclose(op[6][:, :10], np.linalg.matrix_power(disc.Ad, 7), atol=1e-13)
 
 
+def test_held_harmonic_step_knot_is_the_step_map_and_its_derivative():
+    """E of held_harmonic_step_knot is held_harmonic_step's to round-off (expm_frechet's
+    own scaling and squaring, not expm's), whose top rows are the one-step operator; its
+    last three rows (u, c, s) do not depend on the parameter (dE
+    zero there), and dE/dp is the central difference of E(p) along ∂A/∂p (a stiffness and a
+    damping that both change with p)."""
+    rng = np.random.default_rng(8)
+    n = 4
+    k0, c0 = random_system(rng, n, "stable").K, random_system(rng, n, "stable").C
+    dk, dc = np.diag(rng.uniform(0.5, 1.5, n)), 0.1 * np.eye(n)
+    b = rng.standard_normal(n)
+
+    def system(p):
+        return dyn.ModalSystem(K=k0 + p * dk, C=c0 + p * dc)
+
+    d_a = np.zeros((2 * n, 2 * n))
+    d_a[n:, :n], d_a[n:, n:] = -dk, -dc
+    p, h, dt, om = 0.7, 1e-5, 0.13, 1.9
+    e, de = dyn.held_harmonic_step_knot(system(p), d_a, dt, b, om)
+    step = dyn.held_harmonic_step(system(p), dt, b, om)
+    np.testing.assert_allclose(e, step, rtol=0, atol=1e-14 * np.abs(step).max())
+    np.testing.assert_array_equal(step[: 2 * n],
+                                  dyn.held_harmonic_operator(system(p), dt, b, om, 1)[0])
+    assert np.all(de[2 * n:] == 0.0)
+    fd = (dyn.held_harmonic_step(system(p + h), dt, b, om)
+          - dyn.held_harmonic_step(system(p - h), dt, b, om)) / (2 * h)
+    np.testing.assert_allclose(de, fd, rtol=0, atol=1e-8 * np.abs(de).max())
+    with pytest.raises(ValueError, match="d_a"):
+        dyn.held_harmonic_step_knot(system(p), np.zeros((n, n)), dt, b, om)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 7, 16, 33])
+def test_power_orbit_and_step_powers_are_the_powers(k):
+    """step_powers(E, k)[j - 1] = E^j and power_orbit(E, z, k)[j - 1] = E^j z for every j,
+    against numpy's matrix_power (to round-off: other groupings of the same products)."""
+    rng = np.random.default_rng(k)
+    e = rng.standard_normal((7, 7)) / 3.0
+    z = rng.standard_normal(7)
+    powers = dyn.step_powers(e, k)
+    orbit = dyn.power_orbit(e, z, k)
+    assert powers.shape == (k, 7, 7) and orbit.shape == (k, 7)
+    for j in range(1, k + 1):
+        ref = np.linalg.matrix_power(e, j)
+        scale = np.abs(ref).max() + np.linalg.norm(e, 2) ** j
+        np.testing.assert_allclose(powers[j - 1], ref, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(orbit[j - 1], ref @ z, rtol=0,
+                                   atol=1e-13 * scale * np.abs(z).sum())
+    with pytest.raises(ValueError, match="n_steps"):
+        dyn.power_orbit(e, z, 0)
+
+
 @pytest.mark.parametrize("dt, n_steps", [(0.05, 1000), (0.9, 100), (7.0, 13)])
 def test_held_harmonic_operator_sdof_closed_form(dt, n_steps):
     """η'' + 2ζω η' + ω² η = u + a sin(Ω t) from η(0) = 1, η'(0) = 0: transient + static
