@@ -485,6 +485,10 @@ def test_row_groups_partition_the_rows_and_box_them() -> None:
     with pytest.raises(ValueError):
         HeldChunkPlan(StepScratch(2, 4, 1), np.zeros((4, 7)), np.zeros((4, 2)), 1.0,
                       SIGMA_LIMIT, groups=native_step.stress_groups(np.zeros((5, 2))))
+    for s_t, eta in ((np.zeros(3), np.zeros(1)), (np.zeros((3, 2)).T, np.zeros(2)),
+                     (np.zeros((2, 3), np.float32), np.zeros(2)), (np.zeros((2, 3)), np.zeros(3))):
+        with pytest.raises(ValueError):  # 1-D, not C-contiguous, float32, η of another size
+            native_step.stress(s_t, eta)
 
 
 @needs_lib

@@ -144,8 +144,11 @@ def stress(s_t: FloatArray, eta: FloatArray) -> FloatArray:
     the compiled step computes, so that its max is the step's max σ2."""
     if _STRESS is None:
         raise RuntimeError("the compiled kernels are not loaded")
-    if not _is_transpose(s_t, np.empty((s_t.shape[1], s_t.shape[0]))) or s_t.ndim != 2:
-        raise ValueError(f"s_t: a C-contiguous float64 (n, n_sig) matrix, got {s_t.shape}")
+    if not (isinstance(s_t, np.ndarray) and s_t.ndim == 2 and s_t.dtype == np.float64
+            and s_t.flags.c_contiguous):
+        raise ValueError("s_t: a C-contiguous float64 (n, n_sig) matrix, got "
+                         f"{getattr(s_t, 'dtype', type(s_t).__name__)} "
+                         f"{getattr(s_t, 'shape', '')}")
     e = np.ascontiguousarray(eta, dtype=np.float64)
     if e.shape != (s_t.shape[0],):
         raise ValueError(f"eta: shape ({s_t.shape[0]},), got {e.shape}")
