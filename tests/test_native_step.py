@@ -525,6 +525,14 @@ def test_the_grouped_max_is_the_full_max_bit_for_bit(held: Simulator) -> None:
         for x in (rng.standard_normal(10), np.zeros(10), np.ones(10), -np.ones(10)):
             g, f, _, sigma = _grouped_and_full(s2, x, rows_per_group=8)
             assert g == f == float(sigma.max()), s2[:2]
+    # few groups: 5 (bounds one by one) and 13 (eight at a time, then five one by one)
+    for n_sig in (5, 13):
+        s2 = rng.standard_normal((n_sig, 5))
+        assert native_step.stress_groups(s2, 1).n_groups == n_sig
+        for _ in range(20):
+            x = rng.standard_normal(10)
+            g, f, _, sigma = _grouped_and_full(s2, x, rows_per_group=1)
+            assert g == f == float(sigma.max())
 
 
 @needs_lib

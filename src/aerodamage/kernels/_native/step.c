@@ -203,9 +203,11 @@ AD_CLONES static double max_grouped(const int64_t *plan, const double *restrict 
                  *amax = hi + n * ng;
     const double *spt = (const double *)(intptr_t)plan[P_SPT];
     double *ub = (double *)(intptr_t)plan[P_GWORK], *ab = ub + ng, *sig = ab + ng;
-    /* the bounds of all groups: four groups per vector, summed over the columns */
+    /* the bounds of all groups, summed over the columns: eight groups at a time (two
+     * vectors, independent chains of each sum), the rest (fewer than 8 groups: a small
+     * stress matrix) one by one; the bounds need no exact arithmetic, only their margin */
     int64_t g0 = 0;
-    for (; g0 + 8 <= ng; g0 += 8) {  /* eight: two independent chains of each sum */
+    for (; g0 + 8 <= ng; g0 += 8) {
         v4d u0 = {0.0, 0.0, 0.0, 0.0}, u1 = u0, a0 = u0, a1 = u0;
         for (int64_t j = 0; j < n; j++) {
             const v4d e = {eta[j], eta[j], eta[j], eta[j]};
@@ -221,19 +223,6 @@ AD_CLONES static double max_grouped(const int64_t *plan, const double *restrict 
         store4(ub + g0 + 4, u1);
         store4(ab + g0, a0);
         store4(ab + g0 + 4, a1);
-    }
-    for (; g0 + 4 <= ng; g0 += 4) {  /* four groups at a time (the bounds need no exact
-                                       * arithmetic, only their margin) */
-        v4d u = {0.0, 0.0, 0.0, 0.0}, a = u;
-        for (int64_t j = 0; j < n; j++) {
-            const v4d e = {eta[j], eta[j], eta[j], eta[j]};
-            const double fe = fabs(eta[j]);
-            const v4d ae = {fe, fe, fe, fe};
-            u += max4(load4(lo + j * ng + g0) * e, load4(hi + j * ng + g0) * e);
-            a += load4(amax + j * ng + g0) * ae;
-        }
-        store4(ub + g0, u);
-        store4(ab + g0, a);
     }
     for (; g0 < ng; g0++) {
         double u = 0.0, a = 0.0;
